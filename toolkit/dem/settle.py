@@ -1,0 +1,44 @@
+"""Settling of a generated packing: sedimentation and densification under gravity (the dissertation's
+initial unstable mass, Fig. 5.2), inside the scene's walls with the gate still shut."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import physics
+from ..packing import Particles
+from .solver import Simulation
+
+SETTLE_DAMPING = 0.5      # Cundall local damping added while settling, to reach rest quickly
+MAX_SETTLE_TIME = 5.0     # s of simulated time at most
+SPEED_AT_REST = 5e-3      # of sqrt(g * mean diameter): the largest speed called "at rest"
+
+
+def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SETTLE_TIME) -> Particles:
+    """Let the grains fall and pack under gravity until at rest; returns them with zero velocity.
+
+    With ``packing.settle_frictionless`` the grains first densify without friction, then settle
+    again with the scene's friction on."""
+    g = math.hypot(*scene.gravity)
+    if g == 0.0:
+        return particles.copy()
+    p = particles
+    phases = [0.0, None] if scene.packing.settle_frictionless else [None]
+    for mu in phases:
+        sim = Simulation(scene, p, local_damping=max(SETTLE_DAMPING, scene.material.local_damping))
+        if mu is not None:
+            sim.set_friction(mu, mu)
+        vstop = SPEED_AT_REST * math.sqrt(g * 2.0 * float(np.mean(p.r)))
+        chunk = max(int(0.01 / sim.dt), 1)
+        t_min = 10.0 * physics.contact_time(scene.material.kn, float(physics.mass(scene, p.r.min())),
+                                            scene.material.restitution)
+        while sim.t < max_time:
+            sim.step(chunk)
+            q, _ = sim.particles(only_alive=False)
+            speed = np.hypot(q.vx, q.vy)[sim.alive > 0]
+            if sim.t > t_min and (len(speed) == 0 or speed.max() < vstop):
+                break
+        q, _ = sim.particles(only_alive=True)
+        p = Particles.at_rest(q.x, q.y, q.r)
+    return p

@@ -1,0 +1,397 @@
+"""The reference DEM's Python API: sets up the kernels' arrays from a Scene, steps, guards, outputs.
+
+    sim = Simulation(scene, particles)
+    sim.release()                    # gate removed (a friction drop is applied by run() at its time)
+    info = sim.run(out_dir)          # result.json, final.csv, frames/ + frames.pvd
+
+The kernels (``kernels.py``) hold the physics; this module only decides what to call when.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__, metrics, physics
+from ..geometry import build as build_geometry
+from ..packing import Particles
+from . import kernels as K
+from . import layout as L
+
+ENERGY_TOLERANCE = 0.05   # fraction of the available energy the total may grow by before it is "unstable"
+MAX_OVERLAP = 0.5         # overlap / smaller radius that stops a run as unstable
+
+CAUSES = {
+    L.BAD_NAN: "a position or velocity became NaN/inf",
+    L.BAD_OVERLAP: "an overlap exceeded {maxov:.0%} of the smaller radius",
+    L.BAD_TUNNEL: "a particle crossed a wall between two steps (tunnelling)",
+    L.BAD_ENERGY: "the total energy grew by more than {etol:.0%} of the available energy with no work done",
+}
+
+
+class Unstable(Exception):
+    def __init__(self, message, step):
+        super().__init__(message)
+        self.step = step
+
+
+class Simulation:
+    """One scene's particles and walls, ready to step (SI units)."""
+
+    def __init__(self, scene, particles: Particles, geometry=None, *, local_damping=None,
+                 max_overlap: float = MAX_OVERLAP):
+        self.scene = scene
+        self.geometry = build_geometry(scene) if geometry is None else geometry
+        g = self.geometry
+        n = len(particles)
+        self.n = n
+        self.ids = np.arange(n)
+        r = np.asarray(particles.r, float)
+        m = physics.mass(scene, r)
+        inertia = physics.inertia(scene, r, m)
+        self.mass = m
+        st = np.zeros((L.NROWS, n))
+        st[L.X], st[L.Y], st[L.R] = particles.x, particles.y, r
+        st[L.VX], st[L.VY], st[L.W] = particles.vx, particles.vy, particles.omega
+        st[L.INVM], st[L.INVI] = 1.0 / m, 1.0 / inertia
+        st[L.X0], st[L.Y0] = particles.x, particles.y
+        self.state = st
+        self.alive = np.ones(n, dtype=np.uint8)
+        self.ncontact = np.zeros(n, dtype=np.int32)
+        self.dt, self.dt_crit = physics.time_step(scene, float(r.min()))
+        mat = scene.material
+        self.seg_mu = g.seg_friction.copy()
+        self.vert_mu = g.vert_friction.copy()
+        self.seg_active = np.ones(g.n_segments, dtype=np.uint8)
+
+        rmax, rmin = float(r.max()), float(r.min())
+        skin = 0.25 * (rmin + rmax)
+        cell = 2.0 * rmax + skin
+        (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+        prm = np.zeros(L.NPRM)
+        prm[L.P_DT], prm[L.P_KN], prm[L.P_KT] = self.dt, mat.kn, mat.kt
+        prm[L.P_C0] = 2.0 * physics.zeta(mat.restitution) * math.sqrt(mat.kn) if mat.viscous else 0.0
+        prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
+        alpha = mat.local_damping if mat.local else 0.0
+        prm[L.P_ALPHA] = alpha if local_damping is None else local_damping
+        prm[L.P_GX], prm[L.P_GY] = scene.gravity
+        prm[L.P_SKIN], prm[L.P_CELL] = skin, cell
+        prm[L.P_XMIN], prm[L.P_YMIN], prm[L.P_XMAX], prm[L.P_YMAX] = xmin, ymin, xmax, ymax
+        prm[L.P_MAXOV] = max_overlap
+        prm[L.P_NOTENSION] = 1.0 if mat.no_tension else 0.0
+        frictions = [mat.friction, float(g.seg_friction.max(initial=0.0))]
+        if scene.release.kind == "friction_drop":
+            frictions += [scene.release.friction or 0.0, scene.release.wall_friction or 0.0]
+        # model only what the scene needs: without friction no torque ever acts
+        spins = bool(np.any(particles.omega != 0.0))
+        prm[L.P_ROTATION] = 1.0 if (mat.kt > 0 and max(frictions) > 0) or spins else 0.0
+        prm[L.P_EREF] = math.inf
+        self.prm = prm
+        iprm = np.zeros(L.NIPRM, dtype=np.int64)
+        iprm[L.I_NCX] = int((xmax - xmin) / cell) + 1
+        iprm[L.I_NCY] = int((ymax - ymin) / cell) + 1
+        iprm[L.I_NSEG], iprm[L.I_NVERT] = g.n_segments, len(g.vert)
+        self.iprm = iprm
+        self._wall_grid(rmax + skin, cell, n)
+        self.diag = np.zeros(L.NDIAG)
+        self.diag[L.D_NEED] = 1.0
+        self._alloc_pairs(4 * n + 16)
+        self._alloc_walls(n // 2 + 16)
+        ncx, ncy = iprm[L.I_NCX], iprm[L.I_NCY]
+        self.cell_ix = np.zeros(n, np.int32)
+        self.row_next = np.zeros(n, np.int32)
+        self.cell_next = np.zeros(n, np.int32)
+        self.row_head = np.zeros(ncy, np.int32)
+        self.col_cur = np.zeros(ncx, np.int32)
+        self.col_prev = np.zeros(ncx, np.int32)
+        self.row_count = np.zeros(n, np.int64)
+        self.t = 0.0
+        self.steps = 0
+
+    # -- set-up -------------------------------------------------------------------------------
+
+    def _alloc_pairs(self, cap):
+        n = self.n
+        old = getattr(self, "pp_start", None)
+        self.pp_start = np.zeros(n + 1, np.int64) if old is None else old
+        self.pp_j = np.zeros(cap, np.int32)
+        self.pp_s = np.zeros(cap)
+        self.old_start = np.zeros(n + 1, np.int64)
+        self.old_j = np.zeros(cap, np.int32)
+        self.old_s = np.zeros(cap)
+        wcap = len(getattr(self, "pw_f", ()))
+        self.tmp_a = np.zeros(max(cap, wcap), np.int32)
+        self.tmp_b = np.zeros(max(cap, wcap), np.int32)
+
+    def _grow_pairs(self, need):
+        keep_j, keep_s, npp = self.pp_j, self.pp_s, int(self.pp_start[-1])
+        self._alloc_pairs(int(need * 1.3) + 16)
+        self.pp_j[:npp], self.pp_s[:npp] = keep_j[:npp], keep_s[:npp]
+
+    def _alloc_walls(self, cap):
+        n = self.n
+        old = getattr(self, "pw_start", None)
+        self.pw_start = np.zeros(n + 1, np.int64) if old is None else old
+        self.pw_f = np.zeros(cap, np.int32)
+        self.pw_s = np.zeros(cap)
+        self.pw_side = np.zeros(cap, np.int8)
+        self.wold_start = np.zeros(n + 1, np.int64)
+        self.wold_f = np.zeros(cap, np.int32)
+        self.wold_s = np.zeros(cap)
+        self.wold_side = np.zeros(cap, np.int8)
+        if len(getattr(self, "tmp_a", ())) < cap:
+            self.tmp_a = np.zeros(cap, np.int32)
+            self.tmp_b = np.zeros(cap, np.int32)
+
+    def _grow_walls(self, need):
+        keep = (self.pw_f, self.pw_s, self.pw_side)
+        nw = int(self.pw_start[-1])
+        self._alloc_walls(int(need * 1.3) + 16)
+        self.pw_f[:nw], self.pw_s[:nw], self.pw_side[:nw] = (a[:nw] for a in keep)
+
+    def _wall_grid(self, reach, cell, n):
+        """Map each face and vertex once into the cells of a static grid it may touch from."""
+        g = self.geometry
+        (xmin, ymin), (xmax, ymax) = self.scene.domain.bounds
+        area = (xmax - xmin) * (ymax - ymin)
+        # at most a few cells per particle, so the grid's memory stays O(N)
+        wcell = max(cell, math.sqrt(area / (4 * n + 4096)))
+        wncx = int((xmax - xmin) / wcell) + 1
+        wncy = int((ymax - ymin) / wcell) + 1
+        half_diag = wcell / math.sqrt(2.0)
+        feats, cells = [], []
+        nseg = g.n_segments
+        shapes = [(k, g.seg[k, :2], g.seg[k, 2:]) for k in range(nseg)]
+        shapes += [(nseg + v, g.vert[v], g.vert[v]) for v in range(len(g.vert))]
+        for f, a, b in shapes:
+            lo = np.minimum(a, b) - reach - wcell
+            hi = np.maximum(a, b) + reach + wcell
+            i0 = max(int((lo[0] - xmin) / wcell), 0)
+            i1 = min(int((hi[0] - xmin) / wcell), wncx - 1)
+            j0 = max(int((lo[1] - ymin) / wcell), 0)
+            j1 = min(int((hi[1] - ymin) / wcell), wncy - 1)
+            if i1 < i0 or j1 < j0:
+                continue
+            ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1))
+            cx = xmin + (ii.ravel() + 0.5) * wcell
+            cy = ymin + (jj.ravel() + 0.5) * wcell
+            d = _point_segment_distance(cx, cy, a, b)
+            near = d <= reach + half_diag
+            cells.append((jj.ravel() * wncx + ii.ravel())[near])
+            feats.append(np.full(int(near.sum()), f, dtype=np.int32))
+        cells = np.concatenate(cells) if cells else np.zeros(0, np.int64)
+        feats = np.concatenate(feats) if feats else np.zeros(0, np.int32)
+        order = np.lexsort((feats, cells))
+        cells, feats = cells[order], feats[order]
+        self.wg_start = np.zeros(wncx * wncy + 1, np.int64)
+        np.add.at(self.wg_start, cells + 1, 1)
+        self.wg_start = np.cumsum(self.wg_start)
+        self.wg_feat = feats.astype(np.int32)
+        self.prm[L.P_WCELL], self.prm[L.P_WXMIN], self.prm[L.P_WYMIN] = wcell, xmin, ymin
+        self.iprm[L.I_WNCX], self.iprm[L.I_WNCY] = wncx, wncy
+        # segments meeting at each vertex (CSR)
+        vs = [[] for _ in range(len(g.vert))]
+        for k, (a, b) in enumerate(g.seg_vert):
+            vs[a].append(k)
+            vs[b].append(k)
+        self.vs_ptr = np.concatenate([[0], np.cumsum([len(v) for v in vs])]).astype(np.int64)
+        self.vs_idx = np.asarray([k for v in vs for k in v], dtype=np.int32)
+
+    # -- scene events -------------------------------------------------------------------------
+
+    def remove_wall(self, wall_id: str):
+        """Deactivate a wall's segments (the gate release): it acts no more from the next step."""
+        self.seg_active[self.geometry.segments_of(wall_id)] = 0
+
+    def release(self):
+        if self.scene.release.kind == "gate":
+            self.remove_wall(self.scene.release.wall)
+
+    def set_friction(self, friction=None, wall_friction=None):
+        """Change the Coulomb coefficients (a friction drop); wall_friction applies to every wall."""
+        if friction is not None:
+            self.prm[L.P_MU] = friction
+        if wall_friction is not None:
+            self.seg_mu[:] = wall_friction
+            self.vert_mu[:] = wall_friction
+
+    # -- stepping -----------------------------------------------------------------------------
+
+    def step(self, nsteps: int) -> int:
+        """Advance ``nsteps`` steps; raise Unstable with the named cause if a guard trips."""
+        done = 0
+        while done < nsteps:
+            status = K.advance(nsteps - done, self.state, self.alive, self.ncontact, self.prm, self.iprm,
+                               self.diag, self.pp_start, self.pp_j, self.pp_s, self.old_start, self.old_j,
+                               self.old_s, self.tmp_a, self.tmp_b, self.cell_ix, self.row_next,
+                               self.cell_next, self.row_head, self.col_cur, self.col_prev, self.row_count,
+                               self.geometry.seg, self.geometry.seg_vert, self.seg_mu, self.seg_active,
+                               self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx, self.wg_start,
+                               self.wg_feat, self.pw_start, self.pw_f, self.pw_s, self.pw_side,
+                               self.wold_start, self.wold_f, self.wold_s, self.wold_side)
+            k = int(self.diag[L.D_STEPS])
+            done += k
+            self.steps += k
+            self.t = self.steps * self.dt
+            if status == L.GROW_PAIRS:
+                self._grow_pairs(int(self.diag[L.D_NPAIRS]))
+            elif status == L.GROW_WALLS:
+                self._grow_walls(int(self.diag[L.D_NWALL]))
+            elif status != L.OK:
+                raise Unstable(self._describe(status), self.steps)
+        return done
+
+    def _describe(self, status) -> str:
+        cause = CAUSES[status].format(maxov=self.prm[L.P_MAXOV], etol=ENERGY_TOLERANCE)
+        who, what = int(self.diag[L.D_WHO]), int(self.diag[L.D_WHAT])
+        nseg = self.geometry.n_segments
+        detail = ""
+        if who >= 0:
+            detail = f", particle {who}"
+            if status == L.BAD_OVERLAP:
+                if what >= 0:
+                    detail += f" and particle {what} (overlap {self.diag[L.D_MAXOV]:.0%})"
+                else:
+                    detail += f" and {self._feature(-1 - what, nseg)} (overlap {self.diag[L.D_MAXOV]:.0%})"
+            elif status == L.BAD_TUNNEL:
+                detail += f" through {self._feature(what, nseg)}"
+        frac = self.scene.run.dt_fraction
+        return (f"unstable at step {self.steps} (t = {self.t:.6g} s): {cause}{detail}; "
+                f"dt = {self.dt:.4g} s = {frac:g} x dt_crit: try run.dt_fraction = {min(frac / 2, 0.2):g}")
+
+    def _feature(self, f, nseg) -> str:
+        g = self.geometry
+        if f < nseg:
+            return f"wall '{g.owners[g.seg_owner[f]]}' segment {f}"
+        return f"wall vertex {f - nseg} at ({g.vert[f - nseg, 0]:.4g}, {g.vert[f - nseg, 1]:.4g})"
+
+    def arm_energy_guard(self):
+        """Take the present total energy as the reference it may not grow above."""
+        e = self.total_energy() + self.diag[L.D_ELOST]
+        (xmin, ymin), (xmax, ymax) = self.scene.domain.bounds
+        gx, gy = self.scene.gravity
+        corners = [(xmin, ymin), (xmin, ymax), (xmax, ymin), (xmax, ymax)]
+        floor = float(self.mass[self.alive > 0].sum()) * min(-(gx * cx + gy * cy) for cx, cy in corners)
+        available = max(e - self.diag[L.D_ELOST] - floor, 0.0)
+        self.prm[L.P_EREF] = e
+        self.prm[L.P_ETOL] = ENERGY_TOLERANCE * available + 1e-300
+
+    def disarm_energy_guard(self):
+        self.prm[L.P_EREF] = math.inf
+
+    # -- observables --------------------------------------------------------------------------
+
+    def kinetic_energy(self) -> float:
+        """Kinetic energy (J, translation + rotation) at the last step's full time level."""
+        return float(self.diag[L.D_KE])
+
+    def total_energy(self) -> float:
+        """Kinetic + gravitational + elastic energy (J) at the last step."""
+        return float(self.diag[L.D_KE] + self.diag[L.D_PE] + self.diag[L.D_ELASTIC])
+
+    @property
+    def lost(self) -> int:
+        return int(self.diag[L.D_LOST])
+
+    def particles(self, only_alive: bool = True) -> tuple[Particles, np.ndarray]:
+        """Current particles (copies) and their ids; velocities are the half-step ones."""
+        s = self.state
+        sel = self.alive > 0 if only_alive else slice(None)
+        p = Particles(s[L.X][sel].copy(), s[L.Y][sel].copy(), s[L.R][sel].copy(), s[L.VX][sel].copy(),
+                      s[L.VY][sel].copy(), s[L.W][sel].copy())
+        return p, self.ids[sel]
+
+    # -- a whole run --------------------------------------------------------------------------
+
+    def run(self, out_dir=None, progress=None, seed: int = 0) -> dict:
+        """Release, step to rest or to run.duration, write the common result layout; return its dict."""
+        from ..progress import Progress
+        from ..results import FrameWriter, base_info, write_json
+
+        scene = self.scene
+        spec = scene.run
+        info = base_info(scene, "ref", f"runout-ref {__version__}", seed)
+        info.update(n_particles=self.n, dt=self.dt, dt_crit=self.dt_crit, differences=[])
+        frames = FrameWriter(out_dir) if out_dir is not None else None
+        total = max(int(math.ceil(spec.duration / self.dt)), 1)
+        out_every = max(int(round(spec.output_interval / self.dt)), 1)
+        sample = max(min(out_every // 10, 2000), 1)
+        drop_step = int(round(scene.release.at / self.dt)) if scene.release.kind == "friction_drop" else -1
+        rest_after = max(drop_step, 0)
+        series_t, series_ke = [], []
+        peak = 0.0
+        bar = Progress(total * self.dt, "ref", enabled=progress)
+        t0 = time.perf_counter()
+        status, message = "ok", ""
+        self.release()
+        try:
+            self.step(1)
+            self.arm_energy_guard()
+            if frames:
+                self._frame(frames)
+            next_out = out_every
+            while self.steps < total:
+                target = min(total, next_out, (self.steps // sample + 1) * sample)
+                if self.steps < drop_step < target:
+                    target = drop_step
+                self.step(target - self.steps)
+                if self.steps == drop_step:
+                    self.set_friction(scene.release.friction, scene.release.wall_friction)
+                ke = self.kinetic_energy()
+                series_t.append(self.t)
+                series_ke.append(ke)
+                if self.steps >= next_out:
+                    if frames:
+                        self._frame(frames)
+                    next_out += out_every
+                bar.update(self.t, self.steps * self.n / max(time.perf_counter() - t0, 1e-9))
+                if self.steps > rest_after:
+                    peak = max(peak, ke)
+                    if self.alive.sum() == 0:
+                        message = "every particle left the domain"
+                        break
+                    if spec.stop_when_kinetic_below > 0 and peak > 0 and ke < spec.stop_when_kinetic_below * peak:
+                        message = f"at rest: kinetic energy below {spec.stop_when_kinetic_below:g} x its peak"
+                        break
+            else:
+                message = f"reached run.duration = {spec.duration:g} s"
+            if frames and (not frames.entries or frames.entries[-1][0] != self.t):
+                self._frame(frames)
+        except Unstable as exc:
+            status, message = "unstable", str(exc)
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t0
+        p, ids = self.particles()
+        info.update(status=status, message=message, steps=self.steps, simulated_time=self.t,
+                    wall_seconds=wall, particle_steps_per_second=self.steps * self.n / max(wall, 1e-12),
+                    runout=metrics.front(p.x, p.r) if status == "ok" else {}, lost=self.lost,
+                    energy={"t": series_t, "kinetic": series_ke},
+                    rebuilds=int(self.diag[L.D_REBUILDS]))
+        if out_dir is not None:
+            out_dir = Path(out_dir)
+            if status == "ok":
+                from ..packing import write_csv
+                write_csv(out_dir / "final.csv", p, ids)
+            write_json(out_dir / "result.json", info)
+        return info
+
+    def _frame(self, frames):
+        p, ids = self.particles()
+        frames.write(self.t, p, ids, {"contacts": self.ncontact[self.alive > 0].copy()})
+
+
+def _point_segment_distance(px, py, a, b):
+    ex, ey = b[0] - a[0], b[1] - a[1]
+    L2 = ex * ex + ey * ey
+    if L2 == 0.0:
+        return np.hypot(px - a[0], py - a[1])
+    u = np.clip(((px - a[0]) * ex + (py - a[1]) * ey) / L2, 0.0, 1.0)
+    return np.hypot(px - (a[0] + u * ex), py - (a[1] + u * ey))
+
+
+def progress_default() -> bool:
+    return sys.stderr.isatty()

@@ -1,0 +1,58 @@
+"""Engines behind one small interface, dispatched by name (like meshio's format registry).
+
+Each engine module (``ref``, ``yade``, ``liggghts``) provides:
+
+* ``NAME`` -- its registry name;
+* ``unavailable() -> str | None`` -- why it cannot run here (None when it can);
+* ``version() -> str``;
+* ``write(scene, particles, case_dir, seed) -> Path`` -- the engine's own inputs, self-contained
+  (the reference DEM needs none and raises ``EngineError``);
+* ``run(scene, particles, out_dir, seed, progress=True, **options) -> dict`` -- write, run and read:
+  leaves the common layout of :mod:`toolkit.results` in ``out_dir`` and returns result.json's dict;
+* ``differences(scene) -> list[str]`` -- what the engine cannot represent exactly for this scene.
+
+:func:`simulate` is the one entry point the CLI, the comparison and the benchmarks use.
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from ..errors import EngineError
+
+ENGINES = ("ref", "yade", "liggghts")
+
+
+def get(name: str):
+    if name not in ENGINES:
+        raise EngineError(f"unknown engine '{name}' (known: {', '.join(ENGINES)})")
+    return importlib.import_module(f"{__name__}.{name}")
+
+
+def installed() -> list[str]:
+    """Names of the engines that can run on this machine."""
+    return [n for n in ENGINES if get(n).unavailable() is None]
+
+
+def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool = True, **options) -> dict:
+    """Run ``scene`` in engine ``name`` from its shared initial packing; returns result.json's dict."""
+    from .. import packing
+
+    engine = get(name)
+    why = engine.unavailable()
+    if why is not None:
+        raise EngineError(f"engine '{name}' is not available: {why}")
+    seed = scene.packing.seed if seed is None else seed
+    particles = packing.initial(scene, seed, progress=progress)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return engine.run(scene, particles, out_dir, seed, progress=progress, **options)
+
+
+def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = True) -> Path:
+    """Write engine ``name``'s inputs for ``scene`` (no run)."""
+    from .. import packing
+
+    seed = scene.packing.seed if seed is None else seed
+    particles = packing.initial(scene, seed, progress=progress)
+    return get(name).write(scene, particles, Path(case_dir), seed)

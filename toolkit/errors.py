@@ -1,0 +1,36 @@
+"""Errors a user can act on: each names the file, the key path and what is wrong."""
+from __future__ import annotations
+
+
+class RunoutError(Exception):
+    """Base of every error the CLI reports as a message instead of a traceback."""
+
+
+class SceneError(RunoutError):
+    """A scene file (or a file it names) is invalid.
+
+    ``str(err)`` reads ``slope.toml: material.restitution = 1.3: must be in (0, 1]``.
+    """
+
+    def __init__(self, file: str, key: str, value, problem: str):
+        self.file, self.key, self.value, self.problem = str(file), key, value, problem
+        where = f"{self.file}: {key}" if key else self.file
+        shown = "" if value is _NOVALUE else f" = {_short(value)}"
+        super().__init__(f"{where}{shown}: {problem}")
+
+
+class EngineError(RunoutError):
+    """An external engine is missing or failed; the message names the command and its log."""
+
+
+class _NoValue:
+    def __repr__(self):
+        return "<no value>"
+
+
+_NOVALUE = _NoValue()
+
+
+def _short(value) -> str:
+    text = repr(value) if not isinstance(value, str) else f'"{value}"'
+    return text if len(text) <= 80 else text[:77] + "..."

@@ -1,0 +1,97 @@
+"""Parametric cubic splines and their cutting into straight segments (the dissertation's Annex V).
+
+The curve is x(s), y(s) with s the cumulative chord length through the control points, so steep,
+vertical and folding-back profiles work, not only y = f(x). Natural end conditions (zero curvature at
+both ends), as in a hand-drawn slope that leaves its end points straight.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+
+class ParametricSpline:
+    """A cubic spline through ``points`` (m), parametrised by chord length s in [0, L]."""
+
+    def __init__(self, points):
+        p = np.asarray(points, dtype=float)
+        self.points = p
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+        self.knots = s
+        bc = "natural" if len(p) > 2 else "not-a-knot"
+        if len(p) == 2:  # a straight line: CubicSpline needs >= 2 points; linear is exact
+            self._x = lambda t: np.interp(t, s, p[:, 0])
+            self._y = lambda t: np.interp(t, s, p[:, 1])
+        else:
+            cx, cy = CubicSpline(s, p[:, 0], bc_type=bc), CubicSpline(s, p[:, 1], bc_type=bc)
+            self._x, self._y = cx, cy
+
+    @property
+    def length_parameter(self) -> float:
+        return float(self.knots[-1])
+
+    def __call__(self, t) -> np.ndarray:
+        """Points (n, 2) at parameters t."""
+        t = np.asarray(t, dtype=float)
+        return np.stack([self._x(t), self._y(t)], axis=-1)
+
+    def arc_length(self, n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+        """Dense (t, cumulative arc length) table."""
+        t = np.linspace(0.0, self.length_parameter, n * (len(self.knots) - 1) + 1)
+        xy = self(t)
+        return t, np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
+def _chord_error(spline, a, b, n=64):
+    """Largest distance (m) between the curve on [a, b] and its chord, and where it is."""
+    t = np.linspace(a, b, n + 1)
+    xy = spline(t)
+    return _distance_to_chord(xy, xy[0], xy[-1]), t
+
+
+def _distance_to_chord(xy, p0, p1):
+    d = p1 - p0
+    L2 = float(d @ d)
+    if L2 == 0.0:
+        dist = np.hypot(*(xy - p0).T)
+    else:
+        u = np.clip(((xy - p0) @ d) / L2, 0.0, 1.0)
+        dist = np.hypot(*(xy - (p0 + u[:, None] * d)).T)
+    return dist
+
+
+def cut_by_tolerance(spline: ParametricSpline, tolerance: float, max_segments: int = 100000):
+    """Parameters (n+1,) of the vertices of a chain whose chords stay within ``tolerance`` (m) of the curve.
+
+    Starts from the control points (so the chain passes through them) and splits each span at its
+    farthest point until every chord meets the tolerance: many segments where the curve bends, few
+    where it is straight."""
+    spans = list(zip(spline.knots[:-1], spline.knots[1:]))
+    done = []
+    while spans:
+        a, b = spans.pop()
+        dist, t = _chord_error(spline, a, b)
+        k = int(np.argmax(dist))
+        if dist[k] <= tolerance or len(done) + len(spans) >= max_segments:
+            done.append((a, b))
+        else:
+            spans.append((a, t[k]))
+            spans.append((t[k], b))
+    return np.array(sorted({a for a, _ in done} | {b for _, b in done}))
+
+
+def cut_uniform(spline: ParametricSpline, segments: int):
+    """Parameters of the vertices of ``segments`` chords equally spaced in arc length."""
+    t, s = spline.arc_length()
+    targets = np.linspace(0.0, s[-1], segments + 1)
+    return np.interp(targets, s, t)
+
+
+def chord_error(spline: ParametricSpline, ts, samples_per_span: int = 400) -> float:
+    """Largest distance (m) between the curve and the chain with vertices at parameters ``ts``,
+    measured densely: each span of curve is compared with its own chord."""
+    worst = 0.0
+    for a, b in zip(ts[:-1], ts[1:]):
+        xy = spline(np.linspace(a, b, samples_per_span + 1))
+        worst = max(worst, float(_distance_to_chord(xy, xy[0], xy[-1]).max()))
+    return worst

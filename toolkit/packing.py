@@ -1,0 +1,269 @@
+"""The grains: generated packings, explicit particle files, settling, and their files.
+
+A generated packing puts one grain per site of a square grid inside the region, with a random radius
+(``R = Rmin + rand()*(Rmax - Rmin)`` as in the dissertation, or drawn from size classes) and a random
+offset inside its own grid cell: no two grains overlap, and no lattice survives (a square stack whose
+centres share x never collapses). Settling under gravity (sedimentation and densification of the
+initial mass) is done by the reference DEM, and the result is cached by the scene's hash so every
+engine starts from the same grains.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import physics
+from .errors import SceneError
+
+PITCH_FACTOR = 1.1   # grid pitch in largest diameters: room for the jitter
+CACHE_VERSION = "1"  # bump when generation or settling changes what they produce
+
+
+@dataclass
+class Particles:
+    """Particle state (SI): centres x, y (m), radii r (m), velocities vx, vy (m/s), spin omega (rad/s)."""
+    x: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    omega: np.ndarray
+
+    def __len__(self):
+        return len(self.x)
+
+    @classmethod
+    def at_rest(cls, x, y, r):
+        x, y, r = (np.asarray(a, dtype=float).copy() for a in (x, y, r))
+        z = np.zeros_like(x)
+        return cls(x, y, r, z.copy(), z.copy(), z.copy())
+
+    def copy(self) -> "Particles":
+        return Particles(*(a.copy() for a in (self.x, self.y, self.r, self.vx, self.vy, self.omega)))
+
+
+# ---------------------------------------------------------------------------------------------
+# generation
+
+
+def generate(scene, seed: int | None = None) -> Particles:
+    """A jittered grid packing of the scene's region (no overlaps, reproducible from the seed)."""
+    spec = scene.packing
+    rng = np.random.default_rng(spec.seed if seed is None else seed)
+    region = np.asarray(spec.region, dtype=float)
+    rmax = spec.rmax
+    pitch = 2.0 * rmax * PITCH_FACTOR
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    xs = np.arange(lo[0] + pitch / 2, hi[0] - pitch / 2 + 1e-12 * pitch, pitch)
+    ys = np.arange(lo[1] + pitch / 2, hi[1] - pitch / 2 + 1e-12 * pitch, pitch)
+    gx, gy = (a.ravel() for a in np.meshgrid(xs, ys))
+    n = len(gx)
+    if spec.size_classes:
+        radii = np.array([c[0] for c in spec.size_classes])
+        frac = np.array([c[1] for c in spec.size_classes])
+        # fractions are of solid volume (mass): number weights are fraction / grain mass
+        w = frac / physics.mass(scene, radii)
+        r = radii[rng.choice(len(radii), size=n, p=w / w.sum())]
+    else:
+        rmin, rmx = spec.radius
+        r = rmin + rng.random(n) * (rmx - rmin)
+    room = pitch / 2 - r
+    x = gx + (2 * rng.random(n) - 1) * room
+    y = gy + (2 * rng.random(n) - 1) * room
+    keep = _inside_polygon(x, y, region) & (_distance_to_polygon(x, y, region) >= r)
+    if not keep.any():
+        raise SceneError(scene.label, "packing.region", [list(p) for p in spec.region],
+                         f"no grain of radius up to {rmax:g} m fits inside the region")
+    return Particles.at_rest(x[keep], y[keep], r[keep])
+
+
+def _inside_polygon(x, y, poly):
+    inside = np.zeros(len(x), dtype=bool)
+    n = len(poly)
+    for i in range(n):
+        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < xc)
+    return inside
+
+
+def _distance_to_polygon(x, y, poly):
+    p = np.stack([x, y], axis=1)
+    best = np.full(len(x), np.inf)
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        best = np.minimum(best, distance_to_segment(p, a, b))
+    return best
+
+
+def distance_to_segment(p, a, b):
+    """Distance (m) from points p (n, 2) to the segment a-b."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    u = np.clip(((p - a) @ d) / float(d @ d), 0.0, 1.0)
+    return np.hypot(*(p - (a + u[:, None] * d)).T)
+
+
+# ---------------------------------------------------------------------------------------------
+# explicit particle files
+
+COLUMNS = ("x", "y", "r", "vx", "vy", "omega")
+
+
+def read_csv(path, label: str | None = None) -> Particles:
+    """Read ``x,y,r[,vx,vy,omega]`` (header required; an ``id`` column is allowed and ignored)."""
+    path = Path(path)
+    label = label or path.name
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(label, "packing.file", str(path), f"cannot read it ({exc})") from None
+    if not rows:
+        raise SceneError(path.name, "header", None, "the file is empty: need a header x,y,r[,vx,vy,omega]")
+    header = [h.strip() for h in rows[0]]
+    for h in header:
+        if h not in COLUMNS and h != "id":
+            raise SceneError(path.name, "header", h, f"unknown column (allowed: id, {', '.join(COLUMNS)})")
+    for h in ("x", "y", "r"):
+        if h not in header:
+            raise SceneError(path.name, "header", ",".join(header), f"missing column '{h}'")
+    data = {h: [] for h in COLUMNS}
+    for k, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise SceneError(path.name, f"line {k}", ",".join(row), f"has {len(row)} fields, the header {len(header)}")
+        for h, cell in zip(header, row):
+            if h == "id":
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise SceneError(path.name, f"line {k}, column {h}", cell, "not a number") from None
+            if not np.isfinite(v):
+                raise SceneError(path.name, f"line {k}, column {h}", cell, "must be finite")
+            if h == "r" and v <= 0:
+                raise SceneError(path.name, f"line {k}, column r", cell, "a radius must be > 0 (m)")
+            data[h].append(v)
+    n = len(data["x"])
+    if n == 0:
+        raise SceneError(path.name, "rows", 0, "no particles in the file")
+    arr = {h: np.asarray(data[h], dtype=float) if data[h] else np.zeros(n) for h in COLUMNS}
+    return Particles(**arr)
+
+
+def write_csv(path, p: Particles, ids=None):
+    """``id,x,y,r,vx,vy,omega`` with full float precision, written atomically."""
+    from .results import atomic_open
+
+    ids = np.arange(len(p)) if ids is None else ids
+    with atomic_open(path, "w") as fh:
+        fh.write("id,x,y,r,vx,vy,omega\n")
+        for row in zip(ids, p.x, p.y, p.r, p.vx, p.vy, p.omega):
+            fh.write(f"{int(row[0])}," + ",".join(repr(float(v)) for v in row[1:]) + "\n")
+
+
+def write_vtu(path, p: Particles, extra: dict | None = None):
+    """Particles as VTK points for ParaView (radius, velocity, omega as point data)."""
+    from .results import write_particles_vtu
+
+    write_particles_vtu(path, p, extra or {})
+
+
+def overlaps(p: Particles, tolerance: float = 0.0):
+    """Pairs (i, j) whose disks overlap by more than ``tolerance`` times the smaller radius."""
+    from scipy.spatial import cKDTree
+
+    pts = np.stack([p.x, p.y], axis=1)
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(2.0 * float(p.r.max()), output_type="ndarray")
+    if len(pairs) == 0:
+        return pairs
+    i, j = pairs.T
+    d = np.hypot(p.x[i] - p.x[j], p.y[i] - p.y[j])
+    ov = p.r[i] + p.r[j] - d
+    return pairs[ov > tolerance * np.minimum(p.r[i], p.r[j])]
+
+
+# ---------------------------------------------------------------------------------------------
+# the packing every engine starts from
+
+
+def cache_dir(scene) -> Path:
+    return Path(os.environ.get("RUNOUT_CACHE", scene.path.parent / ".runout-cache"))
+
+
+def packing_key(scene, seed: int) -> str:
+    h = hashlib.sha256()
+    for part in (CACHE_VERSION, scene.sha256, str(seed)):
+        h.update(part.encode())
+    return h.hexdigest()[:20]
+
+
+def initial(scene, seed: int | None = None, use_cache: bool = True, progress=None) -> Particles:
+    """The particles a run starts from: explicit, or generated and (if asked) settled, cached.
+
+    ``seed`` overrides ``packing.seed`` (for runs over several packings)."""
+    spec = scene.packing
+    if spec.file is not None:
+        return read_csv(spec.file, scene.label)
+    seed = spec.seed if seed is None else seed
+    if not spec.settle:
+        return generate(scene, seed)
+    path = cache_dir(scene) / f"packing-{packing_key(scene, seed)}.csv"
+    if use_cache and path.is_file():
+        return read_csv(path)
+    from .dem.settle import settle
+
+    p = settle(scene, generate(scene, seed), progress=progress)
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_csv(path, p)
+    return p
+
+
+def check_warnings(scene, p: Particles, geometry) -> list:
+    """Suspicious but legal: initial overlaps, grains cut by a wall, grains above no wall."""
+    out = []
+    bad = overlaps(p, 1e-9)
+    if len(bad):
+        out.append(f"{scene.label}: packing: {len(bad)} initial overlaps between particles "
+                   f"(e.g. {int(bad[0][0])} and {int(bad[0][1])}); they push apart at the first steps")
+    pts = np.stack([p.x, p.y], axis=1)
+    cut = np.zeros(len(p), dtype=bool)
+    for s in geometry.seg:
+        cut |= distance_to_segment(pts, s[:2], s[2:]) < p.r
+    if cut.any():
+        out.append(f"{scene.label}: packing: {int(cut.sum())} particles overlap a wall at the start "
+                   f"(e.g. particle {int(np.flatnonzero(cut)[0])})")
+    g = np.asarray(scene.gravity, float)
+    if np.hypot(*g) > 0:
+        below = _has_wall_along(pts, g / np.hypot(*g), geometry)
+        if not below.all():
+            out.append(f"{scene.label}: packing: {int((~below).sum())} particles have no wall below them "
+                       "(in the direction of gravity): they will fall out of the domain")
+    return out
+
+
+def _has_wall_along(pts, direction, geometry):
+    """Whether a ray from each point along ``direction`` hits any segment."""
+    hit = np.zeros(len(pts), dtype=bool)
+    dx, dy = direction
+    for x0, y0, x1, y1 in geometry.seg:
+        ex, ey = x1 - x0, y1 - y0
+        den = dx * ey - dy * ex
+        if abs(den) < 1e-300:
+            continue
+        qx, qy = x0 - pts[:, 0], y0 - pts[:, 1]
+        t = (qx * ey - qy * ex) / den        # along the ray
+        u = (qx * dy - qy * dx) / den        # along the segment
+        hit |= (t >= 0) & (u >= 0) & (u <= 1)
+    return hit

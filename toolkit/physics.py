@@ -1,0 +1,100 @@
+"""Derived physics, computed once and handed to every engine (SI units).
+
+The contact model all three engines reproduce:
+
+* normal force ``Fn = kn*delta + cn*vn`` (vn: approach speed), with a dashpot
+  ``cn = 2*zeta*sqrt(m_eff*kn)`` from the scene's restitution, ``zeta = -ln e / sqrt(pi^2 + ln^2 e)``,
+  ``m_eff = m1*m2/(m1+m2)`` (against a wall ``m_eff = m``). With ``material.no_tension`` (the default,
+  as in YADE's ViscEl law) Fn is clipped at zero when the dashpot would pull, which makes the measured
+  restitution slightly higher than ``e`` (see :func:`restitution_clipped`).
+* tangential force: Cundall's incremental spring ``kt``, capped at ``mu*|Fn|`` (rescaled on sliding).
+* rolling resistance: a constant torque ``mu_r * r_eff * |Fn|`` opposing the relative rolling,
+  ``r_eff = r1*r2/(r1+r2)`` (wall: r).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def mass(scene, r):
+    """Particle mass (kg) for radius r (m): sphere 4/3*pi*r^3*rho, disk pi*r^2*t*rho."""
+    r = np.asarray(r, dtype=float)
+    rho = scene.material.density
+    if scene.shape == "disk":
+        return math.pi * r**2 * scene.thickness * rho
+    return 4.0 / 3.0 * math.pi * r**3 * rho
+
+
+def inertia_factor(scene) -> float:
+    """I / (m r^2): 2/5 for a sphere, 1/2 for a disk."""
+    return 0.5 if scene.shape == "disk" else 0.4
+
+
+def inertia(scene, r, m=None):
+    """Moment of inertia about z (kg m^2)."""
+    r = np.asarray(r, dtype=float)
+    m = mass(scene, r) if m is None else m
+    return inertia_factor(scene) * m * r**2
+
+
+def zeta(e: float) -> float:
+    """Damping ratio of a linear spring-dashpot that gives restitution e (no clipping)."""
+    if e >= 1.0:
+        return 0.0
+    le = math.log(e)
+    return -le / math.sqrt(math.pi**2 + le**2)
+
+
+def dashpot(scene, m_eff):
+    """Normal dashpot coefficient cn (kg/s) for a contact of effective mass m_eff (kg)."""
+    if not scene.material.viscous:
+        return np.zeros_like(np.asarray(m_eff, dtype=float))
+    return 2.0 * zeta(scene.material.restitution) * np.sqrt(np.asarray(m_eff, dtype=float) * scene.material.kn)
+
+
+def contact_time(k: float, m_eff: float, e: float) -> float:
+    """Duration (s) of a linear spring-dashpot impact without clipping: pi / omega_d."""
+    z = zeta(e)
+    return math.pi / (math.sqrt(k / m_eff) * math.sqrt(1.0 - z * z))
+
+
+def restitution_clipped(e: float, n: int = 20001) -> float:
+    """Restitution a linear spring-dashpot really gives when the force is clipped at zero.
+
+    The contact then ends when Fn reaches zero (before the overlap does), so the rebound speed is
+    that at the force zero. Integrated on the analytic solution of the damped oscillator."""
+    z = zeta(e)
+    if z == 0.0:
+        return 1.0
+    wd = math.sqrt(1 - z * z)
+    t = np.linspace(0.0, math.pi / wd, n)  # in units of 1/omega_n
+    x = np.exp(-z * t) * np.sin(wd * t) / wd          # overlap for unit approach speed
+    v = np.exp(-z * t) * (np.cos(wd * t) - z / wd * np.sin(wd * t))  # d(overlap)/dt
+    f = x + 2 * z * v
+    k = np.argmax(f < 0) if np.any(f < 0) else len(t) - 1
+    # linear interpolation of the rebound speed at the force zero
+    a = f[k - 1] / (f[k - 1] - f[k])
+    return float(-(v[k - 1] + a * (v[k] - v[k - 1])))
+
+
+def critical_time_step(scene, rmin: float) -> dict:
+    """Critical step (s) of the lightest particle against a rigid wall, for each mode.
+
+    normal: 2*sqrt(m/kn). tangential-rotational: the tangential spring drives the contact point,
+    whose effective mass is m*I/(I + m r^2), so 2*sqrt(m_t/kt). The smaller is ``dt_crit``.
+    A contact between two particles has half the mass, so an isolated pair is stable up to
+    dt_fraction 1/sqrt(2); a dense packing (several contacts each) needs about 0.3 or less."""
+    m = float(mass(scene, rmin))
+    f = inertia_factor(scene)
+    mt = m * f / (1.0 + f)
+    normal = 2.0 * math.sqrt(m / scene.material.kn)
+    tangential = 2.0 * math.sqrt(mt / scene.material.kt) if scene.material.kt > 0 else math.inf
+    return {"normal": normal, "tangential": tangential, "dt_crit": min(normal, tangential)}
+
+
+def time_step(scene, rmin: float) -> tuple[float, float]:
+    """(dt, dt_crit) in s: the scene's fraction of the critical step."""
+    dtc = critical_time_step(scene, rmin)["dt_crit"]
+    return scene.run.dt_fraction * dtc, dtc

@@ -1,0 +1,191 @@
+"""One result layout for every engine, and its one reader.
+
+A run folder holds:
+
+* ``result.json`` -- engine, engine_version, scene, scene_sha256, seed, status (ok | unstable |
+  failed), message, n_particles, dt, dt_crit, steps, simulated_time, wall_seconds,
+  particle_steps_per_second, runout {front_x, front_x_p99, front_x_deposit}, lost, energy {t,
+  kinetic}, differences [...];
+* ``final.csv`` -- ``id,x,y,r,vx,vy,omega`` of the particles still in the domain, in input order;
+* ``frames/frame_NNNNN.vtu`` + ``frames.pvd`` -- one frame per output interval, for ParaView.
+
+Every file is written to a temporary name and renamed, so a killed run never leaves a file that
+looks complete; ``frames.pvd`` is rewritten after each frame and lists only complete frames.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+STATUSES = ("ok", "unstable", "failed")
+
+
+@contextlib.contextmanager
+def atomic_open(path, mode="w"):
+    """Open a temporary file beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text: str):
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+
+
+def write_json(path, data: dict):
+    atomic_write_text(path, json.dumps(_plain(data), indent=2) + "\n")
+
+
+def _plain(obj):
+    """JSON-safe copy: numpy scalars and arrays to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_particles_vtu(path, p, extra: dict):
+    """Particles as a VTK unstructured grid of vertices (z = 0) with point data."""
+    import meshio
+
+    n = len(p.x)
+    pts = np.zeros((n, 3))
+    pts[:, 0], pts[:, 1] = p.x, p.y
+    data = {"radius": np.asarray(p.r, float),
+            "velocity": np.stack([p.vx, p.vy, np.zeros(n)], axis=1),
+            "omega": np.asarray(p.omega, float)}
+    data.update({k: np.asarray(v) for k, v in extra.items()})
+    mesh = meshio.Mesh(pts, [("vertex", np.arange(n, dtype=np.int64).reshape(-1, 1))], point_data=data)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.part")
+    meshio.write(str(tmp), mesh, file_format="vtu", binary=True)
+    os.replace(tmp, path)
+
+
+class FrameWriter:
+    """Writes ``frames/frame_NNNNN.vtu`` and keeps ``frames.pvd`` listing the complete ones."""
+
+    def __init__(self, out_dir):
+        self.out = Path(out_dir)
+        self.entries: list[tuple[float, str]] = []
+        (self.out / "frames").mkdir(parents=True, exist_ok=True)
+
+    def write(self, t: float, p, ids, extra: dict | None = None):
+        name = f"frames/frame_{len(self.entries):05d}.vtu"
+        write_particles_vtu(self.out / name, p, {"id": np.asarray(ids, dtype=np.int64), **(extra or {})})
+        self.entries.append((float(t), name))
+        lines = ['<?xml version="1.0"?>',
+                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
+        lines += [f'    <DataSet timestep="{tt!r}" group="" part="0" file="{f}"/>' for tt, f in self.entries]
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        atomic_write_text(self.out / "frames.pvd", "\n".join(lines))
+
+
+def read_pvd(run_dir) -> list[tuple[float, Path]]:
+    """(time, path) of every frame listed in ``frames.pvd``."""
+    import re
+
+    run_dir = Path(run_dir)
+    pvd = run_dir / "frames.pvd"
+    if not pvd.is_file():
+        return []
+    out = []
+    for m in re.finditer(r'timestep="([^"]+)"[^>]*file="([^"]+)"', pvd.read_text()):
+        out.append((float(m.group(1)), run_dir / m.group(2)))
+    return out
+
+
+def read_frame(path):
+    """Particles and ids of one VTU frame."""
+    import meshio
+
+    from .packing import Particles
+
+    m = meshio.read(str(path))
+    pd = m.point_data
+    v = pd["velocity"]
+    p = Particles(m.points[:, 0].copy(), m.points[:, 1].copy(), pd["radius"].copy(), v[:, 0].copy(),
+                  v[:, 1].copy(), pd["omega"].copy())
+    ids = pd["id"].astype(int) if "id" in pd else np.arange(len(p))
+    return p, ids
+
+
+@dataclass
+class Result:
+    """A run of one scene in one engine, as read back from its folder."""
+    path: Path
+    info: dict
+    final: "object"          # Particles
+    ids: np.ndarray
+    frames: list = field(default_factory=list)   # [(t, Path)]
+
+    @property
+    def engine(self) -> str:
+        return self.info.get("engine", "?")
+
+    @property
+    def status(self) -> str:
+        return self.info.get("status", "failed")
+
+    def frame(self, k: int):
+        return read_frame(self.frames[k][1])
+
+
+def read(run_dir) -> Result:
+    """Read a run folder written by any engine."""
+    from .errors import RunoutError
+    from .packing import read_csv
+
+    run_dir = Path(run_dir)
+    rj = run_dir / "result.json"
+    if not rj.is_file():
+        raise RunoutError(f"{run_dir}: no result.json (not a run folder, or the run did not finish)")
+    try:
+        info = json.loads(rj.read_text())
+    except json.JSONDecodeError as exc:
+        raise RunoutError(f"{rj}: not valid JSON ({exc})") from None
+    fc = run_dir / "final.csv"
+    if fc.is_file():
+        final = read_csv(fc)
+        ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1).astype(int)
+    else:
+        from .packing import Particles
+        final, ids = Particles.at_rest([], [], []), np.zeros(0, dtype=int)
+    return Result(path=run_dir, info=info, final=final, ids=ids, frames=read_pvd(run_dir))
+
+
+def base_info(scene, engine: str, engine_version: str, seed: int) -> dict:
+    """The fields of result.json every engine fills the same way."""
+    return {"engine": engine, "engine_version": engine_version, "scene": scene.name,
+            "scene_sha256": scene.sha256, "seed": int(seed), "status": "failed", "message": "",
+            "n_particles": 0, "dt": None, "dt_crit": None, "steps": 0, "simulated_time": 0.0,
+            "wall_seconds": 0.0, "particle_steps_per_second": 0.0, "runout": {}, "lost": 0,
+            "energy": {"t": [], "kinetic": []}, "differences": []}

@@ -1,0 +1,508 @@
+"""The validated Scene: the one in-memory model every engine is fed from.
+
+A scene file is TOML (SI units throughout). ``load(path)`` reads and validates it and returns a
+:class:`Scene`; every problem is a :class:`~toolkit.errors.SceneError` naming the file, the key path,
+the value and what is allowed. Suspicious but legal values end up in ``Scene.warnings``.
+
+Nothing engine-specific lives here: derived physics (masses, damping, time step) is in
+:mod:`toolkit.physics`, geometry in :mod:`toolkit.geometry`, the grains in :mod:`toolkit.packing`.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import SceneError, _NOVALUE
+
+SHAPES = ("sphere", "disk")
+DAMPING = ("viscous", "local", "both", "none")
+CURVE_KINDS = ("spline", "polyline")
+RELEASES = ("gate", "friction_drop", "none")
+
+
+@dataclass(frozen=True)
+class Material:
+    density: float          # kg/m^3
+    kn: float               # N/m, contact normal stiffness
+    kt: float               # N/m, contact tangential stiffness
+    friction: float         # Coulomb coefficient grain-grain
+    wall_friction: float    # Coulomb coefficient grain-wall (default of every curve and wall)
+    restitution: float      # normal coefficient of restitution, sets each contact's dashpot
+    damping: str            # viscous | local | both | none
+    local_damping: float    # Cundall's alpha, used when damping is local or both
+    rolling_friction: float  # dimensionless coefficient of the constant rolling torque
+    no_tension: bool        # clip the normal force at zero (no attraction from the dashpot)
+
+    @property
+    def viscous(self) -> bool:
+        return self.damping in ("viscous", "both")
+
+    @property
+    def local(self) -> bool:
+        return self.damping in ("local", "both") and self.local_damping > 0
+
+
+@dataclass(frozen=True)
+class Curve:
+    id: str
+    kind: str               # spline | polyline
+    points: tuple           # ((x, y), ...) m
+    tolerance: float | None  # m, largest curve-chord distance (spline)
+    segments: int | None    # uniform-in-arc-length segment count (spline)
+    friction: float | None  # overrides material.wall_friction
+
+
+@dataclass(frozen=True)
+class Wall:
+    id: str
+    points: tuple           # ((x0, y0), (x1, y1)) m
+    friction: float | None
+
+
+@dataclass(frozen=True)
+class PackingSpec:
+    region: tuple | None            # polygon ((x, y), ...) m
+    radius: tuple | None            # (rmin, rmax) m, uniform
+    size_classes: tuple | None      # ((radius, volume fraction), ...)
+    seed: int
+    settle: bool
+    settle_frictionless: bool       # densify with friction off, then switch it back on
+    file: Path | None               # explicit particles x,y,r[,vx,vy,omega]
+
+    @property
+    def rmin(self) -> float | None:
+        if self.radius:
+            return self.radius[0]
+        if self.size_classes:
+            return min(r for r, _ in self.size_classes)
+        return None
+
+    @property
+    def rmax(self) -> float | None:
+        if self.radius:
+            return self.radius[1]
+        if self.size_classes:
+            return max(r for r, _ in self.size_classes)
+        return None
+
+
+@dataclass(frozen=True)
+class Release:
+    kind: str                       # gate | friction_drop | none
+    wall: str | None                # gate wall id
+    at: float                       # s, time of the friction drop (0 for a gate)
+    friction: float | None          # new grain-grain coefficient after the drop
+    wall_friction: float | None     # new grain-wall coefficient after the drop
+
+
+@dataclass(frozen=True)
+class Domain:
+    bounds: tuple                   # ((xmin, ymin), (xmax, ymax)) m
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    duration: float                 # s, upper bound of simulated time
+    stop_when_kinetic_below: float  # fraction of the peak kinetic energy; 0 never stops early
+    dt_fraction: float              # of the critical time step
+    output_interval: float          # s between frames
+
+
+@dataclass
+class Scene:
+    name: str
+    gravity: tuple
+    shape: str
+    thickness: float | None         # m, disks only
+    material: Material
+    slope: list
+    walls: list
+    packing: PackingSpec
+    release: Release
+    domain: Domain
+    run: RunSpec
+    path: Path
+    raw: dict = field(repr=False)
+    warnings: list = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        """The file name errors are reported against."""
+        return self.path.name
+
+    @property
+    def sha256(self) -> str:
+        """Hash of the scene's physics and packing statistics (the packing seed excluded).
+
+        Runs of several seeds of one scene share it, so a comparison can check that it compares
+        like with like; the seed itself is recorded beside it."""
+        raw = copy.deepcopy(self.raw)
+        raw.get("packing", {}).pop("seed", None)
+        h = hashlib.sha256(json.dumps(raw, sort_keys=True).encode())
+        if self.packing.file is not None:
+            h.update(self.packing.file.read_bytes())
+        return h.hexdigest()
+
+    def with_changes(self, changes: dict) -> "Scene":
+        """A new, re-validated Scene with dotted keys replaced, e.g. {"material.friction": 0.3}."""
+        raw = copy.deepcopy(self.raw)
+        for key, value in changes.items():
+            parts = key.split(".")
+            node = raw
+            for p in parts[:-1]:
+                node = node.setdefault(p, {})
+                if not isinstance(node, dict):
+                    raise SceneError(self.label, key, value, "can only change keys of tables")
+            node[parts[-1]] = value
+        return from_dict(raw, self.path)
+
+    def wall_by_id(self, wid: str) -> Wall | None:
+        return next((w for w in self.walls if w.id == wid), None)
+
+
+# ----------------------------------------------------------------------------------------------
+# reading
+
+
+def load(path) -> Scene:
+    """Read and validate a scene file; raise SceneError for any problem."""
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise SceneError(path.name, "", _NOVALUE, f"cannot read the file ({exc.strerror})") from None
+    try:
+        raw = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SceneError(path.name, "", _NOVALUE, "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(path.name, "", _NOVALUE, f"not valid TOML ({exc})") from None
+    return from_dict(raw, path)
+
+
+def from_dict(raw: dict, path) -> Scene:
+    path = Path(path)
+    v = _Validator(path.name)
+    _keys(v, raw, "", {"scene", "material", "slope", "wall", "packing", "release", "domain", "run"})
+
+    sc = v.table(raw, "scene", required=True)
+    _keys(v, sc, "scene", {"name", "gravity", "shape", "thickness"})
+    name = v.string(sc, "scene.name", required=True)
+    gravity = v.point(sc, "scene.gravity", default=(0.0, -9.81))
+    shape = v.choice(sc, "scene.shape", SHAPES, default="sphere")
+    thickness = v.number(sc, "scene.thickness", default=None, positive=True)
+    if shape == "disk" and thickness is None:
+        raise SceneError(v.file, "scene.thickness", _NOVALUE, 'required when shape = "disk" (m)')
+
+    mt = v.table(raw, "material", required=True)
+    _keys(v, mt, "material", {"density", "kn", "kt", "friction", "wall_friction", "restitution",
+                              "damping", "local_damping", "rolling_friction", "no_tension"})
+    friction = v.number(mt, "material.friction", default=0.5, minimum=0.0)
+    damping = v.choice(mt, "material.damping", DAMPING, default="viscous")
+    material = Material(
+        density=v.number(mt, "material.density", required=True, positive=True),
+        kn=v.number(mt, "material.kn", required=True, positive=True),
+        kt=v.number(mt, "material.kt", required=True, minimum=0.0),
+        friction=friction,
+        wall_friction=v.number(mt, "material.wall_friction", default=friction, minimum=0.0),
+        restitution=v.number(mt, "material.restitution", default=0.5, interval=(0.0, 1.0, "(0, 1]")),
+        damping=damping,
+        local_damping=v.number(mt, "material.local_damping",
+                               default=0.2 if damping in ("local", "both") else 0.0,
+                               interval=(0.0, 1.0, "[0, 1)"), closed_low=True, open_high=True),
+        rolling_friction=v.number(mt, "material.rolling_friction", default=0.0, minimum=0.0),
+        no_tension=v.boolean(mt, "material.no_tension", default=True),
+    )
+
+    curves = []
+    for i, c in enumerate(v.array_of_tables(raw, "slope")):
+        key = f"slope[{i}]"
+        _keys(v, c, key, {"id", "kind", "points", "tolerance", "segments", "friction"})
+        kind = v.choice(c, f"{key}.kind", CURVE_KINDS, default="spline")
+        pts = v.points(c, f"{key}.points", required=True, min_count=2)
+        tol = v.number(c, f"{key}.tolerance", default=None, positive=True)
+        nseg = v.integer(c, f"{key}.segments", default=None, minimum=1)
+        if kind == "spline":
+            if tol is None and nseg is None:
+                raise SceneError(v.file, f"{key}.tolerance", _NOVALUE,
+                                 "a spline needs either tolerance (m) or segments (count)")
+            if tol is not None and nseg is not None:
+                raise SceneError(v.file, f"{key}.segments", nseg, "give tolerance or segments, not both")
+        elif tol is not None or nseg is not None:
+            k = "tolerance" if tol is not None else "segments"
+            raise SceneError(v.file, f"{key}.{k}", tol if tol is not None else nseg,
+                             "only for kind = \"spline\" (a polyline is cut at its own points)")
+        for j in range(1, len(pts)):
+            if math.dist(pts[j], pts[j - 1]) == 0.0:
+                raise SceneError(v.file, f"{key}.points[{j}]", list(pts[j]), "repeats the point before it")
+        curves.append(Curve(id=v.string(c, f"{key}.id", default=f"slope{i}"), kind=kind, points=pts,
+                            tolerance=tol, segments=nseg,
+                            friction=v.number(c, f"{key}.friction", default=None, minimum=0.0)))
+
+    walls = []
+    for i, w in enumerate(v.array_of_tables(raw, "wall")):
+        key = f"wall[{i}]"
+        _keys(v, w, key, {"id", "points", "friction"})
+        pts = v.points(w, f"{key}.points", required=True, min_count=2)
+        if len(pts) != 2:
+            raise SceneError(v.file, f"{key}.points", [list(p) for p in pts], "a wall is exactly two points")
+        if math.dist(*pts) == 0.0:
+            raise SceneError(v.file, f"{key}.points", [list(p) for p in pts], "the two points coincide")
+        walls.append(Wall(id=v.string(w, f"{key}.id", required=True), points=pts,
+                          friction=v.number(w, f"{key}.friction", default=None, minimum=0.0)))
+    ids = [c.id for c in curves] + [w.id for w in walls]
+    for i, ident in enumerate(ids):
+        if ident in ids[:i]:
+            kind = "slope" if i < len(curves) else "wall"
+            raise SceneError(v.file, f"{kind}[{i if i < len(curves) else i - len(curves)}].id", ident,
+                             "ids must be unique across slope curves and walls")
+    if not curves and not walls:
+        raise SceneError(v.file, "slope", _NOVALUE, "a scene needs at least one [[slope]] or [[wall]]")
+
+    pk = v.table(raw, "packing", required=True)
+    _keys(v, pk, "packing", {"region", "radius", "size_classes", "seed", "settle", "settle_frictionless",
+                             "file"})
+    file = v.string(pk, "packing.file", default=None)
+    region = radius = classes = None
+    if file is not None:
+        for k in ("region", "radius", "size_classes"):
+            if k in pk:
+                raise SceneError(v.file, f"packing.{k}", pk[k], "not allowed with packing.file")
+        fpath = (path.parent / file)
+        if not fpath.is_file():
+            raise SceneError(v.file, "packing.file", file, f"no such file (looked for {fpath})")
+        file = fpath
+    else:
+        region = v.points(pk, "packing.region", required=True, min_count=3)
+        if _polygon_area(region) == 0.0:
+            raise SceneError(v.file, "packing.region", [list(p) for p in region], "the polygon has no area")
+        if "radius" in pk and "size_classes" in pk:
+            raise SceneError(v.file, "packing.size_classes", pk["size_classes"],
+                             "give radius or size_classes, not both")
+        if "size_classes" in pk:
+            classes = v.size_classes(pk, "packing.size_classes")
+        else:
+            radius = v.point(pk, "packing.radius", required=True)
+            if radius[0] <= 0:
+                raise SceneError(v.file, "packing.radius", list(radius), "rmin must be > 0 (m)")
+            if radius[0] > radius[1]:
+                raise SceneError(v.file, "packing.radius", list(radius), "must be [rmin, rmax] with rmin <= rmax")
+    packing = PackingSpec(region=region, radius=radius, size_classes=classes,
+                          seed=v.integer(pk, "packing.seed", default=0, minimum=0),
+                          settle=v.boolean(pk, "packing.settle", default=file is None),
+                          settle_frictionless=v.boolean(pk, "packing.settle_frictionless", default=False),
+                          file=file)
+
+    rl = v.table(raw, "release", required=False)
+    _keys(v, rl, "release", {"kind", "wall", "at", "friction", "wall_friction"})
+    rkind = v.choice(rl, "release.kind", RELEASES, default="none")
+    rwall = v.string(rl, "release.wall", default=None)
+    rat = v.number(rl, "release.at", default=0.0, minimum=0.0)
+    rfr = v.number(rl, "release.friction", default=None, minimum=0.0)
+    rwf = v.number(rl, "release.wall_friction", default=None, minimum=0.0)
+    if rkind == "gate":
+        if rwall is None:
+            raise SceneError(v.file, "release.wall", _NOVALUE, 'required for kind = "gate": the id of a [[wall]]')
+        if not any(w.id == rwall for w in walls):
+            close = difflib.get_close_matches(rwall, [w.id for w in walls], n=1)
+            hint = f" (did you mean \"{close[0]}\"?)" if close else ""
+            raise SceneError(v.file, "release.wall", rwall, f"no [[wall]] has this id{hint}")
+        for k, val in (("friction", rfr), ("wall_friction", rwf)):
+            if val is not None:
+                raise SceneError(v.file, f"release.{k}", val, 'only for kind = "friction_drop"')
+    elif rkind == "friction_drop":
+        if rfr is None and rwf is None:
+            raise SceneError(v.file, "release.friction", _NOVALUE,
+                             'kind = "friction_drop" needs friction and/or wall_friction (the new values)')
+        if rwall is not None:
+            raise SceneError(v.file, "release.wall", rwall, 'only for kind = "gate"')
+    release = Release(kind=rkind, wall=rwall, at=rat if rkind == "friction_drop" else 0.0,
+                      friction=rfr, wall_friction=rwf)
+
+    rn = v.table(raw, "run", required=False)
+    _keys(v, rn, "run", {"duration", "stop_when_kinetic_below", "dt_fraction", "output_interval"})
+    duration = v.number(rn, "run.duration", default=2.0, positive=True)
+    run = RunSpec(
+        duration=duration,
+        stop_when_kinetic_below=v.number(rn, "run.stop_when_kinetic_below", default=1e-4,
+                                         interval=(0.0, 1.0, "[0, 1)"), closed_low=True, open_high=True),
+        dt_fraction=v.number(rn, "run.dt_fraction", default=0.2, positive=True),
+        output_interval=v.number(rn, "run.output_interval", default=duration / 40, positive=True),
+    )
+    if release.kind == "friction_drop" and release.at >= duration:
+        raise SceneError(v.file, "release.at", release.at, f"must be before run.duration = {duration} s")
+
+    dm = v.table(raw, "domain", required=False)
+    _keys(v, dm, "domain", {"bounds"})
+    everything = [p for c in curves for p in c.points] + [p for w in walls for p in w.points] + list(region or [])
+    if "bounds" in dm:
+        b = v.points(dm, "domain.bounds", required=True, min_count=2)
+        if len(b) != 2 or not (b[0][0] < b[1][0] and b[0][1] < b[1][1]):
+            raise SceneError(v.file, "domain.bounds", [list(p) for p in b],
+                             "must be [[xmin, ymin], [xmax, ymax]] with xmin < xmax and ymin < ymax")
+        bounds = b
+    else:
+        xs = [p[0] for p in everything]
+        ys = [p[1] for p in everything]
+        pad = 0.1 * max(max(xs) - min(xs), max(ys) - min(ys))
+        bounds = ((min(xs) - pad, min(ys) - pad), (max(xs) + pad, max(ys) + pad))
+    if region is not None:
+        for j, p in enumerate(region):
+            if not (bounds[0][0] <= p[0] <= bounds[1][0] and bounds[0][1] <= p[1] <= bounds[1][1]):
+                raise SceneError(v.file, f"packing.region[{j}]", list(p),
+                                 f"lies outside domain.bounds {[list(q) for q in bounds]}")
+    domain = Domain(bounds=bounds)
+
+    scene = Scene(name=name, gravity=gravity, shape=shape, thickness=thickness, material=material,
+                  slope=curves, walls=walls, packing=packing, release=release, domain=domain, run=run,
+                  path=path, raw=copy.deepcopy(raw))
+    if run.dt_fraction > 0.5:
+        scene.warnings.append(f"{v.file}: run.dt_fraction = {run.dt_fraction}: above 0.5 of the critical "
+                              "step; dense packings may go unstable (0.1-0.3 is usual)")
+    if material.damping in ("local", "both") and material.local_damping == 0:
+        scene.warnings.append(f"{v.file}: material.local_damping = 0 with damping = \"{damping}\": no local damping")
+    return scene
+
+
+def _polygon_area(pts) -> float:
+    return 0.5 * abs(sum(pts[i][0] * pts[i - 1][1] - pts[i - 1][0] * pts[i][1] for i in range(len(pts))))
+
+
+def _keys(v: "_Validator", table: dict, where: str, allowed: set):
+    for k in table:
+        if k not in allowed:
+            close = difflib.get_close_matches(k, sorted(allowed), n=1)
+            hint = f' (did you mean "{close[0]}"?)' if close else f" (allowed: {', '.join(sorted(allowed))})"
+            key = f"{where}.{k}" if where else k
+            raise SceneError(v.file, key, table[k], f"unknown key{hint}")
+
+
+class _Validator:
+    """Typed getters that raise SceneError with the key path."""
+
+    def __init__(self, file: str):
+        self.file = file
+
+    def _get(self, table, key, required, default):
+        name = key.rsplit(".", 1)[-1]
+        if name not in table:
+            if required:
+                raise SceneError(self.file, key, _NOVALUE, "missing (required)")
+            return False, default
+        return True, table[name]
+
+    def table(self, raw, key, required):
+        if key not in raw:
+            if required:
+                raise SceneError(self.file, f"[{key}]", _NOVALUE, "missing table (required)")
+            return {}
+        val = raw[key]
+        if not isinstance(val, dict):
+            raise SceneError(self.file, key, val, f"must be a table [{key}]")
+        return val
+
+    def array_of_tables(self, raw, key):
+        val = raw.get(key, [])
+        if not isinstance(val, list) or not all(isinstance(t, dict) for t in val):
+            raise SceneError(self.file, key, val, f"must be an array of tables [[{key}]]")
+        return val
+
+    def string(self, table, key, required=False, default=None):
+        found, val = self._get(table, key, required, default)
+        if found and (not isinstance(val, str) or not val.strip()):
+            raise SceneError(self.file, key, val, "must be a non-empty string")
+        return val
+
+    def boolean(self, table, key, default):
+        found, val = self._get(table, key, False, default)
+        if found and not isinstance(val, bool):
+            raise SceneError(self.file, key, val, "must be true or false")
+        return val
+
+    def choice(self, table, key, options, default):
+        found, val = self._get(table, key, False, default)
+        if found and val not in options:
+            close = difflib.get_close_matches(str(val), options, n=1)
+            hint = f' (did you mean "{close[0]}"?)' if close else ""
+            raise SceneError(self.file, key, val, f"must be one of {', '.join(map(repr, options))}{hint}")
+        return val
+
+    def _as_float(self, key, val, what="a number"):
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise SceneError(self.file, key, val, f"must be {what}")
+        val = float(val)
+        if not math.isfinite(val):
+            raise SceneError(self.file, key, val, "must be finite")
+        return val
+
+    def number(self, table, key, required=False, default=None, positive=False, minimum=None,
+               interval=None, closed_low=False, open_high=False):
+        found, val = self._get(table, key, required, default)
+        if not found:
+            return val
+        val = self._as_float(key, val)
+        if positive and val <= 0:
+            raise SceneError(self.file, key, val, "must be > 0")
+        if minimum is not None and val < minimum:
+            raise SceneError(self.file, key, val, f"must be >= {minimum:g}")
+        if interval is not None:
+            lo, hi, text = interval
+            low_ok = val >= lo if closed_low else val > lo
+            high_ok = val < hi if open_high else val <= hi
+            if not (low_ok and high_ok):
+                raise SceneError(self.file, key, val, f"must be in {text}")
+        return val
+
+    def integer(self, table, key, required=False, default=None, minimum=None):
+        found, val = self._get(table, key, required, default)
+        if not found:
+            return val
+        if isinstance(val, bool) or not isinstance(val, int):
+            raise SceneError(self.file, key, val, "must be an integer")
+        if minimum is not None and val < minimum:
+            raise SceneError(self.file, key, val, f"must be >= {minimum}")
+        return val
+
+    def point(self, table, key, required=False, default=None):
+        found, val = self._get(table, key, required, default)
+        if not found:
+            return val
+        if not isinstance(val, list) or len(val) != 2:
+            raise SceneError(self.file, key, val, "must be a pair of numbers [a, b]")
+        return tuple(self._as_float(key, x, "a pair of numbers [a, b]") for x in val)
+
+    def points(self, table, key, required=False, min_count=1):
+        found, val = self._get(table, key, required, None)
+        if not found:
+            return None
+        if not isinstance(val, list) or len(val) < min_count:
+            raise SceneError(self.file, key, val, f"must be a list of at least {min_count} [x, y] points")
+        out = []
+        for j, p in enumerate(val):
+            if not isinstance(p, list) or len(p) != 2:
+                raise SceneError(self.file, f"{key}[{j}]", p, "must be a point [x, y]")
+            out.append(tuple(self._as_float(f"{key}[{j}]", x, "a point [x, y] of numbers") for x in p))
+        return tuple(out)
+
+    def size_classes(self, table, key):
+        val = table["size_classes"]
+        if not isinstance(val, list) or not val:
+            raise SceneError(self.file, key, val, "must be a non-empty list of {radius, fraction} tables")
+        out = []
+        for j, c in enumerate(val):
+            k = f"{key}[{j}]"
+            if not isinstance(c, dict):
+                raise SceneError(self.file, k, c, "must be a table {radius = R, fraction = F}")
+            _keys(self, c, k, {"radius", "fraction"})
+            out.append((self.number(c, f"{k}.radius", required=True, positive=True),
+                        self.number(c, f"{k}.fraction", required=True, positive=True)))
+        total = sum(f for _, f in out)
+        if abs(total - 1.0) > 1e-6:
+            raise SceneError(self.file, key, val, f"fractions must add up to 1 (they add up to {total:g})")
+        return tuple(out)
