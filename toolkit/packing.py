@@ -51,8 +51,10 @@ class Particles:
 # generation
 
 
-def generate(scene, seed: int | None = None) -> Particles:
-    """A jittered grid packing of the scene's region (no overlaps, reproducible from the seed)."""
+def generate(scene, seed: int | None = None, geometry=None) -> Particles:
+    """A jittered grid packing of the scene's region (no overlaps, reproducible from the seed).
+
+    Grains that would cut a wall (the region may follow a curved slope loosely) are left out."""
     spec = scene.packing
     rng = np.random.default_rng(spec.seed if seed is None else seed)
     region = np.asarray(spec.region, dtype=float)
@@ -76,6 +78,13 @@ def generate(scene, seed: int | None = None) -> Particles:
     x = gx + (2 * rng.random(n) - 1) * room
     y = gy + (2 * rng.random(n) - 1) * room
     keep = _inside_polygon(x, y, region) & (_distance_to_polygon(x, y, region) >= r)
+    if geometry is None:
+        from .geometry import build
+
+        geometry = build(scene)
+    pts = np.stack([x, y], axis=1)
+    for s in geometry.seg:
+        keep &= distance_to_segment(pts, s[:2], s[2:]) >= r
     if not keep.any():
         raise SceneError(scene.label, "packing.region", [list(p) for p in spec.region],
                          f"no grain of radius up to {rmax:g} m fits inside the region")
@@ -230,17 +239,20 @@ def initial(scene, seed: int | None = None, use_cache: bool = True, progress=Non
     return p
 
 
+OVERLAP_WARNING = 0.01  # of the smaller radius: deeper than the contacts of a packing at rest
+
+
 def check_warnings(scene, p: Particles, geometry) -> list:
     """Suspicious but legal: initial overlaps, grains cut by a wall, grains above no wall."""
     out = []
-    bad = overlaps(p, 1e-9)
+    bad = overlaps(p, OVERLAP_WARNING)
     if len(bad):
-        out.append(f"{scene.label}: packing: {len(bad)} initial overlaps between particles "
+        out.append(f"{scene.label}: packing: {len(bad)} initial overlaps deeper than {OVERLAP_WARNING:.0%} of a radius "
                    f"(e.g. {int(bad[0][0])} and {int(bad[0][1])}); they push apart at the first steps")
     pts = np.stack([p.x, p.y], axis=1)
     cut = np.zeros(len(p), dtype=bool)
     for s in geometry.seg:
-        cut |= distance_to_segment(pts, s[:2], s[2:]) < p.r
+        cut |= distance_to_segment(pts, s[:2], s[2:]) < p.r * (1 - OVERLAP_WARNING)
     if cut.any():
         out.append(f"{scene.label}: packing: {int(cut.sum())} particles overlap a wall at the start "
                    f"(e.g. particle {int(np.flatnonzero(cut)[0])})")

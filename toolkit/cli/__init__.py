@@ -1,0 +1,37 @@
+"""The ``runout`` command: one module per subcommand, each with ``add(subparsers)`` and ``main(args)``."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import RunoutError
+
+COMMANDS = ("new", "check", "build", "emit", "run", "compare", "animate", "sweep")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="runout", description="Granular runout with DEM: one scene, three engines "
+                                "(reference 2D DEM, YADE, LIGGGHTS).")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{__name__}.{name}":
+                continue  # a command not built yet
+            raise
+        mod.add(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except RunoutError as exc:
+        print(f"runout {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"runout {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,42 @@
+"""``runout build SCENE -o OUT``: geometry (segments CSV, STL), the packing (CSV, VTU), a PNG."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .. import packing
+from ..geometry import build, write_stl
+from ..plot import scene_png
+from ..results import atomic_write_text
+from .common import load_scene, progress_flag
+
+
+def add(sub):
+    p = sub.add_parser("build", help="write the scene's geometry, packing and a picture")
+    p.add_argument("scene")
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=None, help="packing seed (default: packing.seed)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=main)
+
+
+def main(args):
+    sc = load_scene(args.scene)
+    out = Path(args.out)
+    geo = build(sc)
+    (out / "geometry").mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "geometry" / "segments.csv", geo.to_csv())
+    z_half = 2.0 * (sc.packing.rmax or 0.01)
+    write_stl(out / "geometry" / "walls.stl", geo, range(geo.n_segments), z_half)
+    for owner in geo.owners:
+        write_stl(out / "geometry" / f"{owner}.stl", geo, geo.segments_of(owner), z_half)
+    if sc.packing.settle and sc.packing.file is None:
+        print("settling the packing under gravity (cached for later runs)...")
+    parts = packing.initial(sc, args.seed, progress=progress_flag(args))
+    packing.write_csv(out / "packing.csv", parts)
+    packing.write_vtu(out / "packing.vtu", parts)
+    scene_png(out / "scene.png", sc, geo, parts)
+    for w in packing.check_warnings(sc, parts, geo):
+        print(f"warning: {w}")
+    print(f"wrote {out}/geometry/segments.csv, {out}/geometry/*.stl ({geo.n_segments} segments), "
+          f"{out}/packing.csv and packing.vtu ({len(parts)} particles), {out}/scene.png")
+    return 0

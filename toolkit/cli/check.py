@@ -1,0 +1,69 @@
+"""``runout check SCENE``: validate and say what the scene will cost."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import packing, physics
+from ..geometry import build
+from .common import load_scene
+
+BYTES_PER_PARTICLE = 300  # reference DEM working set, measured by benchmarks/throughput.py
+
+
+def add(sub):
+    p = sub.add_parser("check", help="validate a scene and print what it will cost")
+    p.add_argument("scene")
+    p.set_defaults(func=main)
+
+
+def summary(sc) -> dict:
+    """Numbers ``check`` prints (SI units): geometry, particles, time step, steps, memory."""
+    geo = build(sc)
+    if sc.packing.file is not None:
+        parts = packing.read_csv(sc.packing.file, sc.label)
+        origin = f"explicit ({sc.packing.file.name})"
+    else:
+        parts = packing.generate(sc)
+        origin = "generated" + (" then settled under gravity" if sc.packing.settle else "")
+    m = physics.mass(sc, parts.r)
+    dt, dtc = physics.time_step(sc, float(parts.r.min()))
+    modes = physics.critical_time_step(sc, float(parts.r.min()))
+    steps = math.ceil(sc.run.duration / dt)
+    warnings = list(sc.warnings) + packing.check_warnings(sc, parts, geo)
+    return {"geometry": geo, "particles": parts, "origin": origin, "mass": m, "dt": dt, "dt_crit": dtc,
+            "modes": modes, "steps": steps, "warnings": warnings,
+            "memory_bytes": BYTES_PER_PARTICLE * len(parts)}
+
+
+def main(args):
+    sc = load_scene(args.scene)
+    s = summary(sc)
+    geo, parts, m = s["geometry"], s["particles"], s["mass"]
+    print(f"scene '{sc.name}' ({sc.label}): valid; shape {sc.shape}, sha256 {sc.sha256[:12]}")
+    print("walls:")
+    for c in geo.info:
+        how = ""
+        if c.kind == "spline":
+            cv = next(x for x in sc.slope if x.id == c.id)
+            how = (f", tolerance {cv.tolerance:g} m" if cv.tolerance is not None else f", {cv.segments} asked")
+        print(f"  {c.id:<14} {c.kind:<9} {c.segments:>5} segments, chord error {c.chord_error:.3g} m, "
+              f"length {c.length:.4g} m{how}")
+    print(f"  total {geo.n_segments} segments, {len(geo.vert)} vertices")
+    print(f"particles: {len(parts)} ({s['origin']}); radius {parts.r.min():.4g}-{parts.r.max():.4g} m; "
+          f"mass {m.sum():.4g} kg (each {m.min():.3g}-{m.max():.3g} kg)")
+    md = s["modes"]
+    print(f"time step: dt_crit = {s['dt_crit']:.4g} s (normal {md['normal']:.4g} s, tangential-rotational "
+          f"{md['tangential']:.4g} s); dt = {sc.run.dt_fraction:g} x dt_crit = {s['dt']:.4g} s")
+    zeta = physics.zeta(sc.material.restitution)
+    clipped = physics.restitution_clipped(sc.material.restitution) if sc.material.no_tension else None
+    print(f"contact: kn {sc.material.kn:g} N/m, kt {sc.material.kt:g} N/m, damping ratio {zeta:.4g}"
+          + (f" (restitution {sc.material.restitution:g}; {clipped:.3f} with the no-tension clip)" if clipped else ""))
+    print(f"run: up to {sc.run.duration:g} s = {s['steps']} steps ({s['steps'] * len(parts):.3g} particle-steps), "
+          f"a frame every {sc.run.output_interval:g} s, stop at rest below {sc.run.stop_when_kinetic_below:g} x peak "
+          "kinetic energy")
+    print(f"memory: about {s['memory_bytes'] / 2**20:.1f} MiB in the reference DEM")
+    for w in s["warnings"][len(sc.warnings):]:
+        print(f"warning: {w}")
+    return 0

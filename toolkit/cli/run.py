@@ -1,0 +1,73 @@
+"""``runout run SCENE [--engine E|all] [--seeds K] -o OUT``: run a scene, write the common layout."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+from .. import engines
+from ..errors import RunoutError
+from .common import load_scene, progress_flag
+
+
+def add(sub):
+    p = sub.add_parser("run", help="run a scene in an engine (ref by default) or in all installed ones")
+    p.add_argument("scene")
+    p.add_argument("--engine", default="ref", choices=list(engines.ENGINES) + ["all"])
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--seeds", type=int, default=1, metavar="K",
+                   help="run K packings (seeds packing.seed .. packing.seed+K-1), each in OUT/seed-S")
+    p.add_argument("--seed", type=int, default=None, help="the (first) packing seed")
+    p.add_argument("--np", type=int, default=1, help="MPI processes (LIGGGHTS)")
+    p.add_argument("--mpirun", default=None,
+                   help='launcher template for LIGGGHTS under MPI, e.g. "srun -n {np}" (default: mpirun)')
+    p.add_argument("--threads", type=int, default=1, help="threads (YADE -j)")
+    p.add_argument("--timeout", type=float, default=None, help="seconds an external engine may run")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=main)
+
+
+def run_dirs(scene, out: Path, names, seeds: int, first_seed):
+    """(engine, seed, folder) of every run asked for."""
+    first = scene.packing.seed if first_seed is None else first_seed
+    for name in names:
+        base = out / name if len(names) > 1 else out
+        for k in range(seeds):
+            yield name, first + k, (base / f"seed-{first + k}" if seeds > 1 else base)
+
+
+def main(args):
+    sc = load_scene(args.scene)
+    if args.seeds < 1:
+        raise RunoutError(f"--seeds {args.seeds}: must be >= 1")
+    if args.engine == "all":
+        names = engines.installed()
+        for n in engines.ENGINES:
+            if n not in names:
+                print(f"skipping engine '{n}': {engines.get(n).unavailable()}", file=sys.stderr)
+    else:
+        names = [args.engine]
+    out = Path(args.out)
+    options = {"np": args.np, "mpirun": args.mpirun, "threads": args.threads, "timeout": args.timeout}
+    worst = 0
+    runs = []
+    for name, seed, folder in run_dirs(sc, out, names, args.seeds, args.seed):
+        print(f"[{name}] seed {seed} -> {folder}")
+        info = engines.simulate(name, sc, folder, seed=seed, progress=progress_flag(args), **options)
+        runs.append(folder)
+        ro = info.get("runout") or {}
+        dep = ro.get("front_x_deposit")
+        print(f"[{name}] {info['status']}: {info['message']}")
+        print(f"[{name}] {info['n_particles']} particles, {info['steps']} steps, "
+              f"{info['simulated_time']:.4g} s simulated in {info['wall_seconds']:.3g} s "
+              f"({info['particle_steps_per_second']:.3g} particle-steps/s), lost {info['lost']}"
+              + (f", deposit front {dep:.4g} m" if dep is not None else ""))
+        for d in info.get("differences", []):
+            print(f"[{name}] difference: {d}")
+        worst = max(worst, {"ok": 0, "unstable": 3, "failed": 4}.get(info["status"], 4))
+    if len(runs) > 1 and importlib.util.find_spec("toolkit.compare") is not None:
+        from .. import compare
+
+        report = compare.compare(runs, out / "report")
+        print(f"comparison: {report}")
+    return worst
