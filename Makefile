@@ -1,0 +1,37 @@
+# make demo: the main job (column collapse in every installed engine + comparison report)
+# make test: the test suite (installs what it needs first)
+PY ?= python3
+DEMO ?= demo
+
+.PHONY: setup engines test test-nojit demo inputs bench
+
+setup: engines
+	$(PY) -m pip install -q -e '.[test]'
+
+# YADE and LIGGGHTS from Debian's packages, when we are root on Debian/Ubuntu and they are missing
+engines:
+	@if command -v yade >/dev/null 2>&1 && command -v liggghts >/dev/null 2>&1; then \
+	  echo "yade and liggghts found"; \
+	elif [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q yade liggghts; \
+	else \
+	  echo "note: yade/liggghts missing and not root: their tests will be skipped"; \
+	fi
+
+test: setup
+	$(PY) -m pytest -q -ra
+	$(MAKE) test-nojit
+
+# the kernels as plain Python: readable, debuggable, and covered by the same oracle tests
+test-nojit:
+	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m nojit -p no:cacheprovider
+
+demo: setup
+	runout new column-collapse $(DEMO)/column-collapse --force
+	runout check $(DEMO)/column-collapse/scene.toml
+	runout build $(DEMO)/column-collapse/scene.toml -o $(DEMO)/column-collapse/build
+	runout run $(DEMO)/column-collapse/scene.toml --engine all -o $(DEMO)/column-collapse/runs
+	@echo "picture: $(DEMO)/column-collapse/build/scene.png; runs and report: $(DEMO)/column-collapse/runs"
+
+bench: setup
+	$(PY) benchmarks/throughput.py

@@ -1,0 +1,98 @@
+"""Shared helpers: tiny scenes written to a temporary folder, and the engine parametrization."""
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit import engines, results
+from toolkit import scene as scene_mod
+
+TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
+
+
+def write_scene(folder: Path, toml: str, particles=None, name="scene.toml"):
+    """Write ``toml`` (dedented) and, if given, ``particles`` rows (x, y, r[, vx, vy, omega]) as
+    particles.csv beside it; return the loaded Scene."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if particles is not None:
+        rows = [tuple(p) + (0.0,) * (6 - len(p)) for p in particles]
+        text = "x,y,r,vx,vy,omega\n" + "".join(",".join(repr(float(v)) for v in r) + "\n" for r in rows)
+        (folder / "particles.csv").write_text(text)
+    path = folder / name
+    path.write_text(textwrap.dedent(toml))
+    return scene_mod.load(path)
+
+
+def run(engine: str, scene, out: Path, **options):
+    """Run a scene in an engine and read its folder back (the common layout)."""
+    engines.simulate(engine, scene, out, progress=False, **options)
+    return results.read(out)
+
+
+def trajectories(res):
+    """Times (n,) and x, y, vx, vy, omega arrays (n, particles) from a run's frames, by id."""
+    ts, cols = [], {k: [] for k in ("x", "y", "vx", "vy", "omega")}
+    for t, path in res.frames:
+        p, ids = results.read_frame(path)
+        order = np.argsort(ids)
+        ts.append(t)
+        for k in cols:
+            cols[k].append(getattr(p, k)[order])
+    return np.asarray(ts), {k: np.asarray(v) for k, v in cols.items()}
+
+
+@pytest.fixture(params=engines.ENGINES)
+def engine(request):
+    """Each engine in turn; skipped, saying why, only where it is not installed."""
+    why = engines.get(request.param).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{request.param}' not available: {why}")
+    return request.param
+
+
+SMALL_COLUMN = """
+[scene]
+name = "small-column"
+gravity = [0.0, -9.81]
+shape = "sphere"
+[material]
+density = 2650.0
+kn = 1.0e4
+kt = 5.0e3
+friction = 0.5
+wall_friction = 0.5
+restitution = 0.5
+rolling_friction = 0.1
+[[wall]]
+id = "floor"
+points = [[-0.005, 0.0], [0.30, 0.0]]
+[[wall]]
+id = "back"
+points = [[0.0, 0.0], [0.0, 0.12]]
+[[wall]]
+id = "gate"
+points = [[0.033, 0.0], [0.033, 0.12]]
+[packing]
+region = [[0.0, 0.0], [0.033, 0.0], [0.033, 0.1], [0.0, 0.1]]
+radius = [0.0010, 0.0015]
+seed = {seed}
+[release]
+kind = "gate"
+wall = "gate"
+[domain]
+bounds = [[-0.02, -0.02], [0.32, 0.15]]
+[run]
+duration = 1.5
+stop_when_kinetic_below = 1e-4
+dt_fraction = 0.2
+output_interval = 0.05
+"""
+
+
+def small_column(folder: Path, seed: int = 1):
+    """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release."""
+    return write_scene(folder, SMALL_COLUMN.format(seed=seed))
