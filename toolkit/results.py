@@ -188,4 +188,5 @@ def base_info(scene, engine: str, engine_version: str, seed: int) -> dict:
             "scene_sha256": scene.sha256, "seed": int(seed), "status": "failed", "message": "",
             "n_particles": 0, "dt": None, "dt_crit": None, "steps": 0, "simulated_time": 0.0,
             "wall_seconds": 0.0, "particle_steps_per_second": 0.0, "runout": {}, "lost": 0,
-            "energy": {"t": [], "kinetic": []}, "differences": []}
+            "energy": {"t": [], "kinetic": []}, "differences": [],
+            "scene_raw": scene.raw}  # the scene's keys, so a comparison can name the ones that differ
