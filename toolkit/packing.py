@@ -211,8 +211,13 @@ def cache_dir(scene) -> Path:
 
 
 def packing_key(scene, seed: int) -> str:
+    """Cache key of a settled packing: what settling depends on (not the run or the release)."""
+    import json
+
+    raw = {k: v for k, v in scene.raw.items() if k not in ("run", "release")}
+    raw["packing"] = {k: v for k, v in raw.get("packing", {}).items() if k != "seed"}
     h = hashlib.sha256()
-    for part in (CACHE_VERSION, scene.sha256, str(seed)):
+    for part in (CACHE_VERSION, json.dumps(raw, sort_keys=True), str(seed)):
         h.update(part.encode())
     return h.hexdigest()[:20]
 

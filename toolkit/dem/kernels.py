@@ -314,8 +314,9 @@ def integrate(state, alive, prm, diag):
             ay = Fy * invm[i]
         vfx = vx[i] + 0.5 * dt * ax
         vfy = vy[i] + 0.5 * dt * ay
-        ke += 0.5 * m * (vfx * vfx + vfy * vfy)
-        pe -= m * (gx * x[i] + gy * y[i])
+        ke_i = 0.5 * m * (vfx * vfx + vfy * vfy)
+        pe_i = -m * (gx * x[i] + gy * y[i])
+        kr_i = 0.0
         vx[i] += dt * ax
         vy[i] += dt * ay
         x[i] += dt * vx[i]
@@ -327,7 +328,7 @@ def integrate(state, alive, prm, diag):
                 if wh != 0.0:
                     aw -= alpha * abs(aw) * (1.0 if wh > 0.0 else -1.0)
             wf = w[i] + 0.5 * dt * aw
-            kerot += 0.5 * wf * wf / invi[i]
+            kr_i = 0.5 * wf * wf / invi[i]
             w[i] += dt * aw
         if not (math.isfinite(x[i]) and math.isfinite(y[i]) and math.isfinite(vx[i]) and math.isfinite(vy[i])
                 and math.isfinite(w[i])):
@@ -338,10 +339,12 @@ def integrate(state, alive, prm, diag):
             alive[i] = 0
             diag[D_LOST] += 1
             # the energy it leaves with is no longer the system's
-            diag[D_ELOST] += 0.5 * m * (vx[i] ** 2 + vy[i] ** 2) + 0.5 * w[i] * w[i] / invi[i] \
-                - m * (gx * x[i] + gy * y[i])
+            diag[D_ELOST] += ke_i + kr_i + pe_i
             rebuild = True
             continue
+        ke += ke_i
+        kerot += kr_i
+        pe += pe_i
         ddx = x[i] - x0[i]
         ddy = y[i] - y0[i]
         if ddx * ddx + ddy * ddy > half_skin2:

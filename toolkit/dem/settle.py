@@ -13,6 +13,7 @@ from .solver import Simulation
 SETTLE_DAMPING = 0.5      # Cundall local damping added while settling, to reach rest quickly
 MAX_SETTLE_TIME = 5.0     # s of simulated time at most
 SPEED_AT_REST = 5e-3      # of sqrt(g * mean diameter): the largest speed called "at rest"
+SETTLE_DT_FRACTION = 0.2  # always: the packing must not depend on (or blow up with) the run's step
 
 
 def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SETTLE_TIME) -> Particles:
@@ -23,6 +24,7 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
     g = math.hypot(*scene.gravity)
     if g == 0.0:
         return particles.copy()
+    scene = scene.with_changes({"run.dt_fraction": SETTLE_DT_FRACTION})
     p = particles
     phases = [0.0, None] if scene.packing.settle_frictionless else [None]
     for mu in phases:

@@ -244,6 +244,46 @@ class Simulation:
                 raise Unstable(self._describe(status), self.steps)
         return done
 
+    def evaluate_forces(self, rebuild: bool = True):
+        """Build the contact lists (unless ``rebuild`` is False) and evaluate the contact forces at
+        the present state without stepping (state rows FX, FY, TQ; gravity is added when stepping)."""
+        s = self.state
+        while rebuild:  # a failed build leaves the lists as they were: copy, build, grow, retry
+            npp = int(self.pp_start[-1])
+            self.old_start[:] = self.pp_start
+            self.old_j[:npp], self.old_s[:npp] = self.pp_j[:npp], self.pp_s[:npp]
+            got = K.build_pairs(s, self.alive, self.prm, self.iprm, self.old_start, self.old_j, self.old_s,
+                                self.pp_start, self.pp_j, self.pp_s, self.tmp_a, self.tmp_b, self.cell_ix,
+                                self.row_next, self.cell_next, self.row_head, self.col_cur, self.col_prev,
+                                self.row_count)
+            if got <= len(self.pp_j):
+                break
+            self._grow_pairs(got)
+        while rebuild:
+            nw = int(self.pw_start[-1])
+            self.wold_start[:] = self.pw_start
+            self.wold_f[:nw], self.wold_s[:nw] = self.pw_f[:nw], self.pw_s[:nw]
+            self.wold_side[:nw] = self.pw_side[:nw]
+            got = K.build_walls(s, self.alive, self.prm, self.iprm, self.wg_start, self.wg_feat, self.geometry.seg,
+                                self.geometry.vert, self.wold_start, self.wold_f, self.wold_s, self.wold_side,
+                                self.pw_start, self.pw_f, self.pw_s, self.pw_side, self.tmp_a, self.tmp_b,
+                                self.row_count)
+            if got <= len(self.pw_f):
+                break
+            self._grow_walls(got)
+        s[L.X0], s[L.Y0] = s[L.X], s[L.Y]
+        self.diag[L.D_NEED] = 0.0
+        s[L.FX], s[L.FY], s[L.TQ] = 0.0, 0.0, 0.0
+        self.ncontact[:] = 0
+        st = K.pair_forces(s, self.alive, self.pp_start, self.pp_j, self.pp_s, self.prm, self.ncontact, self.diag)
+        if st == L.OK:
+            st = K.wall_forces(s, self.alive, self.pw_start, self.pw_f, self.pw_s, self.pw_side, self.geometry.seg,
+                               self.geometry.seg_vert, self.seg_mu, self.seg_active, self.geometry.vert,
+                               self.vert_mu, self.vs_ptr, self.vs_idx, self.prm, self.iprm, self.ncontact,
+                               self.diag)
+        if st != L.OK:
+            raise Unstable(self._describe(st), self.steps)
+
     def _describe(self, status) -> str:
         cause = CAUSES[status].format(maxov=self.prm[L.P_MAXOV], etol=ENERGY_TOLERANCE)
         who, what = int(self.diag[L.D_WHO]), int(self.diag[L.D_WHAT])
