@@ -1,0 +1,495 @@
+"""The LIGGGHTS case folder of a scene: ``in.<scene>``, ``data/``, ``meshes/``, ``post/``.
+
+Everything here is a pure function of (scene, particles, seed), so the same scene gives the same
+bytes. The numbers are the toolkit's own (:mod:`toolkit.physics`): time step, stiffnesses, the
+damping of each contact, masses through per-particle densities.
+
+Damping. LIGGGHTS' ``hooke/stiffness`` (3.8, ``normal_model_hooke_stiffness.h``) with
+``absolute_damping off`` computes ``Fn = kn*delta - meff*gamman[itype][jtype]*vn``: ``gamman`` is per
+unit effective mass and per *atom-type pair*. The scene's dashpot ``cn = 2*zeta*sqrt(meff*kn)``
+needs ``gamman = 2*zeta*sqrt(kn/meff)``, which depends on the pair's masses; so the particles are
+split into atom types by radius (geometric bins no wider than :data:`BIN_RATIO`) and each type pair
+gets the gamman of its bins' representative masses. Against a wall ``meff`` is the particle's mass,
+so each (bin, wall type) pair has its own value as well. One radius gives one type: exact.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from ... import __version__, physics
+from ...geometry import build as build_geometry
+from ...geometry.segments import write_stl
+from ...results import atomic_write_text
+
+BIN_RATIO = 1.0134   # largest r_max/r_min inside one type: dashpot within +-1 % of the exact one
+MAX_TYPES = 60       # particle types at most (the property tables grow as types^2)
+DISK_Z_HALF = 0.25   # m, z half-width of the periodic box of a `dimension 2` (disk) case
+
+
+def ident(text: str) -> str:
+    """A LIGGGHTS-safe ID / file stem from a curve or wall id."""
+    s = re.sub(r"[^A-Za-z0-9_]", "_", text)
+    return s if s and not s[0].isdigit() else f"w{s}"
+
+
+def num(v) -> str:
+    """A float that reads back exactly (shortest repr)."""
+    return repr(float(v))
+
+
+# ---------------------------------------------------------------------------------------------
+# atom types: radius bins for the particles, one type per wall mesh
+
+
+@dataclass
+class Types:
+    ptype: np.ndarray        # (N,) atom type (1-based) of each particle
+    rep_mass: np.ndarray     # (K,) representative mass (kg) of each particle type
+    lo: np.ndarray           # (K,) smallest mass (kg) in each type
+    hi: np.ndarray           # (K,) largest
+    wall_type: dict          # mesh owner id -> atom type
+    n: int                   # total number of atom types
+
+    @property
+    def k(self) -> int:
+        return len(self.rep_mass)
+
+
+def radius_bins(r, bin_ratio=BIN_RATIO, max_types=MAX_TYPES):
+    """Bin index (0-based, only occupied bins, in radius order) of each radius; and the bin count."""
+    r = np.asarray(r, float)
+    lo, hi = float(r.min()), float(r.max())
+    if hi <= lo * (1 + 1e-12):
+        return np.zeros(len(r), dtype=int), 1
+    k = min(max_types, int(math.ceil(math.log(hi / lo) / math.log(bin_ratio))))
+    b = np.floor(np.log(r / lo) / math.log(hi / lo) * k).astype(int)
+    b = np.clip(b, 0, k - 1)
+    used = np.unique(b)
+    remap = np.full(k, -1)
+    remap[used] = np.arange(len(used))
+    return remap[b], len(used)
+
+
+def atom_types(scene, particles, geometry) -> Types:
+    r = np.asarray(particles.r, float)
+    m = physics.mass(scene, r)
+    b, k = radius_bins(r)
+    lo = np.array([m[b == i].min() for i in range(k)])
+    hi = np.array([m[b == i].max() for i in range(k)])
+    rep = np.sqrt(lo * hi)  # geometric middle: the largest ratio either way is smallest
+    walls = {o: k + 1 + j for j, o in enumerate(geometry.owners)}
+    return Types(ptype=b + 1, rep_mass=rep, lo=lo, hi=hi, wall_type=walls, n=k + len(walls))
+
+
+def owner_friction(geometry, owner) -> float:
+    return float(geometry.seg_friction[geometry.segments_of(owner)][0])
+
+
+def pair_tables(scene, types: Types, geometry, friction=None, wall_friction=None) -> dict:
+    """Per-type-pair property matrices (n x n): kn, kt, gamman, gammat, friction, rolling friction.
+
+    ``friction``/``wall_friction`` override the scene's (the values after a friction drop)."""
+    mat = scene.material
+    n, k = types.n, types.k
+    z = physics.zeta(mat.restitution) if mat.viscous else 0.0
+    mu = mat.friction if friction is None else friction
+    kn = np.full((n, n), mat.kn)
+    kt = np.full((n, n), mat.kt)
+    gn = np.zeros((n, n))
+    fr = np.zeros((n, n))
+    rf = np.zeros((n, n))
+    m = types.rep_mass
+    for a in range(k):
+        for b in range(k):
+            meff = m[a] * m[b] / (m[a] + m[b])
+            gn[a, b] = 2 * z * math.sqrt(mat.kn / meff)
+            fr[a, b] = mu
+            rf[a, b] = mat.rolling_friction
+    for owner, t in types.wall_type.items():
+        w = t - 1
+        muw = owner_friction(geometry, owner) if wall_friction is None else wall_friction
+        for a in range(k):
+            g = 2 * z * math.sqrt(mat.kn / m[a])
+            gn[a, w] = gn[w, a] = g
+            fr[a, w] = fr[w, a] = muw
+            rf[a, w] = rf[w, a] = mat.rolling_friction
+    return {"kn": kn, "kt": kt, "gamman": gn, "gammat": np.zeros((n, n)), "coefficientFriction": fr,
+            "coefficientRollingFriction": rf}
+
+
+def dashpot_error(scene, types: Types) -> float:
+    """Largest relative deviation of a contact's dashpot from 2*zeta*sqrt(meff*kn) (bins' spread)."""
+    if types.k == 1 and types.lo[0] == types.hi[0]:
+        return 0.0
+    # cn/cn_exact = sqrt(meff/meff_rep); meff is monotone in each mass, so the extremes are at the
+    # bins' ends (walls: meff = m)
+    worst = 0.0
+    m, lo, hi = types.rep_mass, types.lo, types.hi
+    for a in range(types.k):
+        for ma in (lo[a], hi[a]):
+            worst = max(worst, abs(math.sqrt(ma / m[a]) - 1))
+        for b in range(types.k):
+            rep = m[a] * m[b] / (m[a] + m[b])
+            for ma in (lo[a], hi[a]):
+                for mb in (lo[b], hi[b]):
+                    worst = max(worst, abs(math.sqrt(ma * mb / (ma + mb) / rep) - 1))
+    return worst
+
+
+def restitution_range(e: float, err: float, no_tension: bool) -> tuple[float, float]:
+    """Restitution a dashpot off by the factor (1 -+ err) gives instead of e."""
+    if e >= 1.0:
+        return 1.0, 1.0
+    z = physics.zeta(e)
+
+    def e_of(zz):
+        zz = min(zz, 0.999999)
+        if no_tension:
+            # restitution_clipped takes e; find the e of this zeta (unclipped), then clip
+            ee = math.exp(-math.pi * zz / math.sqrt(1 - zz * zz))
+            return physics.restitution_clipped(ee)
+        return math.exp(-math.pi * zz / math.sqrt(1 - zz * zz))
+
+    vals = [e_of(z * (1 + err)), e_of(z * (1 - err))]
+    return min(vals), max(vals)
+
+
+# ---------------------------------------------------------------------------------------------
+# what the case cannot represent exactly
+
+
+def differences(scene, particles=None) -> list[str]:
+    """What LIGGGHTS does differently from the reference DEM for this scene (and these radii)."""
+    mat = scene.material
+    out = []
+    if particles is not None:
+        geometry = build_geometry(scene)
+        types = atom_types(scene, particles, geometry)
+        err = dashpot_error(scene, types)
+        if err > 0 and mat.viscous:
+            e0, e1 = restitution_range(mat.restitution, err, mat.no_tension)
+            ref = physics.restitution_clipped(mat.restitution) if mat.no_tension else mat.restitution
+            out.append(
+                f"normal dashpot: LIGGGHTS sets gamman per atom-type pair (per unit effective mass), so the "
+                f"particles are binned by radius into {types.k} atom types; each contact's dashpot is that of "
+                f"its bins' representative masses, within {100 * err:.2g} % of 2*zeta*sqrt(m_eff*kn), i.e. "
+                f"head-on restitution {e0:.4f}-{e1:.4f} instead of {ref:.4f}")
+    elif mat.viscous:
+        rmin, rmax = scene.packing.rmin, scene.packing.rmax
+        if rmin is None or rmax is None or rmax > rmin:
+            out.append("normal dashpot: LIGGGHTS sets gamman per atom-type pair, so particles are binned by "
+                       f"radius (bins at most {100 * (BIN_RATIO - 1):.2g} % wide in radius, up to {MAX_TYPES} "
+                       "types); a contact's dashpot is within about 1 % of 2*zeta*sqrt(m_eff*kn)")
+    if mat.local:
+        out.append(f"local (Cundall) damping (material.damping = \"{mat.damping}\", alpha = {mat.local_damping:g}) "
+                   "has no LIGGGHTS equivalent: this case runs without it"
+                   + ("" if mat.viscous else ", and with no damping at all"))
+    if mat.rolling_friction > 0:
+        out.append("rolling resistance: LIGGGHTS' rolling_friction cdt applies mu_r*r_eff*kn*delta (the elastic "
+                   "normal force, without the dashpot) and does not clip the torque, so it can reverse the "
+                   "relative spin within a step (the reference uses |Fn| and clips); same direction "
+                   "(opposing omega_i - omega_j) and r_eff")
+    if scene.shape == "disk":
+        out.append(f"disk: run with `dimension 2` (disk inertia 0.5*m*r^2, mass pi*r^2*t*rho set through the "
+                   f"per-particle density) in a periodic z box of half-width {DISK_Z_HALF:g} m, the mesh walls "
+                   f"extruded across it (thin periodic z boxes make mesh walls fail in LIGGGHTS 3.8)")
+    out.append("contact lever arm: LIGGGHTS uses r - delta/2 for the tangential velocity and the torque "
+               "(the reference uses r): a relative difference of the order of the overlap/radius")
+    out.append("tangential spring: LIGGGHTS projects the spring onto the new tangent plane each step (its length "
+               "shrinks by cos of the contact's rotation), the reference keeps its length")
+    if len(scene.slope) + len(scene.walls) > 1:
+        out.append("wall joints: each curve and wall is its own mesh, and LIGGGHTS resolves edge/corner contacts "
+                   "per mesh, so where two of them meet a particle can touch both (the reference gives a joint "
+                   "one contact, with the mean friction of the segments meeting there)")
+    out.append("particles leaving domain.bounds are removed by LIGGGHTS when it next re-neighbours "
+               "(the reference: the same step)")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the files
+
+
+@dataclass
+class Plan:
+    """The numbers the input script is made of (also what the runner needs to read it back)."""
+    name: str
+    dim: int
+    dt: float
+    dt_crit: float
+    total: int          # steps in run.duration
+    out_every: int      # steps between dumps
+    sample: int         # steps between energy checks (thermo lines)
+    drop_step: int      # step of the friction drop, -1 if none
+    n: int
+    types: Types
+    z_half: float       # mesh extrusion half-width (m)
+    z_box: float        # box half-width in z (m)
+    skin: float         # m, neighbour skin (the reference DEM's: (rmin + rmax) / 4)
+
+
+def plan(scene, particles) -> Plan:
+    geometry = build_geometry(scene)
+    r = np.asarray(particles.r, float)
+    dt, dtc = physics.time_step(scene, float(r.min()))
+    spec = scene.run
+    total = max(int(math.ceil(spec.duration / dt)), 1)
+    out_every = max(int(round(spec.output_interval / dt)), 1)
+    sample = max(min(out_every // 10, 2000), 1)
+    drop = int(round(scene.release.at / dt)) if scene.release.kind == "friction_drop" else -1
+    rmax = float(r.max())
+    if scene.shape == "disk":
+        dim, z_half, z_box = 2, DISK_Z_HALF, DISK_Z_HALF
+    else:
+        dim, z_half, z_box = 3, 3.0 * rmax, 4.0 * rmax
+    return Plan(name=scene.name, dim=dim, dt=dt, dt_crit=dtc, total=total, out_every=out_every,
+                sample=sample, drop_step=drop, n=len(r), types=atom_types(scene, particles, geometry),
+                z_half=z_half, z_box=z_box, skin=0.25 * (float(r.min()) + rmax))
+
+
+def data_text(scene, particles, pl: Plan, seed: int) -> str:
+    """read_data file: id type diameter density x y z; velocities and spins."""
+    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+    r = np.asarray(particles.r, float)
+    m = physics.mass(scene, r)
+    # LIGGGHTS' mass from the density: 4/3 pi r^3 rho in 3D, pi r^2 rho in 2D
+    vol = math.pi * r**2 if pl.dim == 2 else 4.0 / 3.0 * math.pi * r**3
+    rho = m / vol
+    lines = [f"LIGGGHTS data: scene {scene.name}, {pl.n} particles (seed {seed}), runout {__version__}; "
+             "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz",
+             "",
+             f"{pl.n} atoms",
+             f"{pl.types.n} atom types",
+             "",
+             f"{num(xmin)} {num(xmax)} xlo xhi",
+             f"{num(ymin)} {num(ymax)} ylo yhi",
+             f"{num(-pl.z_box)} {num(pl.z_box)} zlo zhi",
+             "",
+             "Atoms",
+             ""]
+    for i in range(pl.n):
+        lines.append(f"{i + 1} {int(pl.types.ptype[i])} {num(2 * r[i])} {num(rho[i])} "
+                     f"{num(particles.x[i])} {num(particles.y[i])} 0.0")
+    lines += ["", "Velocities", ""]
+    for i in range(pl.n):
+        lines.append(f"{i + 1} {num(particles.vx[i])} {num(particles.vy[i])} 0.0 0.0 0.0 "
+                     f"{num(particles.omega[i])}")
+    return "\n".join(lines) + "\n"
+
+
+def _matrix(fix_id, prop, mat) -> list[str]:
+    n = len(mat)
+    out = [f"fix {fix_id} all property/global {prop} peratomtypepair {n} &"]
+    for i in range(n):
+        row = " ".join(f"{v:.10g}" for v in mat[i])
+        out.append(f"    {row}" + (" &" if i < n - 1 else ""))
+    return out
+
+
+def properties_text(scene, pl: Plan, geometry, friction=None, wall_friction=None, header="") -> str:
+    tab = pair_tables(scene, pl.types, geometry, friction, wall_friction)
+    names = {"kn": "m_kn", "kt": "m_kt", "gamman": "m_gn", "gammat": "m_gt",
+             "coefficientFriction": "m_mu", "coefficientRollingFriction": "m_mur"}
+    lines = [header] if header else []
+    for prop, fid in names.items():
+        if prop == "coefficientRollingFriction" and scene.material.rolling_friction <= 0:
+            continue
+        lines += _matrix(fid, prop, tab[prop])
+    return "\n".join(lines) + "\n"
+
+
+def type_table(scene, pl: Plan, geometry) -> list[str]:
+    """Comment lines: what each atom type is."""
+    t = pl.types
+    out = []
+    for a in range(t.k):
+        out.append(f"#   type {a + 1:>3}: particles, mass {t.lo[a]:.5g}-{t.hi[a]:.5g} kg "
+                   f"(gamman from {t.rep_mass[a]:.5g} kg), {int(np.sum(t.ptype == a + 1))} particles")
+    for owner, ty in t.wall_type.items():
+        out.append(f"#   type {ty:>3}: wall mesh '{owner}' (friction {owner_friction(geometry, owner):g})")
+    return out
+
+
+def model_words(scene) -> tuple[str, str]:
+    """(model spec, settings) shared by the pair style and the wall fixes."""
+    mat = scene.material
+    model = "model hooke/stiffness tangential history"
+    if mat.rolling_friction > 0:
+        model += " rolling_friction cdt"
+    settings = "absolute_damping off tangential_damping off limitForce " + ("on" if mat.no_tension else "off")
+    return model, settings
+
+
+def input_text(scene, pl: Plan, geometry, seed: int) -> str:
+    mat = scene.material
+    stem = f"in.{ident(scene.name)}"
+    gate = scene.release.wall if scene.release.kind == "gate" else None
+    owners = geometry.owners
+    fixed = [o for o in owners if o != gate]
+    model, settings = model_words(scene)
+    gx, gy = scene.gravity
+    g = math.hypot(gx, gy)
+    kin = "c_ket+1.25*c_erot" if pl.dim == 2 else "c_ket+c_erot"
+    L = []
+    a = L.append
+    a(f"# LIGGGHTS-PUBLIC 3.8 case of the runout scene \"{scene.name}\" (packing seed {seed}),")
+    a(f"# written by runout {__version__}. Run it from this folder:")
+    a(f"#     liggghts -in {stem}            (or: mpirun -np 4 liggghts -in {stem})")
+    a("#")
+    a("# Blocks, in order:")
+    if pl.dim == 3:
+        a("#  1. Domain: SI units, 3D with a thin z slab (boundary f f f): the box is the scene's")
+        a("#     domain.bounds, so a particle that leaves it is lost (counted, not an error).")
+    else:
+        a("#  1. Domain: SI units, `dimension 2` (disk inertia 0.5 m r^2) with a periodic z box; the box")
+        a("#     is the scene's domain.bounds in x and y, a particle that leaves it is lost (counted).")
+    a("#  2. Particles: data/particles.data (id type diameter density x y z, then velocities) is the")
+    a("#     settled packing every engine starts from; each density is chosen so the mass is the")
+    a(f"#     scene's {'disk (pi r^2 t rho)' if scene.shape == 'disk' else 'sphere (4/3 pi r^3 rho)'}.")
+    a("#     Atom types are radius bins (see data/properties.in) plus one type per wall mesh:")
+    L.extend(type_table(scene, pl, geometry))
+    a("#  3. Contact law: hooke/stiffness, kn and kt constant; normal dashpot gamman per unit")
+    a("#     effective mass (absolute_damping off) = 2 zeta sqrt(kn/m_eff) for each type pair, which")
+    a(f"#     gives restitution e = {mat.restitution:g} per contact; no tangential damping; Coulomb cap;")
+    a(f"#     limitForce {'on clips Fn at zero (no tension)' if mat.no_tension else 'off: the dashpot may pull'}"
+      + (f"; rolling_friction cdt with mu_r = {mat.rolling_friction:g}." if mat.rolling_friction > 0 else "."))
+    a("#  4. Walls: each slope curve / wall is an STL mesh (its segments extruded in z); friction per")
+    a("#     wall through the mesh's atom type.")
+    a("#  5. Motion: velocity-Verlet (nve/sphere), gravity, " +
+      ("z force zeroed (setforce) so everything stays in the x-y plane." if pl.dim == 3 else "enforce2d."))
+    a(f"#  6. Output: post/frame.<step>.txt every {pl.out_every} steps (run.output_interval), thermo with")
+    a(f"#     kinetic (translation + rotation) energy and the atom count every {pl.sample} steps.")
+    a("#  7. Release: " + (f"the gate '{gate}' is lifted at t = 0 (its mesh and wall fix removed)."
+                           if gate else
+                           (f"friction drop at t = {scene.release.at:g} s (step {pl.drop_step}): "
+                            "data/properties-drop.in replaces the friction tables." if pl.drop_step >= 0
+                            else "none.")))
+    a(f"#  8. Run: dt = {pl.dt:.6g} s = {scene.run.dt_fraction:g} x dt_crit ({pl.dt_crit:.6g} s); up to "
+      f"{pl.total} steps (run.duration = {scene.run.duration:g} s)" +
+      (f", stopping at rest: kinetic energy below {scene.run.stop_when_kinetic_below:g} x its peak since release,"
+       f" checked every {pl.sample} steps." if scene.run.stop_when_kinetic_below > 0 else "."))
+    a("")
+    a("# ---- 1. domain")
+    a("atom_style       sphere")
+    a("atom_modify      map array")
+    a(f"dimension        {pl.dim}")
+    a("boundary         f f " + ("f" if pl.dim == 3 else "p"))
+    a("newton           off")
+    a("units            si")
+    a("communicate      single vel yes")
+    if pl.dim == 3:
+        a("processors       * * 1")
+    a("")
+    a("# ---- 2. particles")
+    a("read_data        data/particles.data")
+    a(f"neighbor         {num(pl.skin)} bin")
+    a("neigh_modify     delay 0")
+    a("")
+    a("# ---- 3. contact law (per-type-pair tables)")
+    a("include          data/properties.in")
+    a(f"pair_style       gran {model} {settings}")
+    a("pair_coeff       * *")
+    a("")
+    a("# ---- 4. walls")
+    for o in owners:
+        a(f"fix              mesh_{ident(o)} all mesh/surface file meshes/{ident(o)}.stl "
+          f"type {pl.types.wall_type[o]}")
+    if fixed:
+        a(f"fix              walls all wall/gran {model} mesh n_meshes {len(fixed)} meshes "
+          + " ".join(f"mesh_{ident(o)}" for o in fixed) + f" {settings}")
+    if gate:
+        a(f"fix              gatewall all wall/gran {model} mesh n_meshes 1 meshes mesh_{ident(gate)} {settings}")
+    a("")
+    a("# ---- 5. motion")
+    a("fix              integrate all nve/sphere")
+    if g > 0:
+        a(f"fix              gravity all gravity {num(g)} vector {num(gx / g)} {num(gy / g)} 0.0")
+    if pl.dim == 3:
+        a("fix              inplane all setforce NULL NULL 0.0")
+    else:
+        a("fix              inplane all enforce2d")
+    a("")
+    a("# ---- 6. output")
+    a("compute          ket all ke")
+    a("compute          erot all erotate/sphere")
+    if pl.dim == 2:
+        a("# erotate/sphere assumes 0.4 m r^2; the 2D integrator uses 0.5 m r^2 (hence 1.25 x)")
+    a(f"variable         kin equal {kin}")
+    a("variable         natoms equal atoms")
+    a("variable         now equal step")
+    a("thermo_style     custom step atoms c_ket c_erot")
+    a(f"thermo           {pl.sample}")
+    a("thermo_modify    lost ignore norm no flush yes")
+    a(f"dump             frames all custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
+    a("dump_modify      frames sort id")
+    a("")
+    a("# ---- 7. release")
+    a(f"timestep         {num(pl.dt)}")
+    if gate:
+        a(f"unfix            gatewall")
+        a(f"unfix            mesh_{ident(gate)}")
+    a("")
+    a("# ---- 8. run")
+    stop = scene.run.stop_when_kinetic_below
+    a(f"variable         total equal {pl.total}")
+    if pl.drop_step >= 0:
+        a(f"run              {pl.drop_step}")
+        a("print            \"runout: friction drop at step ${now}\"")
+        a("include          data/properties-drop.in")
+        a("run              0 post no")
+    if stop > 0:
+        a(f"variable         sample equal {pl.sample}")
+        a(f"variable         stop equal {stop!r}")
+        a("variable         peak equal 0.0")
+        a("variable         upto equal min(step+${sample},${total})")
+        if pl.drop_step < 0:
+            a("run              0 post no")
+        a("label            chunk")
+        a("run              ${upto} upto pre no post no")
+        a("if \"${kin} > ${peak}\" then \"variable peak equal ${kin}\"")
+        a("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain'\" \"jump SELF done\"")
+        a("if \"${kin} < ${stop}*${peak}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
+        a("if \"${now} < ${total}\" then \"jump SELF chunk\"")
+        a("label            done")
+    else:
+        a("run              ${total} upto")
+    a("write_dump       all custom post/final.txt id type radius x y vx vy omegaz modify sort id")
+    a("print            \"runout: finished at step ${now}\"")
+    return "\n".join(L) + "\n"
+
+
+def readme_text(scene, stem) -> str:
+    return (f"LIGGGHTS case of the runout scene \"{scene.name}\". Run it here with:\n"
+            f"    liggghts -in {stem}        (MPI: mpirun -np 4 liggghts -in {stem}); dumps go to post/\n")
+
+
+def write_case(scene, particles, case_dir, seed) -> "Path":
+    """Write the case folder; return the path of its input script."""
+    from pathlib import Path
+
+    case = Path(case_dir)
+    geometry = build_geometry(scene)
+    pl = plan(scene, particles)
+    stem = f"in.{ident(scene.name)}"
+    (case / "post").mkdir(parents=True, exist_ok=True)
+    (case / "meshes").mkdir(parents=True, exist_ok=True)
+    atomic_write_text(case / "data" / "particles.data", data_text(scene, particles, pl, seed))
+    atomic_write_text(case / "data" / "properties.in", properties_text(
+        scene, pl, geometry, header="# per-atom-type-pair contact properties (types: see the input's header)"))
+    if pl.drop_step >= 0:
+        rel = scene.release
+        atomic_write_text(case / "data" / "properties-drop.in", properties_text(
+            scene, pl, geometry, friction=rel.friction, wall_friction=rel.wall_friction,
+            header=f"# friction after the drop at t = {rel.at:g} s: the same fix IDs, so they replace the tables"))
+    for o in geometry.owners:
+        tmp = case / "meshes" / f".{ident(o)}.stl.part"
+        write_stl(tmp, geometry, geometry.segments_of(o), pl.z_half)
+        tmp.replace(case / "meshes" / f"{ident(o)}.stl")
+    atomic_write_text(case / "README", readme_text(scene, stem))
+    path = case / stem
+    atomic_write_text(path, input_text(scene, pl, geometry, seed))
+    return path
