@@ -22,6 +22,7 @@ from . import kernels as K
 from . import layout as L
 
 ENERGY_TOLERANCE = 0.05   # fraction of the available energy the total may grow by before it is "unstable"
+INDEX = np.int32          # list offsets: 2^31 pairs is ~10^9 particles, and 4 bytes less per particle each
 MAX_OVERLAP = 0.5         # overlap / smaller radius that stops a run as unstable
 
 CAUSES = {
@@ -98,7 +99,9 @@ class Simulation:
         self._wall_grid(rmax + skin, cell, n)
         self.diag = np.zeros(L.NDIAG)
         self.diag[L.D_NEED] = 1.0
-        self._alloc_pairs(4 * n + 16)
+        # a settled 2D packing has ~2.2 listed pairs per particle (half list, with the skin): start
+        # at 3 and grow by 30 % when a rebuild finds more
+        self._alloc_pairs(3 * n + 16)
         self._alloc_walls(n // 2 + 16)
         ncx, ncy = iprm[L.I_NCX], iprm[L.I_NCY]
         self.cell_ix = np.zeros(n, np.int32)
@@ -107,7 +110,7 @@ class Simulation:
         self.row_head = np.zeros(ncy, np.int32)
         self.col_cur = np.zeros(ncx, np.int32)
         self.col_prev = np.zeros(ncx, np.int32)
-        self.row_count = np.zeros(n, np.int64)
+        self.row_count = np.zeros(n, INDEX)
         self.t = 0.0
         self.steps = 0
 
@@ -116,10 +119,10 @@ class Simulation:
     def _alloc_pairs(self, cap):
         n = self.n
         old = getattr(self, "pp_start", None)
-        self.pp_start = np.zeros(n + 1, np.int64) if old is None else old
+        self.pp_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pp_j = np.zeros(cap, np.int32)
         self.pp_s = np.zeros(cap)
-        self.old_start = np.zeros(n + 1, np.int64)
+        self.old_start = np.zeros(n + 1, INDEX)
         self.old_j = np.zeros(cap, np.int32)
         self.old_s = np.zeros(cap)
         wcap = len(getattr(self, "pw_f", ()))
@@ -134,11 +137,11 @@ class Simulation:
     def _alloc_walls(self, cap):
         n = self.n
         old = getattr(self, "pw_start", None)
-        self.pw_start = np.zeros(n + 1, np.int64) if old is None else old
+        self.pw_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pw_f = np.zeros(cap, np.int32)
         self.pw_s = np.zeros(cap)
         self.pw_side = np.zeros(cap, np.int8)
-        self.wold_start = np.zeros(n + 1, np.int64)
+        self.wold_start = np.zeros(n + 1, INDEX)
         self.wold_f = np.zeros(cap, np.int32)
         self.wold_s = np.zeros(cap)
         self.wold_side = np.zeros(cap, np.int8)
@@ -186,9 +189,9 @@ class Simulation:
         feats = np.concatenate(feats) if feats else np.zeros(0, np.int32)
         order = np.lexsort((feats, cells))
         cells, feats = cells[order], feats[order]
-        self.wg_start = np.zeros(wncx * wncy + 1, np.int64)
+        self.wg_start = np.zeros(wncx * wncy + 1, np.int32 if len(feats) < 2**31 else np.int64)
         np.add.at(self.wg_start, cells + 1, 1)
-        self.wg_start = np.cumsum(self.wg_start)
+        self.wg_start = np.cumsum(self.wg_start).astype(self.wg_start.dtype)
         self.wg_feat = feats.astype(np.int32)
         self.prm[L.P_WCELL], self.prm[L.P_WXMIN], self.prm[L.P_WYMIN] = wcell, xmin, ymin
         self.iprm[L.I_WNCX], self.iprm[L.I_WNCY] = wncx, wncy
@@ -321,6 +324,12 @@ class Simulation:
 
     def disarm_energy_guard(self):
         self.prm[L.P_EREF] = math.inf
+
+    def memory_bytes(self) -> int:
+        """Bytes held in the arrays of this simulation (its whole working set: kernels allocate nothing)."""
+        total = sum(v.nbytes for v in vars(self).values() if isinstance(v, np.ndarray))
+        g = self.geometry
+        return total + sum(a.nbytes for a in (g.seg, g.seg_vert, g.seg_friction, g.seg_owner, g.vert, g.vert_friction))
 
     # -- observables --------------------------------------------------------------------------
 
