@@ -59,7 +59,8 @@ def tile_scene(base_dir: Path, k: int):
 
 
 def measure(scene, parts, steps: int, repeats: int):
-    times = []
+    """Median wall time (s) of ``steps`` steps from release, and the time (s) of one list rebuild."""
+    times, rebuild = [], []
     for _ in range(repeats):
         sim = Simulation(scene, parts)
         sim.release()
@@ -67,7 +68,13 @@ def measure(scene, parts, steps: int, repeats: int):
         t0 = time.perf_counter()
         sim.step(steps)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)), sim
+        k = 20
+        t0 = time.perf_counter()
+        for _ in range(k):  # the same steps with a rebuild forced before each
+            sim.diag[L.D_NEED] = 1.0
+            sim.step(1)
+        rebuild.append((time.perf_counter() - t0) / k - times[-1] / steps)
+    return float(np.median(times)), max(float(np.median(rebuild)), 0.0), sim
 
 
 def main(argv=None):
@@ -78,29 +85,36 @@ def main(argv=None):
     ks = [2, 6] if args.quick else [2, 6, 18, 58]
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or ''}"
           f" python {platform.python_version()}; reference DEM on one core")
-    print(f"{'N':>9} {'steps':>6} {'s/step':>10} {'particle-steps/s':>17} {'bytes/particle':>15} "
-          f"{'pairs/particle':>15} {'rebuilds':>8}")
+    print(f"{'N':>9} {'steps':>6} {'s/step':>10} {'particle-steps/s':>17} {'s/rebuild':>10} "
+          f"{'flowing p-steps/s':>18} {'bytes/particle':>15} {'pairs/particle':>15} {'rebuilds':>8}")
     rows = []
+    interval = None
     with tempfile.TemporaryDirectory() as tmp:
         for k in ks:
             scene, parts = tile_scene(Path(tmp), k)
             n = len(parts)
             steps = int(max(100, min(20000, 3e7 / n)))
             rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-            wall, sim = measure(scene, parts, steps, args.repeats if n < 5e5 else 1)
+            wall, t_rebuild, sim = measure(scene, parts, steps, args.repeats if n < 5e5 else 1)
             per_step = wall / steps
             mem = sim.memory_bytes() / n
-            rows.append((n, per_step))
-            print(f"{n:>9} {steps:>6} {per_step:>10.3e} {n / per_step:>17.3e} {mem:>15.0f} "
-                  f"{sim.pp_start[-1] / n:>15.2f} {int(sim.diag[L.D_REBUILDS]):>8}", flush=True)
+            if interval is None:  # the smallest column flows for long enough to show the rebuild rate
+                interval = steps / max(int(sim.diag[L.D_REBUILDS]), 1)
+            flowing = per_step + t_rebuild / interval
+            rows.append((n, flowing))
+            print(f"{n:>9} {steps:>6} {per_step:>10.3e} {n / per_step:>17.3e} {t_rebuild:>10.3e} "
+                  f"{n / flowing:>18.3e} {mem:>15.0f} {sim.pp_start[-1] / n:>15.2f} "
+                  f"{int(sim.diag[L.D_REBUILDS]):>8}", flush=True)
             del sim
             _ = rss0
     ns, ts = np.array(rows).T
     slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
-    print(f"log-log slope of time per step against N: {slope:.3f} (target <= 1.05)")
+    print(f"flowing = a step plus a list rebuild every {interval:.0f} steps (the rate of the smallest column, "
+          "which flows for the whole timed window; larger ones are timed at the start of their collapse)")
+    print(f"log-log slope of flowing time per step against N: {slope:.3f} (target <= 1.05)")
     at1e4 = [n / t for n, t in rows if 5e3 < n < 2e4]
     if at1e4:
-        print(f"at N ~ 10^4: {at1e4[0]:.3g} particle-steps/s (target >= 2e7; LIGGGHTS 3.8 ~ 1e7 on this scene, "
+        print(f"at N ~ 10^4, flowing: {at1e4[0]:.3g} particle-steps/s (target >= 2e7; LIGGGHTS 3.8 ~ 1e7 on this scene, "
               "shared/notes/liggghts-2d.md)")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(f"peak resident memory of this process: {peak / 2**20:.0f} MiB")
