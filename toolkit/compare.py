@@ -269,6 +269,17 @@ def verdict(a: dict, b: dict) -> dict:
     return out
 
 
+def false_differ_chance(n: int):
+    """Chance that one metric reads *differ* between two groups of n runs each drawn from the same
+    normal scatter: P(F(1, 2n-2) > 4n) (the difference of means against 2 x the pooled sample
+    standard deviations). About 10 % for n = 2, 2.6 % for n = 3, 0.2 % for n = 5; None for n < 2."""
+    if n < 2:
+        return None
+    from scipy.stats import f
+
+    return float(f.sf(4.0 * n, 1, 2 * n - 2))
+
+
 # ----------------------------------------------------------------------------------------------
 # the comparison
 
@@ -364,7 +375,8 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=()) -> Pat
         for k, unit, what in METRICS:
             v = verdict(stats[ref][k], stats[g][k])
             rows.append({"metric": k, "unit": unit, "what": what, **v})
-        verdicts.append({"reference": ref, "group": g, "rows": rows})
+        n = min(len(groups[ref]), len(groups[g]))
+        verdicts.append({"reference": ref, "group": g, "rows": rows, "false_differ_chance": false_differ_chance(n)})
 
     declared = {}
     for g, rms in groups.items():
@@ -522,6 +534,11 @@ def _markdown(data, groups, figures) -> str:
             head += f" ({len(other)} not judged)." if other else "."
         L.append(head)
         L.append("")
+        if v.get("false_differ_chance") is not None:
+            L.append(f"(With this many seeds, a metric reads *differ* by chance alone about "
+                     f"{100 * v['false_differ_chance']:.1f} % of the time: one or two marginal *differ* among "
+                     f"{len(v['rows'])} metrics is not evidence; more seeds sharpen the verdict.)")
+            L.append("")
         a, b = v["reference"], v["group"]
         L.append(f"| metric | unit | {a} mean +- spread (n) | {b} mean +- spread (n) | difference | combined spread | verdict |")
         L.append("|---|---|---|---|---|---|---|")

@@ -99,18 +99,20 @@ def centre_of_mass(x, y, m) -> tuple[float, float]:
 def travel_angle(x0, y0, r0, x, y, r, gap_diameters: float = 2.0) -> dict:
     """Travel angle (Heim's ratio) from the released mass (x0, y0, r0) to the deposit (x, y, r), m.
 
-    H (m) is the drop from the highest point of the released mass, its crown (the top of the rearmost
-    grain whose top lies within one largest diameter of the highest top: a flat-topped column has no
-    single highest grain, and its crown is at the back) to the farthest point of the deposit (the bottom of the grain at
-    the end of the continuous deposit, :func:`deposit_end`, so a grain bounced ahead does not count);
-    L (m) is the horizontal distance between them. Returns H, L, H_over_L and the angle in degrees."""
+    H (m) is the drop from the highest point of the released mass (the highest grain top) to the
+    farthest point of the deposit; L (m) is measured from the crown, the rearmost grain whose top lies
+    within one largest diameter of the highest top (a flat-topped column has no single highest grain,
+    and its crown is at the back). The farthest point of the deposit is its end
+    (:func:`deposit_end`, so a grain bounced ahead does not count) at the bottom of the lowest grain
+    within one largest diameter of that end. Returns H, L, H_over_L and the angle in degrees."""
     x0, y0, r0, x, y, r = (np.asarray(a, float) for a in (x0, y0, r0, x, y, r))
     top = y0 + r0
     cand = np.flatnonzero(top >= top.max() - 2.0 * r0.max())
     h = cand[np.argmin(x0[cand])]
     end = deposit_end(x, r, gap_diameters)
-    tip = int(np.argmin(np.abs((x + r) - end)))
-    H = float(top[h] - (y[tip] - r[tip]))
+    near = np.flatnonzero(((x + r) >= end - 2.0 * r.max()) & ((x - r) <= end))
+    tip = near[np.argmin((y - r)[near])]
+    H = float(top.max() - (y[tip] - r[tip]))
     L = float(end - x0[h])
     ratio = H / L if L > 0 else None
     return {"H": H, "L": L, "H_over_L": ratio,
