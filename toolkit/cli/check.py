@@ -9,7 +9,7 @@ from .. import packing, physics
 from ..geometry import build
 from .common import load_scene
 
-BYTES_PER_PARTICLE = 300  # reference DEM working set, measured by benchmarks/throughput.py
+BYTES_PER_PARTICLE = 290  # reference DEM working set, measured by benchmarks/throughput.py (282-291)
 
 
 def add(sub):
