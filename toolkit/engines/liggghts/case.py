@@ -442,18 +442,25 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
         a("include          data/properties-drop.in")
         a("run              0 post no")
     if stop > 0:
+        left = pl.total - max(pl.drop_step, 0)
+        nch, rem = divmod(left, pl.sample)
         a(f"variable         sample equal {pl.sample}")
         a(f"variable         stop equal {stop!r}")
         a("variable         peak equal 0.0")
-        a("variable         upto equal min(step+${sample},${total})")
+        a("variable         thresh equal v_stop*v_peak")
         if pl.drop_step < 0:
             a("run              0 post no")
-        a("label            chunk")
-        a("run              ${upto} upto pre no post no")
-        a("if \"${kin} > ${peak}\" then \"variable peak equal ${kin}\"")
-        a("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain'\" \"jump SELF done\"")
-        a("if \"${kin} < ${stop}*${peak}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
-        a("if \"${now} < ${total}\" then \"jump SELF chunk\"")
+        if nch > 0:
+            a(f"variable         chunks loop {nch}")
+            a("label            chunk")
+            a("run              ${sample} pre no post no")
+            a("if \"${kin} > ${peak}\" then \"variable peak equal ${kin}\"")
+            a("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain'\" \"jump SELF done\"")
+            a("if \"${kin} < ${thresh}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
+            a("next             chunks")
+            a("jump             SELF chunk")
+        if rem > 0:
+            a(f"run              {rem} pre no post no")
         a("label            done")
     else:
         a("run              ${total} upto")
