@@ -420,8 +420,8 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=()) -> Pat
 
 def _velocity_profiles(groups):
     """Velocity profiles at stations and times common to every run: stations 0.2 and 0.4 of the mean
-    front travel ahead of the initial front, at the mean time of the kinetic-energy peak and at twice
-    it (the frame nearest each time)."""
+    front travel ahead of the initial front, at two and three times the mean time of the kinetic-energy
+    peak, when the flow has reached both (the frame nearest each time)."""
     rms = [rm for g in groups.values() for rm in g if rm.series.get("front", {}).get("t")]
     f0 = [rm.scalars.get("front_x_initial") for rm in rms]
     tr = [rm.scalars.get("front_travel") for rm in rms]
@@ -429,7 +429,7 @@ def _velocity_profiles(groups):
     if not rms or None in f0 or None in tr or None in tp:
         return
     stations = [float(np.mean(f0) + q * np.mean(tr)) for q in (0.2, 0.4)]
-    times = [float(q * np.mean(tp)) for q in (1.0, 2.0)]
+    times = [float(q * np.mean(tp)) for q in (2.0, 3.0)]
     for rm in rms:
         res = results.read(rm.path)
         ft = np.asarray([t for t, _ in res.frames])
@@ -690,7 +690,12 @@ def _figures(report_dir: Path, groups: dict, ref: str) -> dict:
             ax.set_title(f"x = {x:.3g} m, t = {t:.3g} s (frame)", fontsize=8)
             ax.set_xlabel("vx (m/s)")
         axes[0, 0].set_ylabel("height above the bed (m)")
-        axes[0, 0].legend(fontsize=7)
+        by_label = {}
+        for ax in axes[0]:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                by_label.setdefault(lab, h)
+        if by_label:
+            axes[0, 0].legend(list(by_label.values()), list(by_label), fontsize=7)
         fig.tight_layout()
         save(fig, "velocity_profiles.png", "Velocity profiles")
 
