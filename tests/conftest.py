@@ -48,7 +48,7 @@ def trajectories(res):
 @pytest.fixture(params=engines.ENGINES)
 def engine(request):
     """Each engine in turn; skipped, saying why, only where it is not installed."""
-    why = engines.get(request.param).unavailable()
+    why = engines.get(request.param).unavailable()  # a module that does not import is an error, not a skip
     if why is not None:
         pytest.skip(f"engine '{request.param}' not available: {why}")
     return request.param

@@ -44,7 +44,7 @@ def main(args):
         names = engines.installed()
         for n in engines.ENGINES:
             if n not in names:
-                print(f"skipping engine '{n}': {engines.get(n).unavailable()}", file=sys.stderr)
+                print(f"skipping engine '{n}': {engines.unavailable(n)}", file=sys.stderr)
     else:
         names = [args.engine]
     out = Path(args.out)

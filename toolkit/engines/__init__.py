@@ -29,9 +29,17 @@ def get(name: str):
     return importlib.import_module(f"{__name__}.{name}")
 
 
+def unavailable(name: str) -> str | None:
+    """Why engine ``name`` cannot run here (None when it can); a module that fails to import counts."""
+    try:
+        return get(name).unavailable()
+    except ImportError as exc:
+        return f"its module does not import ({exc})"
+
+
 def installed() -> list[str]:
     """Names of the engines that can run on this machine."""
-    return [n for n in ENGINES if get(n).unavailable() is None]
+    return [n for n in ENGINES if unavailable(n) is None]
 
 
 def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool = True, **options) -> dict:
@@ -46,6 +54,11 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     particles = packing.initial(scene, seed, progress=progress)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # the walls beside every run, so metrics and pictures need no engine-specific file
+    from ..geometry import build
+    from ..results import atomic_write_text
+
+    atomic_write_text(out_dir / "segments.csv", build(scene).to_csv())
     return engine.run(scene, particles, out_dir, seed, progress=progress, **options)
 
 
