@@ -396,7 +396,8 @@ class Simulation:
                     if frames:
                         self._frame(frames)
                     next_out += out_every
-                bar.update(self.t, self.steps * self.n / max(time.perf_counter() - t0, 1e-9))
+                rate = self.steps / max(time.perf_counter() - t0, 1e-9)
+                bar.update(self.t, rate, unit=f"steps/s ({rate * self.n:.3g} particle-steps/s)")
                 if self.steps > rest_after:
                     peak = max(peak, ke)
                     if self.alive.sum() == 0:
