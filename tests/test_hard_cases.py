@@ -1,0 +1,565 @@
+"""Hard cases for numerical stability, run against every installed engine (the ``engine`` fixture).
+
+Each case is a scene with its expected outcome. An engine must either run it correctly or stop with
+``status = "unstable"`` and a message naming the cause -- never a silent wrong answer. A case that an
+engine cannot represent exactly (it lists the relevant line under result.json "differences") may be
+skipped for that engine, saying so.
+
+What is expected where (README, "The model"): an isolated pair is stable up to dt_fraction
+1/sqrt(2) ~ 0.7, dense packings are run at 0.1-0.3 and the scene warns above 0.5.
+
+Known limits of the reference DEM are marked ``xfail(strict=True)`` for the reference only (so a fix
+shows up as an XPASS):
+
+* a settled packing at rest run at dt_fraction 0.55-0.8 rearranges by several radii with status "ok"
+  (an unstable mode saturated by the Coulomb cap: the energy guard, 5 % of the energy above the domain
+  floor, never sees it);
+* with e = 0.05 the half-step dashpot at the default dt_fraction 0.2 gives about half the restitution.
+
+Explicit packings with overlaps of 20 % of a radius are *released*, not refused: ``check`` warns,
+and the stored spring energy (1/2 kn delta^2 per contact, about 2000 m g r of a 1 mm grain at kn = 1e4)
+becomes kinetic energy -- grains leave at metres per second. The test asserts that no energy is
+created on the way and that every grain that leaves is counted as lost.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit import engines, packing, physics, results
+from toolkit.errors import SceneError
+from toolkit.geometry import build as build_geometry
+from conftest import write_scene
+
+CAUSE_WORDS = ("energy grew", "overlap exceeded", "NaN", "nan", "tunnelling", "crossed a wall")
+RHO = 2650.0
+
+
+def _mass(r):
+    return 4.0 / 3.0 * math.pi * np.asarray(r, float) ** 3 * RHO
+
+
+def run(engine, scene, out):
+    """Run and read back; a run whose final.csv holds no particle (every grain left) reads as empty."""
+    info = engines.simulate(engine, scene, out, progress=False)
+    try:
+        return results.read(out)
+    except SceneError:   # results.read refuses a header-only final.csv
+        return results.Result(path=Path(out), info=info, final=packing.Particles.at_rest([], [], []),
+                              ids=np.zeros(0, dtype=int), frames=results.read_pvd(out))
+
+
+def assert_unstable_with_cause(res):
+    info = res.info
+    assert info["status"] == "unstable", f"expected 'unstable', got {info['status']}: {info['message']}"
+    assert any(w in info["message"] for w in CAUSE_WORDS), f"no named cause in: {info['message']}"
+
+
+def kinetic0(rows):
+    rows = np.asarray(rows, float)
+    m = _mass(rows[:, 2])
+    return float(0.5 * np.sum(m * (rows[:, 3] ** 2 + rows[:, 4] ** 2)))
+
+
+def ke_series(res):
+    e = res.info.get("energy", {})
+    return np.asarray(e.get("t", []), float), np.asarray(e.get("kinetic", []), float)
+
+
+def inside_polygon(x, y, poly):
+    """Ray casting: whether each (x, y) lies inside the closed polygon (n, 2)."""
+    x, y = np.atleast_1d(x), np.atleast_1d(y)
+    inside = np.zeros(len(x), dtype=bool)
+    px, py = poly[:, 0], poly[:, 1]
+    qx, qy = np.roll(px, -1), np.roll(py, -1)
+    for ax, ay, bx, by in zip(px, py, qx, qy):
+        cond = (ay > y) != (by > y)
+        xc = ax + (y - ay) * (bx - ax) / np.where(by != ay, by - ay, 1e-300)
+        inside ^= cond & (x < xc)
+    return inside
+
+
+# ----------------------------------------------------------------------------------------------
+# a settled packing in a box, shared by the cases below (settled once by the reference DEM)
+
+BOX = """
+[scene]
+name = "{name}"
+gravity = [0.0, {g}]
+[material]
+density = 2650.0
+kn = {kn}
+kt = {kt}
+friction = {mu}
+restitution = {e}
+damping = "{damping}"
+[[wall]]
+id = "floor"
+points = [[-0.002, 0.0], [0.2, 0.0]]
+[[wall]]
+id = "back"
+points = [[0.0, 0.0], [0.0, 0.05]]
+[[wall]]
+id = "gate"
+points = [[0.04, 0.0], [0.04, 0.05]]
+[packing]
+{packing}
+[release]
+kind = "{release}"
+{gate}
+[domain]
+bounds = [[-0.01, -0.01], [0.21, 0.06]]
+[run]
+duration = {duration}
+stop_when_kinetic_below = 0.0
+dt_fraction = {dtf}
+output_interval = {oi}
+"""
+
+
+def box_toml(name="box", g=-9.81, kn=1e4, kt=5e3, mu=0.5, e=0.5, damping="viscous", release="none",
+             duration=0.1, dtf=0.2, oi=0.05, packing_spec='file = "particles.csv"'):
+    gate = 'wall = "gate"' if release == "gate" else ""
+    return BOX.format(name=name, g=g, kn=kn, kt=kt, mu=mu, e=e, damping=damping, release=release, gate=gate,
+                      duration=duration, dtf=dtf, oi=oi, packing=packing_spec)
+
+
+@pytest.fixture(scope="module")
+def settled(tmp_path_factory):
+    """About 110 grains (r 1-1.5 mm) settled under gravity in the 4 cm box: rows (x, y, r)."""
+    folder = tmp_path_factory.mktemp("settled")
+    spec = ('region = [[0.0, 0.0], [0.04, 0.0], [0.04, 0.03], [0.0, 0.03]]\nradius = [0.001, 0.0015]\n'
+            'seed = 1\nsettle = true')
+    sc = write_scene(folder, box_toml(packing_spec=spec))
+    p = packing.initial(sc)
+    return [(float(a), float(b), float(c)) for a, b, c in zip(p.x, p.y, p.r)]
+
+
+# ----------------------------------------------------------------------------------------------
+# time-step fraction swept up to and past 1
+
+
+@pytest.mark.parametrize("dtf", [0.1, 0.3, 0.5, 0.6, 0.7, 0.8, 1.0, 1.5, 2.5])
+def test_dt_fraction_sweep_on_a_packing_at_rest(engine, tmp_path, settled, dtf, request):
+    # up to 0.5 (where the scene starts to warn) a packing at rest stays at rest; past 1 the explicit
+    # scheme must be caught; in between: right, or caught -- never a silently wrong answer
+    if engine == "ref" and dtf in (0.6, 0.7, 0.8):
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "reference DEM: at dt_fraction 0.55-0.8 a settled packing rearranges by ~3 radii within 0.1 s "
+            "with status ok (an unstable mode saturated by the Coulomb cap; the energy guard does not see it)")))
+    sc = write_scene(tmp_path, box_toml(dtf=dtf, duration=0.1), settled)
+    if dtf > 0.5:
+        assert any("dt_fraction" in w for w in sc.warnings)        # the scene says it is risky
+    res = run(engine, sc, tmp_path / "out")
+    if dtf >= 1.0:
+        assert_unstable_with_cause(res)
+        return
+    if dtf > 0.5 and res.status == "unstable":
+        assert_unstable_with_cause(res)
+        return
+    assert res.status == "ok", res.info["message"]
+    rows = np.asarray(settled)
+    assert res.info["lost"] == 0 and len(res.final) == len(rows)
+    moved = np.hypot(res.final.x - rows[res.ids, 0], res.final.y - rows[res.ids, 1])
+    assert moved.max() < 0.1 * rows[:, 2].min(), f"a packing at rest moved by {moved.max():.3g} m"
+
+
+# ----------------------------------------------------------------------------------------------
+# stiffness ratio and a 100x stiffer contact at the same dt fraction; e = 0.05 in a dense collapse
+
+VARIANTS = {
+    "kn/kt=2 (default)": {},
+    "kn/kt=1": {"kt": 1e4},
+    "kn/kt=10": {"kt": 1e3},
+    "kn x100": {"kn": 1e6, "kt": 5e5},
+    "e=0.05": {"e": 0.05},
+}
+
+
+@pytest.fixture(scope="module")
+def collapse_fronts():
+    return {}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_column_collapse_with_hard_contact_parameters(engine, tmp_path, settled, variant, collapse_fronts):
+    # the same released column: every variant must run at dt_fraction 0.2, keep its grains in the box,
+    # create no energy, and (the early collapse being free-fall dominated) reach a similar front
+    kw = dict(kn=1e4, kt=5e3, e=0.5)
+    kw.update(VARIANTS[variant])
+    sc = write_scene(tmp_path, box_toml(release="gate", duration=0.25, oi=0.05, **kw), settled)
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    assert res.info["lost"] == 0
+    rows = np.asarray(settled)
+    p = res.final
+    assert (p.y - p.r > -0.5 * p.r).all() and (p.x + p.r > -0.5 * p.r).all()   # nothing through floor/back
+    m = _mass(rows[:, 2])
+    released = float(np.sum(m * 9.81 * rows[:, 1]))    # the most gravity can give (all to y = 0)
+    t, ke = ke_series(res)
+    assert np.isfinite(ke).all() and ke.max() < released
+    front = res.info["runout"]["front_x_deposit"]
+    assert 0.04 < front < 0.2
+    key = engine
+    if variant == "kn/kt=2 (default)":
+        collapse_fronts[key] = front
+    elif key in collapse_fronts:
+        assert front == pytest.approx(collapse_fronts[key], rel=0.3)
+
+
+# ----------------------------------------------------------------------------------------------
+# polydispersity rmax/rmin = 10 in a dense packing
+
+
+def dense_bidisperse(seed=4, width=0.03, height=0.02, big=0.003, small=0.0003):
+    """Random sequential addition: large grains to ~50 % area, then small ones in the gaps."""
+    rng = np.random.default_rng(seed)
+    pts = []
+
+    def fits(x, y, r):
+        if x - r < 0 or x + r > width or y - r < 0 or y + r > height:
+            return False
+        if not pts:
+            return True
+        a = np.asarray(pts)
+        return bool(np.all(np.hypot(a[:, 0] - x, a[:, 1] - y) >= a[:, 2] + r))
+
+    for r, target, tries in ((big, 0.5, 4000), (small, 0.2, 20000)):
+        area = 0.0
+        for _ in range(tries):
+            if area >= target * width * height:
+                break
+            x, y = rng.random() * width, rng.random() * height
+            if fits(x, y, r):
+                pts.append((x, y, r))
+                area += math.pi * r * r
+    return pts
+
+
+def test_polydisperse_dense_packing_rmax_over_rmin_10(engine, tmp_path):
+    # a tenfold size range: the step is set by the smallest grain, cells by the largest; nothing may
+    # leak through the walls or between the big grains' contacts, and no energy may be created
+    rows = dense_bidisperse()
+    r = np.asarray(rows)[:, 2]
+    assert r.max() / r.min() == pytest.approx(10.0)
+    sc = write_scene(tmp_path, box_toml(name="poly", duration=0.12, oi=0.03), rows)
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    assert res.info["lost"] == 0
+    p = res.final
+    tol = 0.5 * p.r
+    assert (p.y - p.r > -tol).all() and (p.x - p.r > -tol).all() and (p.x + p.r < 0.04 + tol).all()
+    a = np.asarray(rows)
+    m = _mass(a[:, 2])
+    t, ke = ke_series(res)
+    assert np.isfinite(ke).all() and ke.max() < float(np.sum(m * 9.81 * a[:, 1]))
+    ov = packing.overlaps(p, 0.2)
+    assert len(ov) == 0, f"{len(ov)} overlaps deeper than 20 % of the smaller radius at the end"
+
+
+# ----------------------------------------------------------------------------------------------
+# a high-speed impact on a thin wall
+
+THIN = """
+[scene]
+name = "thin-wall"
+gravity = [0.0, 0.0]
+[material]
+density = 2650.0
+kn = 1.0e4
+kt = 5.0e3
+friction = 0.0
+restitution = 0.8
+[[wall]]
+id = "thin"
+points = [[0.0, -0.02], [0.0, 0.02]]
+[packing]
+file = "particles.csv"
+[domain]
+bounds = [[-0.06, -0.05], [0.06, 0.05]]
+[run]
+duration = {duration!r}
+stop_when_kinetic_below = 0.0
+dt_fraction = 0.2
+output_interval = {oi!r}
+"""
+
+
+@pytest.mark.parametrize("speed", [8.0, 40.0, 500.0])
+def test_high_speed_impact_on_a_thin_wall_does_not_tunnel(engine, tmp_path, speed):
+    # 8 m/s: a 30 % overlap, a clean bounce; 40 m/s: deeper than half a radius; 500 m/s: a step longer
+    # than a diameter. The grain must come back or the run must stop naming the cause; it may never
+    # end up behind the wall
+    r = 0.001
+    duration = 0.02 / speed + 4e-4
+    sc = write_scene(tmp_path, THIN.format(duration=duration, oi=duration / 4),
+                     [(-r - 1e-4, 0.0, r, speed, 0.0)])
+    res = run(engine, sc, tmp_path / "out")
+    if res.status == "unstable":
+        assert_unstable_with_cause(res)
+        assert speed > 8.0, "an 8 m/s impact (30 % overlap) must simply bounce"
+        return
+    assert res.status == "ok", res.info["message"]
+    p = res.final
+    assert len(p) == 1, "the grain left the domain: it went through the wall"
+    assert p.x[0] < 0 and p.vx[0] < 0, f"the grain is behind the wall (x = {p.x[0]:.4g} m, vx = {p.vx[0]:.4g} m/s)"
+    if speed == 8.0:
+        assert -p.vx[0] / speed == pytest.approx(physics.restitution_clipped(0.8), rel=0.05)
+
+
+# ----------------------------------------------------------------------------------------------
+# walls: near-vertical and overhanging spline walls, a sharp concave kink, a convex crest
+
+CONTAINER = """
+[scene]
+name = "spline-container"
+gravity = [0.0, 0.0]
+[material]
+density = 2650.0
+kn = 1.0e4
+kt = 5.0e3
+friction = 0.0
+restitution = 1.0
+damping = "none"
+[[slope]]
+id = "cup"
+kind = "spline"
+# left side near vertical (1 mm over 35 mm), right side curling back over the floor (overhang)
+points = [[0.0, 0.04], [0.001, 0.005], [0.012, 0.0], [0.03, 0.001], [0.042, 0.012], [0.04, 0.03], [0.028, 0.04]]
+tolerance = 0.0002
+[[wall]]
+id = "lid"
+points = [[0.028, 0.04], [0.0, 0.04]]
+[packing]
+file = "particles.csv"
+[domain]
+bounds = [[-0.02, -0.02], [0.07, 0.07]]
+[run]
+duration = 0.15
+stop_when_kinetic_below = 0.0
+dt_fraction = 0.05
+output_interval = 0.005
+"""
+
+
+def gas(rng, n, box, r, speed):
+    """n grains of radius r at random non-overlapping places in box ((x0, y0), (x1, y1)), random
+    directions at ``speed`` m/s."""
+    (x0, y0), (x1, y1) = box
+    rows = []
+    while len(rows) < n:
+        x, y = x0 + r + rng.random() * (x1 - x0 - 2 * r), y0 + r + rng.random() * (y1 - y0 - 2 * r)
+        if all(math.hypot(x - a, y - b) > 2.5 * r for a, b, *_ in rows):
+            th = rng.random() * 2 * math.pi
+            rows.append((x, y, r, speed * math.cos(th), speed * math.sin(th)))
+    return rows
+
+
+def energy_kept(res, ke0, tol=0.005):
+    """Frictionless e = 1: the kinetic energy never exceeds its start, and at the moments without
+    contacts (the largest values of the last third) it is back at its start, within ``tol``."""
+    t, ke = ke_series(res)
+    assert len(ke) > 10 and np.isfinite(ke).all()
+    assert ke.max() <= ke0 * (1 + tol), f"kinetic energy grew by {ke.max() / ke0 - 1:.3%}"
+    late = ke[int(len(ke) * 2 / 3):]
+    assert late.max() == pytest.approx(ke0, rel=tol), f"energy lost: {late.max() / ke0 - 1:.3%}"
+
+
+def test_gas_in_a_near_vertical_and_overhanging_spline_container(engine, tmp_path):
+    # grains fly straight at the near-vertical side, under the overhang and into the concave corners:
+    # none may leave the container, and without friction and damping the energy is kept
+    rng = np.random.default_rng(7)
+    rows = gas(rng, 12, ((0.006, 0.006), (0.03, 0.034)), 0.001, 0.4)
+    sc = write_scene(tmp_path, CONTAINER, rows)
+    geo = build_geometry(sc)
+    poly = np.vstack([geo.polyline("cup"), geo.polyline("lid")[1:-1]])
+    xs = poly[:, 0]
+    assert np.any(np.diff(xs[np.argmax(xs):len(geo.polyline('cup'))]) < 0)   # the right side overhangs
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    assert res.info["lost"] == 0 and len(res.final) == len(rows)
+    for t, path in res.frames:
+        p, _ = results.read_frame(path)
+        assert inside_polygon(p.x, p.y, poly).all(), f"a grain is outside the container at t = {t:.3g} s"
+    energy_kept(res, kinetic0(rows))
+
+
+def test_elastic_gas_in_a_box_keeps_its_energy(engine, tmp_path):
+    # e = 1, no friction, no damping: energy conserved within 0.5 % (compared where no contacts act)
+    rng = np.random.default_rng(3)
+    rows = gas(rng, 20, ((0.001, 0.001), (0.039, 0.039)), 0.001, 0.3)
+    toml = box_toml(name="gas", g=0.0, mu=0.0, e=1.0, damping="none", duration=0.15, dtf=0.05, oi=0.005)
+    toml = toml.replace('[[wall]]\nid = "floor"', '[[wall]]\nid = "lid"\npoints = [[0.0, 0.04], [0.04, 0.04]]\n'
+                        '[[wall]]\nid = "floor"')
+    sc = write_scene(tmp_path, toml, rows)
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    assert res.info["lost"] == 0
+    energy_kept(res, kinetic0(rows))
+
+
+KINK = """
+[scene]
+name = "kink"
+gravity = [0.0, -9.81]
+[material]
+density = 2650.0
+kn = 1.0e4
+kt = 5.0e3
+friction = {mu}
+restitution = {e}
+damping = "{damping}"
+[[slope]]
+id = "ground"
+kind = "polyline"
+points = {points}
+[packing]
+file = "particles.csv"
+[domain]
+bounds = [[-0.05, -0.05], [0.08, 0.05]]
+[run]
+duration = {duration}
+stop_when_kinetic_below = {stop}
+dt_fraction = 0.1
+output_interval = 0.01
+"""
+
+
+def test_sharp_concave_kink_holds_a_grain_at_its_wedge_point(engine, tmp_path):
+    # a 30 degree V notch: a grain dropped in comes to rest touching both faces, its centre
+    # r / sin(15 deg) above the apex -- not snagged on the vertex, not pushed out of the notch
+    half = math.radians(15.0)
+    r = 0.001
+    h = 0.01
+    points = f"[[{-h * math.tan(half)!r}, {h!r}], [0.0, 0.0], [{h * math.tan(half)!r}, {h!r}]]"
+    sc = write_scene(tmp_path, KINK.format(mu=0.3, e=0.5, damping="viscous", points=points, duration=0.6,
+                                           stop=1e-6), [(0.0003, 0.008, r)])
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    p = res.final
+    assert len(p) == 1
+    assert p.x[0] == pytest.approx(0.0, abs=0.02 * r)
+    assert p.y[0] == pytest.approx(r / math.sin(half), abs=0.02 * r)
+
+
+def test_convex_crest_keeps_a_gliding_grain_s_energy(engine, tmp_path):
+    # frictionless over a 10 degree crest: the grain pivots on the vertex and slides down; with e = 1 and
+    # no damping its kinetic plus potential energy at the end equals that at the start within 0.5 %
+    r, v0 = 0.001, 0.04
+    m = float(_mass(r))
+    delta0 = m * 9.81 / 1e4
+    th = math.radians(10.0)
+    points = f"[[-0.03, 0.0], [0.0, 0.0], [0.05, {-0.05 * math.tan(th)!r}]]"
+    start = (-0.003, r - delta0, r, v0, 0.0)
+    sc = write_scene(tmp_path, KINK.format(mu=0.0, e=1.0, damping="none", points=points, duration=0.22, stop=0.0),
+                     [start])
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    p = res.final
+    assert len(p) == 1 and p.x[0] > 0.005                      # over the crest and down the slope
+    e0 = 0.5 * m * v0**2 + m * 9.81 * start[1]
+    e1 = 0.5 * m * (p.vx[0] ** 2 + p.vy[0] ** 2) + m * 9.81 * p.y[0]
+    drop = m * 9.81 * (start[1] - p.y[0])
+    assert drop > 10 * 0.5 * m * v0**2                          # most of the energy came from the descent
+    assert e1 - e0 == pytest.approx(0.0, abs=0.005 * (0.5 * m * v0**2 + drop))
+    # the surface followed: the grain is still on the slope (one radius above the face)
+    nx, ny = math.sin(th), math.cos(th)
+    dist = p.x[0] * nx + p.y[0] * ny
+    assert dist == pytest.approx(r, abs=0.05 * r)
+
+
+# ----------------------------------------------------------------------------------------------
+# initial overlaps of 20 % of a radius
+
+
+def overlapping_patch(r=0.001, overlap=0.2):
+    """A hexagonal patch whose neighbours overlap by ``overlap`` radii, resting on the floor."""
+    d = 2 * r * (1 - overlap / 2)
+    rows = []
+    for j in range(4):
+        for i in range(6):
+            rows.append((0.005 + i * d + (d / 2 if j % 2 else 0), r * (1 - overlap) + j * d * math.sqrt(3) / 2, r))
+    return rows
+
+
+def test_initial_overlaps_of_20_percent_are_warned_about_and_released_without_creating_energy(engine, tmp_path):
+    # documented behaviour: not refused; `check` warns; the spring energy is released (violently) and
+    # no energy appears from nowhere; grains that leave are counted as lost
+    rows = overlapping_patch()
+    sc = write_scene(tmp_path, box_toml(name="overlaps", duration=0.1, oi=0.01), rows)
+    p0 = packing.initial(sc)
+    warnings = packing.check_warnings(sc, p0, build_geometry(sc))
+    assert any("initial overlaps" in w for w in warnings)
+    pairs = packing.overlaps(p0, 0.0)
+    d = np.hypot(p0.x[pairs[:, 0]] - p0.x[pairs[:, 1]], p0.y[pairs[:, 0]] - p0.y[pairs[:, 1]])
+    delta = p0.r[pairs[:, 0]] + p0.r[pairs[:, 1]] - d
+    assert delta.max() / p0.r.max() == pytest.approx(0.2, rel=0.01)
+    wall_delta = np.maximum(p0.r - p0.y, 0.0)
+    stored = 0.5 * 1e4 * (np.sum(delta**2) + np.sum(wall_delta**2))
+    res = run(engine, sc, tmp_path / "out")
+    if res.status != "ok":                                      # refusing is allowed, with a message
+        assert res.info["message"]
+        return
+    a = np.asarray(rows)
+    m = _mass(a[:, 2])
+    gravity_bound = float(np.sum(m * 9.81 * (a[:, 1] + 0.01)))  # down to the domain's floor
+    t, ke = ke_series(res)
+    assert np.isfinite(ke).all()
+    assert ke.max() <= 1.02 * (stored + gravity_bound), "kinetic energy above what the springs stored"
+    assert res.info["lost"] == len(rows) - len(res.final)
+    assert len(packing.overlaps(res.final, 0.05)) == 0          # the overlaps are gone
+
+
+# ----------------------------------------------------------------------------------------------
+# very low restitution (0.05)
+
+
+@pytest.mark.parametrize("no_tension", [False, True])
+def test_very_low_restitution_pair_impact(engine, tmp_path, no_tension):
+    # e = 0.05 (damping ratio 0.69): at a fine step the measured restitution is the model's (5 %)
+    from test_engine_physics import impact_scene, measured
+
+    sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=no_tension)
+    sc = sc.with_changes({"run.dt_fraction": 0.005})
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    e_meas, _ = measured(res, wall=False)
+    want = physics.restitution_clipped(0.05) if no_tension else 0.05
+    assert e_meas == pytest.approx(want, rel=0.05)
+
+
+def test_very_low_restitution_at_the_default_step(engine, tmp_path, request):
+    # at dt_fraction 0.2 the restitution of e = 0.05 must still be right, within 10 %, or be flagged
+    from test_engine_physics import impact_scene, measured
+
+    if engine == "ref":
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "reference DEM: the dashpot reads the half-step velocity; with damping ratio 0.69 at dt_fraction "
+            "0.2 the clipped restitution is 0.107 instead of 0.214, silently")))
+    sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=True)
+    sc = sc.with_changes({"run.dt_fraction": 0.2, "run.output_interval": tc / 10})
+    res = run(engine, sc, tmp_path / "out")
+    if res.status == "unstable":
+        assert_unstable_with_cause(res)
+        return
+    e_meas, _ = measured(res, wall=False)
+    assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.1)
+
+
+def test_very_low_restitution_is_caught_where_the_damped_step_is_unstable(engine, tmp_path):
+    # with damping ratio 0.69 the explicit dashpot's stable step shrinks: dt_fraction 0.5 is past it for a
+    # pair (the undamped bound is 0.7) -- the run must stop as unstable, or give the right restitution
+    from test_engine_physics import impact_scene, measured
+
+    sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=True)
+    sc = sc.with_changes({"run.dt_fraction": 0.5, "run.output_interval": tc / 5})
+    res = run(engine, sc, tmp_path / "out")
+    if res.status == "unstable":
+        assert_unstable_with_cause(res)
+        return
+    assert res.status == "ok", res.info["message"]
+    e_meas, _ = measured(res, wall=False)
+    assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.1)
