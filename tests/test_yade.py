@@ -1,0 +1,273 @@
+"""YADE-specific tests of the YADE bridge (issue 4), with the real YADE; skipped only where it is absent.
+
+The shared physics tests (tests/test_engine_physics.py) check YADE against the analytic values; here:
+YADE against the reference DEM on the same impacts, the contact parameters read back from YADE's own
+interactions, a small column collapse against the reference's seed-to-seed spread, deterministic
+emitted scripts, and the failure paths."""
+from __future__ import annotations
+
+import math
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit import engines, physics, results
+from toolkit.engines import yade as Y
+from toolkit.errors import EngineError
+from conftest import TEMPLATES, run, small_column, write_scene
+from test_engine_physics import KN, R, RHO, impact_scene, measured
+
+needs_yade = pytest.mark.skipif(Y.unavailable() is not None, reason=f"YADE not available: {Y.unavailable()}")
+
+
+# ---------------------------------------------------------------------------------------------
+# YADE against the reference DEM
+
+
+@needs_yade
+@pytest.mark.parametrize("wall", [False, True], ids=["pair", "wall"])
+def test_impact_matches_reference(tmp_path, wall):
+    # same scene, same dt: restitution and contact duration within 1 % of the reference's
+    sc, tc, _ = impact_scene(tmp_path, 0.5, wall=wall, no_tension=True)
+    e_ref, d_ref = measured(run("ref", sc, tmp_path / "ref"), wall=wall)
+    e_y, d_y = measured(run("yade", sc, tmp_path / "yade"), wall=wall)
+    print(f"{'wall' if wall else 'pair'}: e ref {e_ref:.5f} yade {e_y:.5f}; contact time ref {d_ref:.5e} s "
+          f"yade {d_y:.5e} s (linear dashpot {tc:.5e} s)")
+    assert e_y == pytest.approx(e_ref, rel=0.01)
+    assert d_y == pytest.approx(d_ref, rel=0.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# the contact parameters YADE really uses
+
+
+def contact_scene(tmp_path):
+    """Two unequal spheres pressed together, the larger also resting on a floor whose friction (0.8)
+    is above the grains' (0.3): ViscElMat alone would take the smaller angle."""
+    r1, r2 = 0.0010, 0.0015
+    parts = [(0.0, r2 + r1 + r2 - 2e-6, r1), (0.0, r2 - 1e-6, r2)]
+    toml = f"""
+    [scene]
+    name = "contacts"
+    gravity = [0.0, 0.0]
+    [material]
+    density = {RHO}
+    kn = {KN}
+    kt = 4000.0
+    friction = 0.3
+    wall_friction = 0.8
+    restitution = 0.4
+    rolling_friction = 0.1
+    [[wall]]
+    id = "floor"
+    points = [[-0.01, 0.0], [0.01, 0.0]]
+    [packing]
+    file = "particles.csv"
+    [domain]
+    bounds = [[-0.02, -0.02], [0.02, 0.02]]
+    [run]
+    duration = 2e-5
+    stop_when_kinetic_below = 0.0
+    dt_fraction = 0.1
+    output_interval = 1e-5
+    """
+    return write_scene(tmp_path, toml, parts), (r1, r2)
+
+
+@needs_yade
+def test_contact_parameters_read_back_from_yade(tmp_path):
+    sc, (r1, r2) = contact_scene(tmp_path)
+    out = tmp_path / "out"
+    run("yade", sc, out)
+    log = (out / "yade.log").read_text()
+    rows = [line.split()[1:] for line in log.splitlines() if line.startswith("RUNOUT-CONTACT")]
+    assert len(rows) == 2, log
+    m1, m2 = (float(physics.mass(sc, r)) for r in (r1, r2))
+    zeta = physics.zeta(0.4)
+    seen = set()
+    for id1, id2, wall, kn, ks, cn, tan_phi, _fn in rows:
+        kn, ks, cn, tan_phi = map(float, (kn, ks, cn, tan_phi))
+        print(f"contact {id1}-{id2} ({wall}): kn {kn!r} ks {ks!r} cn {cn!r} tan(phi) {tan_phi!r}")
+        assert kn == pytest.approx(KN, rel=1e-12)        # in series: 2 kn with 2 kn gives kn
+        assert ks == pytest.approx(4000.0, rel=1e-12)
+        if wall == "-":                                   # the unequal pair
+            meff = m1 * m2 / (m1 + m2)
+            assert cn == pytest.approx(2 * zeta * math.sqrt(meff * KN), rel=1e-12)
+            assert tan_phi == pytest.approx(0.3, rel=1e-12)
+        else:                                             # the larger grain on the floor
+            assert wall == "floor"
+            assert cn == pytest.approx(2 * zeta * math.sqrt(m2 * KN), rel=1e-12)
+            assert tan_phi == pytest.approx(0.8, rel=1e-12)
+        seen.add(wall)
+    assert seen == {"-", "floor"}
+    # the same numbers for every contact of every frame
+    for f in sorted((out / "case" / "out").glob("contacts_*.txt")):
+        for c in Y.read_contacts(f):
+            assert c["kn"] == pytest.approx(KN, rel=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# a small column collapse against the reference's seed-to-seed spread
+
+
+@needs_yade
+def test_small_column_runs_to_rest_within_reference_spread(tmp_path):
+    ref = []
+    for seed in (1, 2, 3, 4):
+        info = engines.simulate("ref", small_column(tmp_path / f"scene-{seed}", seed), tmp_path / f"ref-{seed}",
+                                progress=False)
+        assert info["status"] == "ok"
+        ref.append(info["runout"]["front_x_deposit"])
+    sc = small_column(tmp_path / "scene-1", 1)
+    out = tmp_path / "yade"
+    info = engines.simulate("yade", sc, out, progress=False)
+    res = results.read(out)
+    assert res.status == "ok", res.info["message"]
+    assert res.info["message"].startswith("at rest"), res.info["message"]
+    assert len(res.frames) >= 3 and len(res.final) == info["n_particles"] - info["lost"]
+    front = info["runout"]["front_x_deposit"]
+    lo, hi = min(ref) - 2 * np.std(ref), max(ref) + 2 * np.std(ref)
+    print(f"deposit front: yade {front:.4f} m (seed 1, {info['steps']} steps to rest at "
+          f"{info['simulated_time']:.3f} s, {info['particle_steps_per_second']:.3g} particle-steps/s); "
+          f"ref seeds 1-4 {', '.join(f'{v:.4f}' for v in ref)} m, mean {np.mean(ref):.4f} sd {np.std(ref):.4f}; "
+          f"accepted [{lo:.4f}, {hi:.4f}] (min - 2 sd, max + 2 sd)")
+    assert lo <= front <= hi
+
+
+# ---------------------------------------------------------------------------------------------
+# emitted scripts
+
+
+@needs_yade
+@pytest.mark.parametrize("template", sorted(p.parent.name for p in TEMPLATES.glob("*/scene.toml")))
+def test_emitted_case_is_deterministic(tmp_path, template):
+    from toolkit import scene as scene_mod
+
+    sc = scene_mod.load(TEMPLATES / template / "scene.toml")
+    a = engines.emit("yade", sc, tmp_path / "a", progress=False)
+    b = engines.emit("yade", sc, tmp_path / "b", progress=False)
+    names = sorted(p.name for p in a.parent.iterdir())
+    assert names == sorted(p.name for p in b.parent.iterdir())
+    assert {"runout_yade.py", "particles.txt", "walls.txt", "README.md"} <= set(names)
+    for n in names:
+        assert (a.parent / n).read_bytes() == (b.parent / n).read_bytes(), n
+    text = a.read_text()
+    assert "import toolkit" not in text and "from toolkit" not in text      # self-contained
+    compile(text, str(a), "exec")
+
+
+def test_emit_without_yade_still_writes(tmp_path, monkeypatch):
+    # writing the inputs needs no YADE
+    monkeypatch.setenv("RUNOUT_YADE", str(tmp_path / "no-such-yade"))
+    sc, _ = contact_scene(tmp_path / "scene")
+    from toolkit import packing
+
+    path = Y.write(sc, packing.initial(sc, 1, progress=False), tmp_path / "case", 1)
+    assert path.name == "runout_yade.py" and (path.parent / "particles.txt").is_file()
+
+
+# ---------------------------------------------------------------------------------------------
+# failures
+
+
+def test_missing_yade_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("RUNOUT_YADE", str(tmp_path / "no-such-yade"))
+    assert "RUNOUT_YADE" in Y.unavailable()
+    sc, _ = contact_scene(tmp_path / "scene")
+    from toolkit import packing
+
+    with pytest.raises(EngineError, match="not available"):
+        Y.run(sc, packing.initial(sc, 1, progress=False), tmp_path / "out", 1, progress=False)
+    assert results.read(tmp_path / "out").status == "failed"
+
+
+def test_failing_yade_names_command_exit_code_and_log(tmp_path, monkeypatch):
+    fake = tmp_path / "fake-yade"
+    fake.write_text("#!/bin/sh\necho 'pretending to be yade'\nexit 3\n")
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("RUNOUT_YADE", str(fake))
+    Y._version.cache_clear()
+    sc, _ = contact_scene(tmp_path / "scene")
+    from toolkit import packing
+
+    with pytest.raises(EngineError) as exc:
+        Y.run(sc, packing.initial(sc, 1, progress=False), tmp_path / "out", 1, progress=False)
+    msg = str(exc.value)
+    assert str(fake) in msg and "exited with code 3" in msg and str(tmp_path / "out" / "yade.log") in msg
+    assert "pretending to be yade" in (tmp_path / "out" / "yade.log").read_text()
+    info = results.read(tmp_path / "out").info
+    assert info["status"] == "failed" and "exited with code 3" in info["message"]
+
+
+@needs_yade
+def test_grain_through_the_floor_is_unstable(tmp_path):
+    # 100 m/s at half the critical step: 2.5 mm per step against a 1 mm grain -- it goes through
+    parts = [(0.0, 0.003, R, 0.0, -100.0)]
+    toml = f"""
+    [scene]
+    name = "leak"
+    gravity = [0.0, -9.81]
+    [material]
+    density = {RHO}
+    kn = {KN}
+    kt = 5000.0
+    friction = 0.0
+    restitution = 0.9
+    [[wall]]
+    id = "floor"
+    points = [[-0.01, 0.0], [0.01, 0.0]]
+    [packing]
+    file = "particles.csv"
+    [domain]
+    bounds = [[-0.02, -0.02], [0.02, 0.02]]
+    [run]
+    duration = 0.002
+    stop_when_kinetic_below = 0.0
+    dt_fraction = 0.5
+    output_interval = 0.0005
+    """
+    sc = write_scene(tmp_path, toml, parts)
+    info = engines.simulate("yade", sc, tmp_path / "out", progress=False)
+    print(info["message"])
+    assert info["status"] == "unstable"
+    assert "floor" in info["message"]
+    assert not (tmp_path / "out" / "final.csv").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# differences
+
+
+def test_differences_name_what_yade_cannot_do(tmp_path):
+    base = """
+    [scene]
+    name = "d"
+    gravity = [0.0, -9.81]
+    [material]
+    density = 2650.0
+    kn = 1.0e4
+    kt = 5.0e3
+    friction = 0.5
+    restitution = 0.5
+    no_tension = {nt}
+    [[slope]]
+    id = "s"
+    kind = "polyline"
+    points = {pts}
+    friction = 0.4
+    [packing]
+    file = "particles.csv"
+    [domain]
+    bounds = [[-1.0, -1.0], [3.0, 1.0]]
+    """
+    parts = [(0.5, 0.1, 0.001)]
+    bent_down = write_scene(tmp_path / "a", base.format(nt="false", pts="[[0.0, 0.0], [1.0, 0.0], [2.0, -0.5]]"),
+                            parts)
+    bent_up = write_scene(tmp_path / "b", base.format(nt="true", pts="[[0.0, 0.0], [1.0, 0.0], [2.0, 0.5]]"), parts)
+    da, db = Y.differences(bent_down), Y.differences(bent_up)
+    assert any("convex wall joint" in d for d in da) and not any("convex wall joint" in d for d in db)
+    assert any("no_tension = false" in d for d in da) and not any("no_tension" in d for d in db)
+    assert any("lever arm" in d for d in da)

@@ -1,0 +1,484 @@
+"""The YADE bridge: a Scene as a self-contained YADE script, run with the real YADE, read back.
+
+``write`` puts into a case folder
+
+* ``runout_yade.py`` -- the script (:mod:`toolkit.engines.yade_script` with the scene's numbers in its
+  parameter block), commented so that a YADE user recognises every engine;
+* ``particles.txt`` (x y r vx vy omega mass inertia per grain) and ``walls.txt`` (wall x0 y0 x1 y1 per
+  segment) -- the data it reads;
+* ``README.md`` -- how to run it by hand.
+
+``run`` writes the case into ``OUT/case``, runs ``yade -n -x runout_yade.py`` there with a timeout
+(progress from its ``RUNOUT-PROGRESS`` lines, everything it prints kept in ``OUT/yade.log``), then turns
+its plain-text outputs (``OUT/case/out/frame_*.txt``, ``energy.txt``, ``summary.json``) into the
+common layout of :mod:`toolkit.results`.
+
+The model and how YADE is made to follow it are described in the script's header. What YADE cannot do
+exactly is listed by :func:`differences` (and lands in result.json).
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__, metrics, physics
+from ..errors import EngineError
+
+NAME = "yade"
+SCRIPT = "runout_yade.py"
+TEMPLATE = Path(__file__).with_name("yade_script.py")
+WALL_HALF_THICKNESS = 1e-9   # x rmin: the wall boxes' half thickness (their faces sit this far off the line)
+CHECK_EVERY = 100            # steps between the script's NaN / overlap / leak checks (at most)
+MAX_OVERLAP = 0.5            # as the reference: overlap ratio that makes a run unstable
+
+
+# ---------------------------------------------------------------------------------------------
+# availability
+
+
+def executable() -> str | None:
+    """The yade command: $RUNOUT_YADE, else `yade` on PATH."""
+    env = os.environ.get("RUNOUT_YADE")
+    if env:
+        return env if (os.path.isfile(env) and os.access(env, os.X_OK)) or shutil.which(env) else None
+    return shutil.which("yade")
+
+
+def unavailable():
+    env = os.environ.get("RUNOUT_YADE")
+    if executable() is not None:
+        return None
+    if env:
+        return f"RUNOUT_YADE={env} is not an executable file"
+    return "no `yade` on PATH (install it, e.g. `apt-get install yade`, or set RUNOUT_YADE)"
+
+
+@functools.lru_cache(maxsize=None)
+def _version(exe: str) -> str:
+    try:
+        out = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"yade (version unknown: {exc})"
+    for line in (out.stdout + out.stderr).splitlines():
+        if "version" in line.lower():
+            return "yade " + line.split(":", 1)[-1].strip()
+    return "yade (version unknown)"
+
+
+def version() -> str:
+    exe = executable()
+    return _version(exe) if exe else "yade (not installed)"
+
+
+# ---------------------------------------------------------------------------------------------
+# what YADE cannot represent exactly
+
+
+def _rotation(scene, particles=None) -> bool:
+    """Whether the reference integrates rotation for this scene (it skips it when no torque can act)."""
+    from ..geometry import build
+
+    mat = scene.material
+    g = build(scene)
+    frictions = [mat.friction, float(g.seg_friction.max(initial=0.0))]
+    if scene.release.kind == "friction_drop":
+        frictions += [scene.release.friction or 0.0, scene.release.wall_friction or 0.0]
+    spins = particles is not None and bool(np.any(np.asarray(particles.omega) != 0.0))
+    return (mat.kt > 0 and max(frictions) > 0) or spins
+
+
+def _joints(scene, geometry):
+    """(convex joints seen from the grains, joints whose segments differ in friction) of the walls."""
+    gx, gy = scene.gravity
+    gnorm = math.hypot(gx, gy)
+    up = np.array([-gx, -gy]) / gnorm if gnorm > 0 else None
+    convex, mixed = 0, 0
+    at = {}
+    for k, (a, b) in enumerate(geometry.seg_vert):
+        at.setdefault(int(a), []).append(k)
+        at.setdefault(int(b), []).append(k)
+    for v, segs in at.items():
+        if len(segs) < 2:
+            continue
+        fr = {float(geometry.seg_friction[s]) for s in segs}
+        if len(fr) > 1:
+            mixed += 1
+        p = geometry.vert[v]
+        normals = []
+        for s in segs:
+            x0, y0, x1, y1 = geometry.seg[s]
+            n = np.array([-(y1 - y0), x1 - x0]) / math.hypot(x1 - x0, y1 - y0)
+            if up is not None and n @ up < 0:
+                n = -n
+            normals.append(n)
+        sides = [normals] if up is not None else [normals, [-n for n in normals]]
+        for ns in sides:
+            bis = np.sum(ns, axis=0)
+            if np.linalg.norm(bis) < 1e-12:
+                continue
+            L = min(math.hypot(*(geometry.seg[s][2:] - geometry.seg[s][:2])) for s in segs)
+            q = p + 1e-6 * L * bis / np.linalg.norm(bis)
+            outside = 0
+            for s in segs:
+                a0, a1 = geometry.seg[s][:2], geometry.seg[s][2:]
+                d = a1 - a0
+                u = float((q - a0) @ d / (d @ d))
+                outside += u <= 0.0 or u >= 1.0
+            if outside == len(segs):
+                convex += 1
+                break
+    return convex, mixed
+
+
+def differences(scene, particles=None) -> list[str]:
+    """What this YADE model does not reproduce exactly for ``scene`` (empty: nothing)."""
+    from ..geometry import build
+
+    mat = scene.material
+    g = build(scene)
+    out = []
+    if _rotation(scene, particles) and mat.kt > 0:
+        out.append("contact lever arm: YADE puts the contact point in the middle of the overlap, so the "
+                   "tangential force's torque and the spin's part of the sliding velocity use r - delta/2 "
+                   "where the reference uses r (a relative difference of delta/2r, about 1e-3 here)")
+    rmin = scene.packing.rmin or 0.0
+    out.append(f"walls are fixed boxes of half-thickness {WALL_HALF_THICKNESS:g} x rmin centred on the segments "
+               f"(their faces lie {WALL_HALF_THICKNESS * rmin:.3g} m off the segment line)" if rmin else
+               f"walls are fixed boxes of half-thickness {WALL_HALF_THICKNESS:g} x rmin centred on the segments")
+    convex, mixed = _joints(scene, g)
+    if convex:
+        out.append(f"{convex} convex wall joint(s): a grain whose nearest point on both segments is the shared "
+                   "vertex touches both boxes (two contacts, twice the stiffness) where the reference has one "
+                   "vertex contact")
+    if mixed:
+        out.append(f"{mixed} wall joint(s) between segments of different friction: a vertex contact takes one "
+                   "segment's coefficient, the reference their mean")
+    if not mat.no_tension and mat.viscous and (mat.friction > 0 or float(g.seg_friction.max(initial=0.0)) > 0):
+        out.append("no_tension = false: while the dashpot pulls (Fn < 0) YADE's law zeroes the tangential force "
+                   "and its spring; the reference caps it at mu*|Fn| (the pull itself is given back exactly)")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# writing the case
+
+
+def _validate(scene, particles):
+    """Catch what would make YADE abort (C++ errors end the process, not a Python exception)."""
+    mat = scene.material
+    vals = {"material.kn": mat.kn, "material.kt": mat.kt, "material.density": mat.density,
+            "material.friction": mat.friction, "material.rolling_friction": mat.rolling_friction}
+    for k, v in vals.items():
+        if not (math.isfinite(v) and v >= 0):
+            raise EngineError(f"YADE bridge: {k} = {v!r} must be finite and >= 0")
+    if mat.kn <= 0 or mat.density <= 0:
+        raise EngineError("YADE bridge: material.kn and material.density must be > 0")
+    if len(particles) == 0:
+        raise EngineError("YADE bridge: the scene has no particles")
+    arr = np.vstack([particles.x, particles.y, particles.r, particles.vx, particles.vy, particles.omega])
+    if not np.isfinite(arr).all():
+        raise EngineError("YADE bridge: a particle has a non-finite position, radius or velocity")
+    if (np.asarray(particles.r) <= 0).any():
+        raise EngineError("YADE bridge: every particle radius must be > 0")
+
+
+def _f(v) -> str:
+    return repr(float(v))
+
+
+def parameters(scene, particles, seed) -> str:
+    """The script's parameter block (Python assignments, deterministic text)."""
+    from ..geometry import build
+
+    mat = scene.material
+    spec = scene.run
+    g = build(scene)
+    r = np.asarray(particles.r, float)
+    dt, dt_crit = physics.time_step(scene, float(r.min()))
+    total = max(int(math.ceil(spec.duration / dt)), 1)
+    out_every = max(int(round(spec.output_interval / dt)), 1)
+    sample = max(min(out_every // 10, 2000), 1)
+    drop = int(round(scene.release.at / dt)) if scene.release.kind == "friction_drop" else -1
+    wall_mu = []
+    for k, owner in enumerate(g.owners):
+        segs = np.flatnonzero(g.seg_owner == k)
+        wall_mu.append(float(g.seg_friction[segs[0]]) if len(segs) else mat.wall_friction)
+    gate = scene.release.wall if scene.release.kind == "gate" else None
+    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+    rows = [
+        f"# scene {scene.name!r} (scene_sha256 {scene.sha256}), packing seed {int(seed)}, runout {__version__}",
+        f"NAME = {scene.name!r}",
+        f"SHAPE = {scene.shape!r}                # mass and inertia per grain are in particles.txt",
+        f"DENSITY = {_f(mat.density)}           # kg/m^3",
+        f"KN = {_f(mat.kn)}                # N/m, contact normal stiffness (every contact)",
+        f"KT = {_f(mat.kt)}                # N/m, contact tangential stiffness",
+        f"VISCOUS = {mat.viscous!r}           # normal dashpot on",
+        f"ZETA = {_f(physics.zeta(mat.restitution) if mat.viscous else 0.0)}   "
+        f"# damping ratio for restitution {mat.restitution!r}: cn = 2*ZETA*sqrt(m_eff*KN)",
+        f"NO_TENSION = {mat.no_tension!r}        # clip Fn at zero",
+        f"FRICTION = {_f(mat.friction)}          # grain-grain Coulomb coefficient",
+        f"MU_R = {_f(mat.rolling_friction)}              # rolling resistance coefficient",
+        f"LOCAL_DAMPING = {_f(mat.local_damping if mat.local else 0.0)}     # Cundall's alpha (NewtonIntegrator.damping)",
+        f"GRAVITY = ({_f(scene.gravity[0])}, {_f(scene.gravity[1])})",
+        f"BOUNDS = ({_f(xmin)}, {_f(ymin)}, {_f(xmax)}, {_f(ymax)})   # grains outside are deleted",
+        f"WALL_NAMES = {list(g.owners)!r}",
+        f"WALL_FRICTION = {[float(v) for v in wall_mu]!r}",
+        f"GATE = {gate!r}                   # wall removed at t = 0",
+        f"WALL_HALF_THICKNESS = {_f(WALL_HALF_THICKNESS * float(r.min()))}   # m",
+        f"Z_HALF = {_f(float(r.max()))}               # m, the boxes' half depth along z",
+        f"DT = {_f(dt)}      # s: run.dt_fraction {spec.dt_fraction!r} x the critical step {dt_crit!r} s",
+        f"DURATION = {_f(spec.duration)}",
+        f"TOTAL_STEPS = {total}",
+        f"OUT_EVERY = {out_every}              # steps between frames",
+        f"SAMPLE = {sample}                 # steps between kinetic-energy samples and rest checks",
+        f"CHECK = {min(sample, CHECK_EVERY)}                  # steps between NaN / overlap / leak checks",
+        f"DROP_STEP = {drop}               # friction drop after this step (-1: none)",
+        f"DROP_FRICTION = {scene.release.friction if drop >= 0 else None!r}",
+        f"DROP_WALL_FRICTION = {scene.release.wall_friction if drop >= 0 else None!r}",
+        f"REST_FRACTION = {_f(spec.stop_when_kinetic_below)}   # stop when KE < this x its peak since release",
+        f"REST_AFTER = {max(drop, 0)}",
+        f"MAX_OVERLAP = {_f(MAX_OVERLAP)}",
+    ]
+    return "\n".join(rows) + "\n"
+
+
+def script_text(scene, particles, seed) -> str:
+    text = TEMPLATE.read_text()
+    head, rest = text.split("# @PARAMETERS@", 1)
+    _, tail = rest.split("# @END-PARAMETERS@\n", 1)
+    # the template's own preamble (its first comment lines) is for runout's maintainers
+    body = head[head.index("# The model is"):]
+    intro = (f"# {scene.name}: a quasi-2D granular flow for YADE, written by runout {__version__}.\n"
+             f"#\n#     yade -n -x {SCRIPT} [OUTDIR]          (OUTDIR defaults to ./out; -j1 repeats bit for bit)\n"
+             f"#\n# particles.txt and walls.txt beside this script hold the grains and the wall segments.\n#\n")
+    return intro + body + "# ---- scene parameters (written by runout; SI units) ----\n" + \
+        parameters(scene, particles, seed) + "# ---- end of parameters ----\n" + tail
+
+
+def write(scene, particles, case_dir, seed) -> Path:
+    """Write the YADE case (script, data, README) into ``case_dir``; returns the script's path."""
+    from ..geometry import build
+    from ..results import atomic_write_text
+
+    _validate(scene, particles)
+    case = Path(case_dir)
+    case.mkdir(parents=True, exist_ok=True)
+    r = np.asarray(particles.r, float)
+    m = physics.mass(scene, r)
+    inertia = physics.inertia(scene, r, m)
+    lines = ["# x y r vx vy omega mass inertia   (SI; one grain per line, ids 0.. in this order)"]
+    for row in zip(particles.x, particles.y, r, particles.vx, particles.vy, particles.omega, m, inertia):
+        lines.append(" ".join(_f(v) for v in row))
+    atomic_write_text(case / "particles.txt", "\n".join(lines) + "\n")
+    g = build(scene)
+    lines = [f"# wall x0 y0 x1 y1   (wall: index into WALL_NAMES = {list(g.owners)!r})"]
+    for s, o in zip(g.seg, g.seg_owner):
+        lines.append(" ".join([str(int(o))] + [_f(v) for v in s]))
+    atomic_write_text(case / "walls.txt", "\n".join(lines) + "\n")
+    diffs = differences(scene, particles)
+    readme = [f"# YADE case: {scene.name}", "",
+              f"Written by runout {__version__} from `{scene.path.name}` (packing seed {int(seed)}).", "",
+              "Run it (one thread repeats bit for bit):", "", "```", f"yade -n -x -j 1 {SCRIPT}", "```", "",
+              "Outputs go to `out/`: `frame_NNNNN.txt` (id x y r vx vy omega), `contacts_NNNNN.txt` (the contact "
+              "parameters YADE uses), `energy.txt`, `summary.json`.", ""]
+    if diffs:
+        readme += ["Where this YADE model differs from runout's reference DEM:", ""] + [f"- {d}" for d in diffs] + [""]
+    atomic_write_text(case / "README.md", "\n".join(readme))
+    path = case / SCRIPT
+    atomic_write_text(path, script_text(scene, particles, seed))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# running and reading
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def _fail(info, out_dir, message):
+    from ..results import write_json
+
+    info.update(status="failed", message=message)
+    write_json(Path(out_dir) / "result.json", info)
+    raise EngineError(message)
+
+
+def run(scene, particles, out_dir, seed, progress=True, threads=1, timeout=None, **options) -> dict:
+    """Write the case into ``out_dir/case``, run YADE on it, read its outputs into the common layout."""
+    from ..progress import Progress
+    from ..results import base_info
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = base_info(scene, NAME, version(), seed)
+    diffs = differences(scene, particles)
+    r = np.asarray(particles.r, float)
+    dt, dt_crit = physics.time_step(scene, float(r.min()))
+    info.update(n_particles=len(particles), dt=dt, dt_crit=dt_crit, differences=diffs)
+    exe = executable()
+    if exe is None:
+        _fail(info, out_dir, f"engine 'yade' is not available: {unavailable()}")
+    case = out_dir / "case"
+    script = write(scene, particles, case, seed)
+    yout = case / "out"
+    if yout.exists():
+        shutil.rmtree(yout)
+    log = out_dir / "yade.log"
+    cmd = [exe, "-n", "-x", "-j", str(max(int(threads or 1), 1)), script.name]
+    shown = " ".join(cmd)
+    env = dict(os.environ)
+    env.pop("DISPLAY", None)
+    bar = Progress(scene.run.duration, "yade", enabled=progress)
+    t0 = time.perf_counter()
+    with open(log, "wb") as fh:
+        try:
+            proc = subprocess.Popen(cmd, cwd=case, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                    start_new_session=True)
+        except OSError as exc:
+            bar.close()
+            _fail(info, out_dir, f"YADE could not start: `{shown}` (in {case}): {exc}")
+        pos, timed_out = 0, False
+        try:
+            while True:
+                try:
+                    rc = proc.wait(timeout=0.5)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                pos = _progress(log, pos, bar)
+                if timeout is not None and time.perf_counter() - t0 > timeout:
+                    timed_out = True
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    rc = proc.wait()
+                    break
+        except BaseException:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            raise
+        finally:
+            _progress(log, pos, bar)
+            bar.close()
+    wall = time.perf_counter() - t0
+    info["wall_seconds"] = wall
+    if timed_out:
+        _fail(info, out_dir, f"YADE ran past the timeout of {timeout:g} s and was stopped: `{shown}` "
+                             f"(in {case}); log: {log}")
+    summary_path = yout / "summary.json"
+    if rc != 0 or not summary_path.is_file():
+        why = f"exited with code {rc}" if rc != 0 else "exited without writing out/summary.json"
+        _fail(info, out_dir, f"YADE failed: `{shown}` (in {case}) {why}; log: {log}\n{_tail(log)}")
+    return read(scene, out_dir, info)
+
+
+def _progress(log: Path, pos: int, bar) -> int:
+    """Show the last RUNOUT-PROGRESS line written since byte ``pos`` of the log; returns the new pos."""
+    try:
+        with open(log, "rb") as fh:
+            fh.seek(pos)
+            chunk = fh.read()
+    except OSError:
+        return pos
+    end = chunk.rfind(b"\n")
+    if end < 0:
+        return pos
+    last = None
+    for line in chunk[:end].decode(errors="replace").splitlines():
+        if line.startswith("RUNOUT-PROGRESS"):
+            last = line
+    if last is not None:
+        fields = dict(kv.split("=", 1) for kv in last.split()[1:] if "=" in kv)
+        try:
+            bar.update(float(fields["t"]), float(fields["rate"]))
+        except (KeyError, ValueError):
+            pass
+    return pos + end + 1
+
+
+def read_frame_txt(path: Path):
+    """(t, step, Particles, ids) of one frame written by the script."""
+    from ..packing import Particles
+
+    step, t = 0, 0.0
+    with open(path) as fh:
+        head = fh.readline().split()
+        if len(head) >= 5 and head[1] == "step":
+            step, t = int(head[2]), float(head[4])
+    data = np.loadtxt(path, comments="#", ndmin=2)
+    if data.size == 0:
+        data = np.zeros((0, 7))
+    ids = data[:, 0].astype(int)
+    p = Particles(*(data[:, k].copy() for k in range(1, 7)))
+    return t, step, p, ids
+
+
+def read_contacts(path: Path) -> list[dict]:
+    """Contacts of one frame: id1, id2, wall ('-' for a grain pair), kn, ks, cn, tan_phi, fn."""
+    rows = []
+    with open(path) as fh:
+        for line in fh:
+            if line.startswith("#") or not line.strip():
+                continue
+            a, b, wall, *vals = line.split()
+            rows.append(dict(id1=int(a), id2=int(b), wall=None if wall == "-" else wall,
+                             **dict(zip(("kn", "ks", "cn", "tan_phi", "fn"), map(float, vals)))))
+    return rows
+
+
+def read(scene, out_dir, info=None) -> dict:
+    """Turn the script's outputs in ``out_dir/case/out`` into result.json, final.csv and frames."""
+    from ..packing import write_csv
+    from ..results import FrameWriter, base_info, write_json
+
+    out_dir = Path(out_dir)
+    yout = out_dir / "case" / "out"
+    summary = json.loads((yout / "summary.json").read_text())
+    if info is None:
+        info = base_info(scene, NAME, version(), 0)
+    info["engine_version"] = "yade " + str(summary.get("yade_version", "")).strip() or info["engine_version"]
+    frames_dir = out_dir / "frames"
+    if frames_dir.exists():
+        shutil.rmtree(frames_dir)
+    writer = FrameWriter(out_dir)
+    last = None
+    for step, t, name in summary["frames"]:
+        t, step, p, ids = read_frame_txt(yout / name)
+        bad = not (np.isfinite(p.x).all() and np.isfinite(p.y).all())
+        if bad and summary["status"] != "unstable":
+            summary["status"] = "unstable"
+            summary["message"] = f"unstable at step {step} (t = {t:.6g} s): a position became NaN/inf"
+        writer.write(t, p, ids)
+        last = (p, ids)
+    energy = np.loadtxt(yout / "energy.txt", comments="#", ndmin=2)
+    status = summary["status"]
+    steps = int(summary["steps"])
+    n = int(summary["n_particles"])
+    stepping = float(summary["wall_seconds"])
+    info.update(status=status, message=summary["message"], steps=steps, simulated_time=float(summary["simulated_time"]),
+                n_particles=n, lost=int(summary["lost"]), yade_wall_seconds=stepping,
+                particle_steps_per_second=steps * n / max(stepping, 1e-12),
+                energy={"t": energy[:, 1].tolist() if energy.size else [],
+                        "kinetic": energy[:, 2].tolist() if energy.size else []})
+    if status == "ok" and last is not None:
+        p, ids = last
+        info["runout"] = metrics.front(p.x, p.r)
+        write_csv(out_dir / "final.csv", p, ids)
+    else:
+        info["runout"] = {}
+    write_json(out_dir / "result.json", info)
+    return info
