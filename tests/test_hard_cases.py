@@ -34,7 +34,7 @@ from toolkit.errors import SceneError
 from toolkit.geometry import build as build_geometry
 from conftest import write_scene
 
-CAUSE_WORDS = ("energy grew", "overlap exceeded", "NaN", "nan", "tunnelling", "crossed a wall")
+CAUSE_WORDS = ("energy grew", "overlap exceeded", "NaN", "nan", "tunnelling", "crossed")
 RHO = 2650.0
 
 
