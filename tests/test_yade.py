@@ -271,3 +271,18 @@ def test_differences_name_what_yade_cannot_do(tmp_path):
     assert any("convex wall joint" in d for d in da) and not any("convex wall joint" in d for d in db)
     assert any("no_tension = false" in d for d in da) and not any("no_tension" in d for d in db)
     assert any("lever arm" in d for d in da)
+
+
+@needs_yade
+def test_simultaneous_runs_do_not_collide(tmp_path):
+    # YADE opens a TCP prompt and an XML-RPC port at start-up; two runs at once must both finish
+    from concurrent.futures import ThreadPoolExecutor
+
+    scenes = [contact_scene(tmp_path / f"scene-{k}")[0] for k in range(2)]
+    with ThreadPoolExecutor(2) as pool:
+        infos = list(pool.map(lambda k: engines.simulate("yade", scenes[k], tmp_path / f"out-{k}", progress=False),
+                              range(2)))
+    assert [i["status"] for i in infos] == ["ok", "ok"]
+    ports = [[ln for ln in (tmp_path / f"out-{k}" / "yade.log").read_text().splitlines() if "TCP python prompt" in ln]
+             for k in range(2)]
+    print(ports)
