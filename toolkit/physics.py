@@ -7,7 +7,9 @@ The contact model all three engines reproduce:
   ``m_eff = m1*m2/(m1+m2)`` (against a wall ``m_eff = m``). With ``material.no_tension`` (the default,
   as in YADE's ViscEl law) Fn is clipped at zero when the dashpot would pull, which makes the measured
   restitution slightly higher than ``e`` (see :func:`restitution_clipped`).
-* tangential force: Cundall's incremental spring ``kt``, capped at ``mu*|Fn|`` (rescaled on sliding).
+* tangential force: Cundall's incremental spring ``kt``, capped at ``mu*|Fn|`` (rescaled on sliding);
+  the contact point is the middle of the overlap, so the arm of its moment is ``r - delta/2`` (as in
+  YADE's ScGeom and LIGGGHTS).
 * rolling resistance: a constant torque ``mu_r * r_eff * |Fn|`` opposing the relative rolling,
   ``r_eff = r1*r2/(r1+r2)`` (wall: r).
 """

@@ -118,7 +118,10 @@ def pair_forces(state, alive, pp_start, pp_j, pp_s, prm, ncontact, diag):
             vn = dvx * nx + dvy * ny
             vt = -dvx * ny + dvy * nx
             if rotation:
-                vt += w[i] * r[i] + w[j] * r[j]
+                # the contact point is the middle of the overlap (as in YADE and LIGGGHTS): arms r - delta/2
+                ai = r[i] - 0.5 * delta
+                aj = r[j] - 0.5 * delta
+                vt += w[i] * ai + w[j] * aj
             meff = 1.0 / (invm[i] + invm[j])
             fn, ft, s = contact_law(delta, vn, vt, meff, pp_s[k], kn, kt, c0, mu, no_tension, dt)
             pp_s[k] = s
@@ -130,8 +133,8 @@ def pair_forces(state, alive, pp_start, pp_j, pp_s, prm, ncontact, diag):
             fx[j] -= fxi
             fy[j] -= fyi
             if rotation:
-                tq[i] += r[i] * ft
-                tq[j] += r[j] * ft
+                tq[i] += ai * ft
+                tq[j] += aj * ft
                 if mur > 0.0:
                     m = rolling_torque(w[i] - w[j], fn, r[i] * r[j] / rs, mur, dt, invi[i] + invi[j])
                     tq[i] += m
@@ -249,14 +252,15 @@ def wall_forces(state, alive, pw_start, pw_f, pw_s, pw_side, seg, seg_vert, seg_
             vn = vx[i] * nx + vy[i] * ny
             vt = -vx[i] * ny + vy[i] * nx
             if rotation:
-                vt += w[i] * r[i]
+                arm = r[i] - 0.5 * delta
+                vt += w[i] * arm
             meff = 1.0 / invm[i]
             fn, ft, s = contact_law(delta, vn, vt, meff, pw_s[k], kn, kt, c0, mu, no_tension, dt)
             pw_s[k] = s
             fx[i] += -fn * nx - ft * ny
             fy[i] += -fn * ny + ft * nx
             if rotation:
-                tq[i] += r[i] * ft
+                tq[i] += arm * ft
                 if mur > 0.0:
                     tq[i] += rolling_torque(w[i], fn, r[i], mur, dt, invi[i])
             ncontact[i] += 1

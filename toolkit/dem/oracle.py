@@ -41,9 +41,11 @@ def pair_forces(x, y, vx, vy, w, r, invm, invi, shear, kn, kt, c0, mu, mur, no_t
     nx, ny = dx / d, dy / d
     dvx, dvy = vx[i] - vx[j], vy[i] - vy[j]
     vn = dvx * nx + dvy * ny
-    vt = -dvx * ny + dvy * nx + w[i] * r[i] + w[j] * r[j]
+    delta = rs - d
+    ai, aj = r[i] - 0.5 * delta, r[j] - 0.5 * delta  # arms to the middle of the overlap
+    vt = -dvx * ny + dvy * nx + w[i] * ai + w[j] * aj
     meff = 1.0 / (invm[i] + invm[j])
-    fn, ft, s = _law(rs - d, vn, vt, meff, shear[i, j], kn, kt, c0, mu, no_tension, dt)
+    fn, ft, s = _law(delta, vn, vt, meff, shear[i, j], kn, kt, c0, mu, no_tension, dt)
     new = np.zeros_like(shear)
     new[i, j] = s
     fxi, fyi = -fn * nx - ft * ny, -fn * ny + ft * nx
@@ -53,8 +55,8 @@ def pair_forces(x, y, vx, vy, w, r, invm, invi, shear, kn, kt, c0, mu, mur, no_t
     np.add.at(fx, j, -fxi)
     np.add.at(fy, j, -fyi)
     m = _rolling(w[i] - w[j], fn, r[i] * r[j] / rs, mur, dt, invi[i] + invi[j]) if mur > 0 else 0.0 * fn
-    np.add.at(tq, i, r[i] * ft + m)
-    np.add.at(tq, j, r[j] * ft - m)
+    np.add.at(tq, i, ai * ft + m)
+    np.add.at(tq, j, aj * ft - m)
     return fx, fy, tq, new
 
 
@@ -89,10 +91,11 @@ def wall_forces(x, y, vx, vy, w, r, invm, invi, seg, seg_mu, vert, vert_mu, vert
             continue
         nx, ny = (c[k, 0] - x[k]) / d[k], (c[k, 1] - y[k]) / d[k]
         vn = vx[k] * nx + vy[k] * ny
-        vt = -vx[k] * ny + vy[k] * nx + w[k] * r[k]
+        arm = r[k] - 0.5 * (r[k] - d[k])
+        vt = -vx[k] * ny + vy[k] * nx + w[k] * arm
         fn, ft, s = _law(r[k] - d[k], vn, vt, 1.0 / invm[k], shear[k, f], kn, kt, c0, mu, no_tension, dt)
         new[k, f] = s
         fx[k] += -fn * nx - ft * ny
         fy[k] += -fn * ny + ft * nx
-        tq[k] += r[k] * ft + (_rolling(w[k], fn, r[k], mur, dt, invi[k]) if mur > 0 else 0.0)
+        tq[k] += arm * ft + (_rolling(w[k], fn, r[k], mur, dt, invi[k]) if mur > 0 else 0.0)
     return fx, fy, tq, new

@@ -197,8 +197,6 @@ def differences(scene, particles=None) -> list[str]:
         out.append(f"disk: run with `dimension 2` (disk inertia 0.5*m*r^2, mass pi*r^2*t*rho set through the "
                    f"per-particle density) in a periodic z box of half-width {DISK_Z_HALF:g} m, the mesh walls "
                    f"extruded across it (thin periodic z boxes make mesh walls fail in LIGGGHTS 3.8)")
-    out.append("contact lever arm: LIGGGHTS uses r - delta/2 for the tangential velocity and the torque "
-               "(the reference uses r): a relative difference of the order of the overlap/radius")
     out.append("tangential spring: LIGGGHTS projects the spring onto the new tangent plane each step (its length "
                "shrinks by cos of the contact's rotation), the reference keeps its length")
     if len(scene.slope) + len(scene.walls) > 1:
