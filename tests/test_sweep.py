@@ -7,7 +7,6 @@ import csv
 import pytest
 
 from conftest import small_column
-from toolkit import scene as scene_mod
 from toolkit import sweep as S
 from toolkit.cli import main as cli_main
 
