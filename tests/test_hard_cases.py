@@ -8,13 +8,13 @@ skipped for that engine, saying so.
 What is expected where (README, "The model"): an isolated pair is stable up to dt_fraction
 1/sqrt(2) ~ 0.7, dense packings are run at 0.1-0.3 and the scene warns above 0.5.
 
-Known limits of the reference DEM are marked ``xfail(strict=True)`` for the reference only (so a fix
-shows up as an XPASS):
+Two guards every engine shares (toolkit.physics, applied by the reference as it runs and to the
+others' frames afterwards, toolkit.guards) turn the former silent wrong answers into named causes:
 
-* a settled packing at rest run at dt_fraction 0.55-0.8 rearranges by several radii with status "ok"
-  (an unstable mode saturated by the Coulomb cap: the energy guard, 5 % of the energy above the domain
-  floor, never sees it);
-* with e = 0.05 the half-step dashpot at the default dt_fraction 0.2 gives about half the restitution.
+* above dt_fraction 0.5 a grain with two or more contacts is past its stability bound (a settled
+  packing rearranges from 0.55 on, the Coulomb cap hiding the growth from the energy guard);
+* a dashpot read at the half-step velocity is refused when zeta*omega*dt of the lightest pair passes
+  0.25 (e = 0.05 at dt_fraction 0.2 would give half the restitution).
 
 Explicit packings with overlaps of 20 % of a radius are *released*, not refused: ``check`` warns,
 and the stored spring energy (1/2 kn delta^2 per contact, about 2000 m g r of a 1 mm grain at kn = 1e4)
@@ -34,7 +34,8 @@ from toolkit.errors import SceneError
 from toolkit.geometry import build as build_geometry
 from conftest import write_scene
 
-CAUSE_WORDS = ("energy grew", "overlap exceeded", "NaN", "nan", "tunnelling", "crossed")
+CAUSE_WORDS = ("energy grew", "overlap exceeded", "NaN", "nan", "tunnelling", "crossed", "time step above",
+               "time step too coarse")
 RHO = 2650.0
 
 
@@ -146,10 +147,6 @@ def settled(tmp_path_factory):
 def test_dt_fraction_sweep_on_a_packing_at_rest(engine, tmp_path, settled, dtf, request):
     # up to 0.5 (where the scene starts to warn) a packing at rest stays at rest; past 1 the explicit
     # scheme must be caught; in between: right, or caught -- never a silently wrong answer
-    if engine == "ref" and dtf in (0.6, 0.7, 0.8):
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "reference DEM: at dt_fraction 0.55-0.8 a settled packing rearranges by ~3 radii within 0.1 s "
-            "with status ok (an unstable mode saturated by the Coulomb cap; the energy guard does not see it)")))
     sc = write_scene(tmp_path, box_toml(dtf=dtf, duration=0.1), settled)
     if dtf > 0.5:
         assert any("dt_fraction" in w for w in sc.warnings)        # the scene says it is risky
@@ -175,7 +172,7 @@ VARIANTS = {
     "kn/kt=1": {"kt": 1e4},
     "kn/kt=10": {"kt": 1e3},
     "kn x100": {"kn": 1e6, "kt": 5e5},
-    "e=0.05": {"e": 0.05},
+    "e=0.05": {"e": 0.05, "dtf": 0.12},  # damping ratio 0.69: the default 0.2 is refused (dashpot too coarse)
 }
 
 
@@ -186,7 +183,8 @@ def collapse_fronts():
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_column_collapse_with_hard_contact_parameters(engine, tmp_path, settled, variant, collapse_fronts):
-    # the same released column: every variant must run at dt_fraction 0.2, keep its grains in the box,
+    # the same released column: every variant must run at dt_fraction 0.2 (e = 0.05 at 0.12, where its
+    # dashpot is resolved), keep its grains in the box,
     # create no energy, and (the early collapse being free-fall dominated) reach a similar front
     kw = dict(kn=1e4, kt=5e3, e=0.5)
     kw.update(VARIANTS[variant])
@@ -535,10 +533,6 @@ def test_very_low_restitution_at_the_default_step(engine, tmp_path, request):
     # at dt_fraction 0.2 the restitution of e = 0.05 must still be right, within 10 %, or be flagged
     from test_engine_physics import impact_scene, measured
 
-    if engine == "ref":
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "reference DEM: the dashpot reads the half-step velocity; with damping ratio 0.69 at dt_fraction "
-            "0.2 the clipped restitution is 0.107 instead of 0.214, silently")))
     sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=True)
     sc = sc.with_changes({"run.dt_fraction": 0.2, "run.output_interval": tc / 10})
     res = run(engine, sc, tmp_path / "out")

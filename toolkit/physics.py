@@ -100,3 +100,41 @@ def time_step(scene, rmin: float) -> tuple[float, float]:
     """(dt, dt_crit) in s: the scene's fraction of the critical step."""
     dtc = critical_time_step(scene, rmin)["dt_crit"]
     return scene.run.dt_fraction * dtc, dtc
+
+
+MULTI_CONTACT_BOUND = 0.5   # dt_fraction above which grains with several contacts go unstable
+DASHPOT_RESOLUTION = 0.25   # largest zeta*omega*dt of the lightest pair before restitution is badly off
+
+
+def step_problem(scene, rmin: float) -> str | None:
+    """Why the scene's time step cannot give a right answer whatever the engine, or None.
+
+    The dashpot is read at the half-step velocity (central differences, as in YADE and LIGGGHTS):
+    the restitution of the lightest pair errs by roughly -1.3*zeta*omega*dt, depending on where in a step
+    the contact starts (measured: -5 to -11 % for e = 0.5 at dt_fraction 0.1-0.3, -50 % for e = 0.05 at
+    0.2). Past DASHPOT_RESOLUTION (about -30 % and worse) the run is refused rather than silently wrong."""
+    mat = scene.material
+    if not mat.viscous or mat.restitution >= 1.0:
+        return None
+    dt, _ = time_step(scene, rmin)
+    m = float(mass(scene, rmin))
+    z = zeta(mat.restitution)
+    res = z * math.sqrt(2.0 * mat.kn / m) * dt
+    if res <= DASHPOT_RESOLUTION:
+        return None
+    ok = scene.run.dt_fraction * DASHPOT_RESOLUTION / res
+    return (f"time step too coarse for the dashpot: restitution {mat.restitution:g} (damping ratio {z:.3g}) "
+            f"needs zeta*omega*dt <= {DASHPOT_RESOLUTION:g} for the lightest pair, this step gives {res:.3g} "
+            f"(restitution roughly {130 * res:.0f} % too low); try run.dt_fraction = {math.floor(ok * 1000) / 1000:g}")
+
+
+def multi_contact_problem(scene, max_contacts: int) -> str | None:
+    """Above dt_fraction 0.5 a grain with two or more contacts is past its stability bound: the
+    tangential-rotational mode of a contact between two free grains is stable only to 1/sqrt(2) of
+    dt_crit, and each further contact lowers it (measured: a settled packing rearranges from 0.55 on,
+    with the Coulomb cap hiding the growth from the energy guard)."""
+    if scene.run.dt_fraction > MULTI_CONTACT_BOUND and max_contacts >= 2:
+        return (f"time step above the stability bound of grains with several contacts: dt_fraction "
+                f"{scene.run.dt_fraction:g} > {MULTI_CONTACT_BOUND:g} with a grain touching {max_contacts}; "
+                f"try run.dt_fraction = {MULTI_CONTACT_BOUND:g}")
+    return None

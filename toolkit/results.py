@@ -180,7 +180,7 @@ def read(run_dir) -> Result:
     except json.JSONDecodeError as exc:
         raise RunoutError(f"{rj}: not valid JSON ({exc})") from None
     fc = run_dir / "final.csv"
-    if fc.is_file():
+    if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost
         final = read_csv(fc)
         ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1).astype(int)
     else:

@@ -377,6 +377,9 @@ class Simulation:
         status, message = "ok", ""
         self.release()
         try:
+            problem = physics.step_problem(scene, float(self.state[L.R].min()))
+            if problem:
+                raise Unstable(f"unstable at step 0 (t = 0 s): {problem}", 0)
             self.step(1)
             self.arm_energy_guard()
             if frames:
@@ -389,6 +392,9 @@ class Simulation:
                 self.step(target - self.steps)
                 if self.steps == drop_step:
                     self.set_friction(scene.release.friction, scene.release.wall_friction)
+                problem = physics.multi_contact_problem(scene, int(self.ncontact.max(initial=0)))
+                if problem:
+                    raise Unstable(f"unstable at step {self.steps} (t = {self.t:.6g} s): {problem}", self.steps)
                 ke = self.kinetic_energy()
                 series_t.append(self.t)
                 series_ke.append(ke)

@@ -59,7 +59,23 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     from ..results import atomic_write_text
 
     atomic_write_text(out_dir / "segments.csv", build(scene).to_csv())
-    return engine.run(scene, particles, out_dir, seed, progress=progress, **options)
+    if name != "ref":  # what no engine can run right is refused before starting one (the reference does it itself)
+        from .. import physics
+        from ..results import base_info, write_json
+
+        problem = physics.step_problem(scene, float(particles.r.min()))
+        if problem:
+            info = base_info(scene, name, engine.version(), seed)
+            info.update(status="unstable", message=f"unstable at step 0 (t = 0 s): {problem} (not started)",
+                        n_particles=len(particles), differences=engine.differences(scene))
+            write_json(out_dir / "result.json", info)
+            return info
+    info = engine.run(scene, particles, out_dir, seed, progress=progress, **options)
+    if name != "ref":  # the reference stops itself; the others are checked with the same guards afterwards
+        from ..guards import relabel
+
+        info = relabel(scene, out_dir, info)
+    return info
 
 
 def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = True) -> Path:

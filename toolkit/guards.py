@@ -1,0 +1,138 @@
+"""Stability checks on a finished run's frames, for engines that cannot be stopped from inside.
+
+The reference DEM stops itself when a guard trips (``toolkit.dem.solver``). YADE and LIGGGHTS run
+as separate processes; their frames are read back into the common layout and checked here with the
+same guards and thresholds: a non-finite value, an overlap above half the smaller radius, a particle
+crossing an active wall between two frames (tunnelling), the total energy (kinetic + gravitational +
+elastic) growing with no work done. A run that trips one is relabelled ``unstable`` with the cause,
+the frame and the particle; what the engine wrote is kept, but not ``final.csv`` (no deposit from a
+blown-up run, as in the reference).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import physics
+from .dem.solver import ENERGY_TOLERANCE, MAX_OVERLAP
+from .geometry import build
+from .results import read, read_frame, write_json
+
+
+def check_frames(scene, run_dir) -> str | None:
+    """The first guard a run's frames trip, as a message; None if none does."""
+    res = read(run_dir)
+    if not res.frames:
+        return None
+    geo = build(scene)
+    gate = set(geo.segments_of(scene.release.wall)) if scene.release.kind == "gate" else set()
+    walls = np.asarray([k for k in range(geo.n_segments) if k not in gate], dtype=int)
+    seg = geo.seg[walls]
+    gx, gy = scene.gravity
+    kn = scene.material.kn
+    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+    floor_per_kg = min(-(gx * cx + gy * cy) for cx in (xmin, xmax) for cy in (ymin, ymax))
+    reference, tolerance, n_ref = None, 0.0, 0
+    prev = None
+    for k, (t, path) in enumerate(res.frames):
+        p, ids = read_frame(path)
+        where = f"frame {k} (t = {t:.6g} s)"
+        arr = np.vstack([p.x, p.y, p.vx, p.vy, p.omega])
+        if not np.isfinite(arr).all():
+            i = int(ids[np.flatnonzero(~np.isfinite(arr).all(axis=0))[0]])
+            return f"unstable at {where}: a position or velocity became NaN/inf, particle {i}"
+        m = physics.mass(scene, p.r)
+        elastic, worst, most = _overlaps(p, seg, kn)
+        problem = physics.multi_contact_problem(scene, most)
+        if problem:
+            return f"unstable at {where}: {problem}"
+        if worst is not None and worst[0] > MAX_OVERLAP:
+            return (f"unstable at {where}: an overlap exceeded {MAX_OVERLAP:.0%} of the smaller radius "
+                    f"({worst[0]:.0%}), particle {int(ids[worst[1]])} and {worst[2]}")
+        if prev is not None and k > 0:
+            crossed = _crossing(prev, (ids, p.x, p.y), seg)
+            if crossed is not None:
+                i, s = crossed
+                owner = geo.owners[geo.seg_owner[walls[s]]]
+                return (f"unstable between frames {k - 1} and {k} (t = {t:.6g} s): a particle crossed a wall "
+                        f"(tunnelling), particle {i} through wall '{owner}' segment {int(walls[s])}")
+        inertia = physics.inertia(scene, p.r, m)
+        energy = float(np.sum(0.5 * m * (p.vx**2 + p.vy**2) + 0.5 * inertia * p.omega**2
+                              - m * (gx * p.x + gy * p.y))) + elastic
+        # particles that left took their energy with them: restart the comparison from here
+        if reference is None or len(ids) < n_ref:
+            reference, n_ref = energy, len(ids)
+            tolerance = ENERGY_TOLERANCE * max(energy - float(m.sum()) * floor_per_kg, 0.0) + 1e-300
+        elif energy > reference + tolerance:
+            return (f"unstable at {where}: the total energy grew by more than {ENERGY_TOLERANCE:.0%} of the "
+                    "available energy with no work done")
+        prev = (ids, p.x, p.y)
+    return None
+
+
+def _overlaps(p, seg, kn):
+    """Elastic normal energy (J) of all overlaps, the worst (ratio, index, 'particle j'/'wall') and the
+    largest number of contacts of one particle."""
+    from scipy.spatial import cKDTree
+
+    pts = np.stack([p.x, p.y], axis=1)
+    elastic, worst = 0.0, None
+    contacts = np.zeros(len(pts), dtype=int)
+    if len(pts) > 1:
+        pairs = cKDTree(pts).query_pairs(2.0 * float(p.r.max()), output_type="ndarray")
+        if len(pairs):
+            i, j = pairs.T
+            d = np.hypot(p.x[i] - p.x[j], p.y[i] - p.y[j])
+            ov = np.maximum(p.r[i] + p.r[j] - d, 0.0)
+            np.add.at(contacts, i, ov > 0)
+            np.add.at(contacts, j, ov > 0)
+            elastic += float(np.sum(0.5 * kn * ov**2))
+            ratio = ov / np.minimum(p.r[i], p.r[j])
+            a = int(np.argmax(ratio))
+            worst = (float(ratio[a]), int(i[a]), f"particle index {int(j[a])}")
+    for s in seg:
+        e = s[2:] - s[:2]
+        u = np.clip(((pts - s[:2]) @ e) / float(e @ e), 0.0, 1.0)
+        d = np.hypot(*(pts - (s[:2] + u[:, None] * e)).T)
+        ov = np.maximum(p.r - d, 0.0)
+        contacts += ov > 0
+        elastic += float(np.sum(0.5 * kn * ov**2))
+        ratio = ov / p.r
+        a = int(np.argmax(ratio))
+        if worst is None or ratio[a] > worst[0]:
+            worst = (float(ratio[a]), a, "a wall")
+    return elastic, worst, int(contacts.max(initial=0))
+
+
+def _crossing(prev, now, seg):
+    """(particle id, segment index) of a particle whose straight path between frames crosses a segment."""
+    ids0, x0, y0 = prev
+    ids1, x1, y1 = now
+    common, i0, i1 = np.intersect1d(ids0, ids1, return_indices=True)
+    px, py, qx, qy = x0[i0], y0[i0], x1[i1], y1[i1]
+    for s, (ax, ay, bx, by) in enumerate(seg):
+        d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+        d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+        d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
+        d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
+        hit = (d1 * d2 < 0) & (d3 * d4 < 0)
+        if hit.any():
+            return int(common[np.flatnonzero(hit)[0]]), s
+    return None
+
+
+def relabel(scene, run_dir, info: dict) -> dict:
+    """Check a finished external run; if a guard trips, rewrite result.json as unstable."""
+    if info.get("status") != "ok":
+        return info
+    why = check_frames(scene, run_dir)
+    if why is None:
+        return info
+    info = dict(info, status="unstable", runout={},
+                message=f"{why}; dt = {info.get('dt') or 0:.4g} s = {scene.run.dt_fraction:g} x dt_crit: "
+                        f"try run.dt_fraction = {min(scene.run.dt_fraction / 2, 0.2):g} "
+                        f"(found in the frames after the run: {info.get('engine')} was not stopped)")
+    final = run_dir / "final.csv"
+    if final.exists():
+        final.replace(run_dir / "final.unstable.csv")
+    write_json(run_dir / "result.json", info)
+    return info
