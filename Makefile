@@ -3,7 +3,7 @@
 PY ?= python3
 DEMO ?= demo
 
-.PHONY: setup engines test test-nojit demo inputs bench
+.PHONY: setup engines test test-nojit demo inputs bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test]'
@@ -35,3 +35,7 @@ demo: setup
 
 bench: setup
 	$(PY) benchmarks/throughput.py
+
+# the dissertation's parameter study (damping, stiffness, dt fraction, friction, surface, particle count)
+study: setup
+	runout sweep --study dissertation --quick --jobs 2 -o study
