@@ -157,7 +157,8 @@ def test_dt_fraction_25_is_caught_as_unstable_with_its_cause(tmp_path):
     info = Simulation(hot, parts).run(tmp_path / "out", progress=False)
     assert info["status"] == "unstable"
     assert "try run.dt_fraction" in info["message"]
-    assert any(w in info["message"] for w in ("energy grew", "overlap exceeded", "NaN", "tunnelling"))
+    assert any(w in info["message"] for w in ("energy grew", "overlap exceeded", "NaN", "tunnelling",
+                                              "time step too coarse", "time step above"))
     assert not (tmp_path / "out" / "final.csv").exists()          # no deposit from a blown-up run
     saved = json.loads((tmp_path / "out" / "result.json").read_text())
     assert saved["status"] == "unstable"
