@@ -270,7 +270,7 @@ def test_differences_name_what_yade_cannot_do(tmp_path):
     da, db = Y.differences(bent_down), Y.differences(bent_up)
     assert any("convex wall joint" in d for d in da) and not any("convex wall joint" in d for d in db)
     assert any("no_tension = false" in d for d in da) and not any("no_tension" in d for d in db)
-    assert any("lever arm" in d for d in da)
+    assert any("boxes" in d for d in da)
 
 
 @needs_yade

@@ -83,19 +83,6 @@ def version() -> str:
 # what YADE cannot represent exactly
 
 
-def _rotation(scene, particles=None) -> bool:
-    """Whether the reference integrates rotation for this scene (it skips it when no torque can act)."""
-    from ..geometry import build
-
-    mat = scene.material
-    g = build(scene)
-    frictions = [mat.friction, float(g.seg_friction.max(initial=0.0))]
-    if scene.release.kind == "friction_drop":
-        frictions += [scene.release.friction or 0.0, scene.release.wall_friction or 0.0]
-    spins = particles is not None and bool(np.any(np.asarray(particles.omega) != 0.0))
-    return (mat.kt > 0 and max(frictions) > 0) or spins
-
-
 def _joints(scene, geometry):
     """(convex joints seen from the grains, joints whose segments differ in friction) of the walls."""
     gx, gy = scene.gravity
@@ -146,10 +133,6 @@ def differences(scene, particles=None) -> list[str]:
     mat = scene.material
     g = build(scene)
     out = []
-    if _rotation(scene, particles) and mat.kt > 0:
-        out.append("contact lever arm: YADE puts the contact point in the middle of the overlap, so the "
-                   "tangential force's torque and the spin's part of the sliding velocity use r - delta/2 "
-                   "where the reference uses r (a relative difference of delta/2r, about 1e-3 here)")
     rmin = scene.packing.rmin or 0.0
     out.append(f"walls are fixed boxes of half-thickness {WALL_HALF_THICKNESS:g} x rmin centred on the segments "
                f"(their faces lie {WALL_HALF_THICKNESS * rmin:.3g} m off the segment line)" if rmin else
