@@ -33,6 +33,10 @@ demo: setup
 	runout run $(DEMO)/column-collapse/scene.toml --engine all -o $(DEMO)/column-collapse/runs
 	@echo "picture: $(DEMO)/column-collapse/build/scene.png; runs and report: $(DEMO)/column-collapse/runs"
 
+# the committed YADE scripts and LIGGGHTS cases of every shipped scene (a test checks they are current)
+inputs: setup
+	$(PY) -m toolkit.inputs
+
 bench: setup
 	$(PY) benchmarks/throughput.py
 
