@@ -45,6 +45,15 @@ def trajectories(res):
     return np.asarray(ts), {k: np.asarray(v) for k, v in cols.items()}
 
 
+@pytest.fixture(params=[e for e in engines.ENGINES if e != "ref"])
+def external_engine(request):
+    """YADE and LIGGGHTS in turn, for comparisons against the reference; skipped where not installed."""
+    why = engines.get(request.param).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{request.param}' not available: {why}")
+    return request.param
+
+
 @pytest.fixture(params=engines.ENGINES)
 def engine(request):
     """Each engine in turn; skipped, saying why, only where it is not installed."""

@@ -101,6 +101,18 @@ def test_bounce_on_wall_restitution(engine, tmp_path, e):
     assert dur == pytest.approx(tc, rel=0.02)
 
 
+@pytest.mark.parametrize("wall", [False, True], ids=["pair", "wall"])
+def test_impact_matches_the_reference_dem(external_engine, tmp_path, wall):
+    # the same scene and dt in both engines: restitution and contact time within 1 % of the reference's
+    sc, tc, _ = impact_scene(tmp_path, 0.5, wall=wall, no_tension=True)
+    e_ref, t_ref = measured(run("ref", sc, tmp_path / "ref"), wall=wall)
+    e_x, t_x = measured(run(external_engine, sc, tmp_path / external_engine), wall=wall)
+    print(f"\n{external_engine} {'wall' if wall else 'pair'}: e {e_x:.5f} (ref {e_ref:.5f}), "
+          f"contact {t_x * 1e6:.3f} us (ref {t_ref * 1e6:.3f} us, linear dashpot {tc * 1e6:.3f} us)")
+    assert e_x == pytest.approx(e_ref, rel=0.01)
+    assert t_x == pytest.approx(t_ref, rel=0.01)
+
+
 def incline_scene(tmp_path, shape, theta_deg, mu):
     """One grain resting (at its static overlap) on a straight segment inclined at theta."""
     th = math.radians(theta_deg)

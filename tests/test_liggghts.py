@@ -30,7 +30,7 @@ def test_emitted_case_is_deterministic_and_complete(tmp_path, template):
     sc = scene_mod.load(TEMPLATES / template / "scene.toml")
     grains = packing.generate(sc, sc.packing.seed)
     a = lg.write(sc, grains, tmp_path / "a", sc.packing.seed)
-    b = lg.write(sc, grains, tmp_path / "b", sc.packing.seed)
+    lg.write(sc, grains, tmp_path / "b", sc.packing.seed)
     fa, fb = _files(tmp_path / "a"), _files(tmp_path / "b")
     assert fa == fb
     assert a.name == f"in.{sc.name.replace('-', '_')}" and a.is_file()
@@ -237,21 +237,6 @@ def test_runner_reports_nan_as_unstable(tmp_path, monkeypatch):
 def test_missing_binary_is_reported(tmp_path, monkeypatch):
     monkeypatch.setenv("RUNOUT_LIGGGHTS", str(tmp_path / "no-such-liggghts"))
     assert "not an executable" in lg.unavailable()
-
-
-@needs_liggghts
-@pytest.mark.parametrize("wall", [False, True], ids=["pair", "wall"])
-def test_impact_matches_the_reference_dem(tmp_path, wall):
-    # the same scene in both engines: restitution and contact time within 1 % of the reference's
-    from test_engine_physics import impact_scene, measured
-
-    sc, tc, _ = impact_scene(tmp_path, 0.5, wall=wall, no_tension=True)
-    e_ref, t_ref = measured(run("ref", sc, tmp_path / "ref"), wall=wall)
-    e_lig, t_lig = measured(run("liggghts", sc, tmp_path / "lig"), wall=wall)
-    print(f"\n{'wall' if wall else 'pair'}: e {e_lig:.5f} (ref {e_ref:.5f}), contact {t_lig * 1e6:.3f} us "
-          f"(ref {t_ref * 1e6:.3f} us)")
-    assert e_lig == pytest.approx(e_ref, rel=0.01)
-    assert t_lig == pytest.approx(t_ref, rel=0.01)
 
 
 @needs_liggghts

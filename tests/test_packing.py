@@ -6,7 +6,7 @@ import pytest
 
 from toolkit import packing, physics
 from toolkit import scene as scene_mod
-from conftest import TEMPLATES, small_column, write_scene
+from conftest import TEMPLATES, small_column
 
 
 @pytest.fixture

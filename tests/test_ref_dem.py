@@ -10,12 +10,10 @@ import numpy as np
 import pytest
 
 from toolkit import packing
-from toolkit.dem import kernels as K
 from toolkit.dem import layout as L
 from toolkit.dem import oracle
 from toolkit.dem.solver import Simulation, Unstable
-from toolkit.packing import Particles
-from conftest import TEMPLATES, small_column, write_scene
+from conftest import small_column, write_scene
 
 BOX = """
 [scene]

@@ -7,9 +7,7 @@ emitted scripts, and the failure paths."""
 from __future__ import annotations
 
 import math
-import os
 import stat
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +16,7 @@ from toolkit import engines, physics, results
 from toolkit.engines import yade as Y
 from toolkit.errors import EngineError
 from conftest import TEMPLATES, run, small_column, write_scene
-from test_engine_physics import KN, R, RHO, impact_scene, measured
+from test_engine_physics import KN, R, RHO
 
 needs_yade = pytest.mark.skipif(Y.unavailable() is not None, reason=f"YADE not available: {Y.unavailable()}")
 
@@ -27,17 +25,7 @@ needs_yade = pytest.mark.skipif(Y.unavailable() is not None, reason=f"YADE not a
 # YADE against the reference DEM
 
 
-@needs_yade
-@pytest.mark.parametrize("wall", [False, True], ids=["pair", "wall"])
-def test_impact_matches_reference(tmp_path, wall):
-    # same scene, same dt: restitution and contact duration within 1 % of the reference's
-    sc, tc, _ = impact_scene(tmp_path, 0.5, wall=wall, no_tension=True)
-    e_ref, d_ref = measured(run("ref", sc, tmp_path / "ref"), wall=wall)
-    e_y, d_y = measured(run("yade", sc, tmp_path / "yade"), wall=wall)
-    print(f"{'wall' if wall else 'pair'}: e ref {e_ref:.5f} yade {e_y:.5f}; contact time ref {d_ref:.5e} s "
-          f"yade {d_y:.5e} s (linear dashpot {tc:.5e} s)")
-    assert e_y == pytest.approx(e_ref, rel=0.01)
-    assert d_y == pytest.approx(d_ref, rel=0.01)
+# (the impact against the reference is tests/test_engine_physics.py::test_impact_matches_the_reference_dem)
 
 
 # ---------------------------------------------------------------------------------------------
