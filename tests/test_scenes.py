@@ -3,7 +3,6 @@ really is one release mass on two surfaces. Set RUNOUT_TEMPLATES_TO_REST=1 to ru
 rest (a few minutes on 2 cores; each takes 5-40 s alone); by default they run 0.04 s past their release."""
 from __future__ import annotations
 
-import os
 
 import pytest
 
@@ -48,11 +47,10 @@ def test_template_runs_in_ref(name, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("RUNOUT_TEMPLATES_TO_REST"),
-                    reason="set RUNOUT_TEMPLATES_TO_REST=1 to run every template to rest (minutes)")
 @pytest.mark.parametrize("name", NAMES)
-def test_template_runs_to_rest(name, tmp_path, monkeypatch):
-    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
+def test_template_runs_to_rest(name, tmp_path):
+    # every shipped scene is a finished study: its mass must come to rest well before run.duration
+    # (the settled packing is the shared one, cached beside the template, as the committed inputs use)
     sc = load(name)
     info = engines.simulate("ref", sc, tmp_path / "run", progress=False)
     assert info["status"] == "ok" and info["message"].startswith("at rest"), info["message"]
