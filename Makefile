@@ -30,7 +30,7 @@ demo: setup
 	runout new column-collapse $(DEMO)/column-collapse --force
 	runout check $(DEMO)/column-collapse/scene.toml
 	runout build $(DEMO)/column-collapse/scene.toml -o $(DEMO)/column-collapse/build
-	runout run $(DEMO)/column-collapse/scene.toml --engine all -o $(DEMO)/column-collapse/runs
+	runout run $(DEMO)/column-collapse/scene.toml --engine all --seeds 3 -o $(DEMO)/column-collapse/runs
 	@echo "picture: $(DEMO)/column-collapse/build/scene.png; runs and report: $(DEMO)/column-collapse/runs"
 
 # the committed YADE scripts and LIGGGHTS cases of every shipped scene (a test checks they are current)
