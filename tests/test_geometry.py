@@ -104,3 +104,12 @@ def test_scene_geometry_merges_shared_vertices_and_extrudes_stl(tmp_path):
     mesh = stl_mesh(g, range(g.n_segments), 0.01)
     assert mesh.cells[0].data.shape == (12, 3)
     assert np.allclose(sorted(set(mesh.points[:, 2])), [-0.01, 0.01])
+
+
+@pytest.mark.parametrize("tol", [1e-3, 2e-4])
+def test_no_vertex_of_a_tolerance_cut_can_be_dropped(tol):
+    # the fewest segments that meet the tolerance: merging any two neighbouring chords breaks it
+    sp = ParametricSpline(CURVED)
+    ts = cut_by_tolerance(sp, tol)
+    for k in range(1, len(ts) - 1):
+        assert chord_error(sp, [ts[k - 1], ts[k + 1]]) > tol

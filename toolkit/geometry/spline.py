@@ -60,24 +60,53 @@ def _distance_to_chord(xy, p0, p1):
     return dist
 
 
-def cut_by_tolerance(spline: ParametricSpline, tolerance: float, max_segments: int = 100000):
-    """Parameters (n+1,) of the vertices of a chain whose chords stay within ``tolerance`` (m) of the curve.
+def cut_by_tolerance(spline: ParametricSpline, tolerance: float, samples_per_span: int = 400):
+    """Parameters (n+1,) of the vertices of the chain with the fewest chords that stay within
+    ``tolerance`` (m) of the curve: many segments where it bends, few where it is straight.
 
-    Starts from the control points (so the chain passes through them) and splits each span at its
-    farthest point until every chord meets the tolerance: many segments where the curve bends, few
-    where it is straight."""
-    spans = list(zip(spline.knots[:-1], spline.knots[1:]))
-    done = []
-    while spans:
-        a, b = spans.pop()
-        dist, t = _chord_error(spline, a, b)
-        k = int(np.argmax(dist))
-        if dist[k] <= tolerance or len(done) + len(spans) >= max_segments:
-            done.append((a, b))
-        else:
-            spans.append((a, t[k]))
-            spans.append((t[k], b))
-    return np.array(sorted({a for a, _ in done} | {b for _, b in done}))
+    Greedy farthest reach on a dense sampling: from each vertex, the next is the farthest sample whose
+    chord still meets the tolerance (found by doubling then bisection). Where the chord error grows with
+    the chord's length, as on a smooth curve, no chain meeting the tolerance has fewer segments. Each
+    chord is then checked at a finer sampling and split at its worst point if it misses."""
+    n_spans = len(spline.knots) - 1
+    t = np.linspace(0.0, spline.length_parameter, n_spans * samples_per_span + 1)
+    xy = spline(t)
+    goal = 0.98 * tolerance  # room for what falls between the samples
+
+    def fits(i, j):
+        return float(_distance_to_chord(xy[i:j + 1], xy[i], xy[j]).max()) <= goal
+
+    last = len(t) - 1
+    verts = [0]
+    while verts[-1] < last:
+        i = verts[-1]
+        step, good = 1, i + 1
+        while good + step <= last and fits(i, good + step):
+            good += step
+            step *= 2
+        lo, hi = good, min(good + step, last + 1)   # fits(lo); hi does not fit (or is past the end)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if fits(i, mid):
+                lo = mid
+            else:
+                hi = mid
+        verts.append(lo)
+    ts = [t[k] for k in verts]
+    out = [ts[0]]
+    for a, b in zip(ts[:-1], ts[1:]):
+        out += _split_until_within(spline, a, b, tolerance)
+    return np.asarray(out)
+
+
+def _split_until_within(spline, a, b, tolerance, depth=0):
+    """End parameters of the chords covering [a, b] within tolerance (b alone if its chord fits)."""
+    dist, t = _chord_error(spline, a, b, n=256)
+    k = int(np.argmax(dist))
+    if dist[k] <= tolerance or depth > 30:
+        return [b]
+    return (_split_until_within(spline, a, t[k], tolerance, depth + 1)
+            + _split_until_within(spline, t[k], b, tolerance, depth + 1))
 
 
 def cut_uniform(spline: ParametricSpline, segments: int):
