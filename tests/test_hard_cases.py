@@ -557,3 +557,39 @@ def test_very_low_restitution_is_caught_where_the_damped_step_is_unstable(engine
     assert res.status == "ok", res.info["message"]
     e_meas, _ = measured(res, wall=False)
     assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.1)
+
+
+def test_frames_guard_names_a_crossing_but_not_a_grain_going_round_a_wall_end(tmp_path):
+    # external engines are checked on their frames: straight through a face is tunnelling, round the
+    # free end of a wall is not (grains roll off the end of a floor)
+    from toolkit import guards, results
+    from toolkit.packing import Particles
+
+    sc = write_scene(tmp_path, """
+    [scene]
+    name = "frames"
+    gravity = [0.0, 0.0]
+    [material]
+    density = 2650.0
+    kn = 1.0e4
+    kt = 5.0e3
+    [[wall]]
+    id = "floor"
+    points = [[0.0, 0.0], [0.1, 0.0]]
+    [packing]
+    file = "particles.csv"
+    [domain]
+    bounds = [[-0.2, -0.2], [0.2, 0.2]]
+    """, [(0.05, 0.002, 0.001)])
+
+    def frames(folder, path):
+        fw = results.FrameWriter(folder)
+        for k, (x, y) in enumerate(path):
+            fw.write(0.01 * k, Particles.at_rest([x], [y], [0.001]), [0])
+        results.write_json(folder / "result.json", {"status": "ok"})
+        return folder
+
+    through = frames(tmp_path / "through", [(0.05, 0.002), (0.05, -0.002)])
+    assert "tunnelling" in guards.check_frames(sc, through)
+    round_end = frames(tmp_path / "round", [(0.0985, 0.0011), (0.104, -0.003)])  # chord cuts the floor
+    assert guards.check_frames(sc, round_end) is None

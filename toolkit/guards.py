@@ -104,7 +104,8 @@ def _overlaps(p, seg, kn):
 
 
 def _crossing(prev, now, seg):
-    """(particle id, segment index) of a particle whose straight path between frames crosses a segment."""
+    """(particle id, segment index) of a particle whose straight path between frames crosses a segment
+    while beside its face at both ends."""
     ids0, x0, y0 = prev
     ids1, x1, y1 = now
     common, i0, i1 = np.intersect1d(ids0, ids1, return_indices=True)
@@ -114,7 +115,11 @@ def _crossing(prev, now, seg):
         d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
         d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
         d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
-        hit = (d1 * d2 < 0) & (d3 * d4 < 0)
+        ex, ey = bx - ax, by - ay
+        u0 = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+        u1 = ((qx - ax) * ex + (qy - ay) * ey) / (ex * ex + ey * ey)
+        # through the face itself, as in the reference's guard: a grain going round a free end is not
+        hit = (d1 * d2 < 0) & (d3 * d4 < 0) & (u0 > 0) & (u0 < 1) & (u1 > 0) & (u1 < 1)
         if hit.any():
             return int(common[np.flatnonzero(hit)[0]]), s
     return None
