@@ -498,8 +498,8 @@ def test_initial_overlaps_of_20_percent_are_warned_about_and_released_without_cr
     wall_delta = np.maximum(p0.r - p0.y, 0.0)
     stored = 0.5 * 1e4 * (np.sum(delta**2) + np.sum(wall_delta**2))
     res = run(engine, sc, tmp_path / "out")
-    if res.status != "ok":                                      # refusing is allowed, with a message
-        assert res.info["message"]
+    if res.status != "ok":                                      # refusing is allowed, with a named cause
+        assert_unstable_with_cause(res)
         return
     a = np.asarray(rows)
     m = _mass(a[:, 2])
@@ -529,34 +529,31 @@ def test_very_low_restitution_pair_impact(engine, tmp_path, no_tension):
     assert e_meas == pytest.approx(want, rel=0.05)
 
 
-def test_very_low_restitution_at_the_default_step(engine, tmp_path, request):
-    # at dt_fraction 0.2 the restitution of e = 0.05 must still be right, within 10 %, or be flagged
-    from test_engine_physics import impact_scene, measured
+def test_very_low_restitution_at_the_default_step_is_refused(engine, tmp_path):
+    # e = 0.05 at dt_fraction 0.2: the half-step dashpot would give half the restitution (0.107, not
+    # 0.214): the run must be refused with the cause and the fraction to use, never return that answer
+    from test_engine_physics import impact_scene
 
     sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=True)
     sc = sc.with_changes({"run.dt_fraction": 0.2, "run.output_interval": tc / 10})
     res = run(engine, sc, tmp_path / "out")
-    if res.status == "unstable":
-        assert_unstable_with_cause(res)
-        return
-    e_meas, _ = measured(res, wall=False)
-    assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.1)
+    assert_unstable_with_cause(res)
+    assert "time step too coarse for the dashpot" in res.info["message"]
+    assert "try run.dt_fraction" in res.info["message"]
 
 
-def test_very_low_restitution_is_caught_where_the_damped_step_is_unstable(engine, tmp_path):
-    # with damping ratio 0.69 the explicit dashpot's stable step shrinks: dt_fraction 0.5 is past it for a
-    # pair (the undamped bound is 0.7) -- the run must stop as unstable, or give the right restitution
+def test_very_low_restitution_just_inside_the_dashpot_bound(engine, tmp_path):
+    # at the largest accepted step (zeta*omega*dt just under 0.25) the run goes ahead; its restitution is
+    # off by the half-step lag (about -1.3*zeta*omega*dt) but within the ~35 % the bound stands for
     from test_engine_physics import impact_scene, measured
 
     sc, tc, _ = impact_scene(tmp_path, 0.05, wall=False, no_tension=True)
-    sc = sc.with_changes({"run.dt_fraction": 0.5, "run.output_interval": tc / 5})
+    sc = sc.with_changes({"run.dt_fraction": 0.16, "run.output_interval": tc / 10})
+    assert physics.step_problem(sc, 0.001) is None
     res = run(engine, sc, tmp_path / "out")
-    if res.status == "unstable":
-        assert_unstable_with_cause(res)
-        return
     assert res.status == "ok", res.info["message"]
     e_meas, _ = measured(res, wall=False)
-    assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.1)
+    assert e_meas == pytest.approx(physics.restitution_clipped(0.05), rel=0.35)
 
 
 def test_frames_guard_names_a_crossing_but_not_a_grain_going_round_a_wall_end(tmp_path):

@@ -299,3 +299,36 @@ def test_column_collapse_template_runs_to_rest_from_the_cli(tmp_path):
     assert info["status"] == "ok" and info["message"].startswith("at rest")
     assert info["simulated_time"] < 1.5
     assert 0.1 < info["runout"]["front_x_deposit"] < 0.4
+
+
+def test_friction_drop_at_time_zero_acts_from_the_first_step(tmp_path):
+    # `at = 0` (the default) means the mass starts on the lowered friction, as YADE and LIGGGHTS run it
+    sc = write_scene(tmp_path, JOINT.format(points="[[-0.03, 0.0], [0.05, 0.0]]").replace(
+        'damping = "none"', 'damping = "none"\nwall_friction = 0.9') + '\n[release]\nkind = "friction_drop"\n'
+        'wall_friction = 0.2\n', [(0.0, 0.001, 0.001)])
+    sc = sc.with_changes({"run.duration": 0.001})
+    sim = Simulation(sc, packing.initial(sc))
+    sim.run(None, progress=False)
+    assert np.all(sim.seg_mu == 0.2) and np.all(sim.vert_mu == 0.2)
+
+
+def test_a_run_where_every_grain_leaves_can_be_read_back(tmp_path):
+    # the last frame then holds no particle: ParaView, metrics and the frame guards must still read it
+    from toolkit import results
+
+    rows = [(0.045, 0.02, 0.001, 3.0, 0.0)]
+    sc = box_scene(tmp_path, rows, g=0.0).with_changes({"run.duration": 0.01, "run.output_interval": 0.001})
+    info = Simulation(sc, packing.initial(sc)).run(tmp_path / "out", progress=False)
+    assert info["lost"] == 1 and info["message"] == "every particle left the domain"
+    res = results.read(tmp_path / "out")
+    p, ids = res.frame(len(res.frames) - 1)
+    assert len(p) == 0 and len(ids) == 0
+
+
+def test_settling_that_goes_unstable_is_a_named_scene_error(tmp_path):
+    # grains far too soft for their weight overlap past half a radius while settling: say so, no traceback
+    from toolkit.errors import SceneError
+
+    sc = small_column(tmp_path).with_changes({"material.kn": 5.0, "material.kt": 2.5})
+    with pytest.raises(SceneError, match="settling under gravity went unstable"):
+        packing.initial(sc)

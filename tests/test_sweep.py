@@ -83,7 +83,7 @@ def test_sweep_friction_two_values_two_seeds(tmp_path, monkeypatch, capsys):
     for r in rows.values():
         assert r["status"] == "ok 2" and r["n_ok"] == "2"
         assert float(r["front_x_deposit_min"]) <= float(r["front_x_deposit_mean"]) <= float(r["front_x_deposit_max"])
-        assert float(r["front_x_deposit_std"]) >= 0
+        assert 0 < float(r["front_x_deposit_std"]) <= float(r["front_x_deposit_max"]) - float(r["front_x_deposit_min"])
     # Lower Coulomb friction (grain-grain and basal) dissipates less energy per metre travelled, so the
     # collapsed column spreads farther before it stops: longer runout and a smaller H/L.
     lo, hi = rows[0.2], rows[0.6]

@@ -89,7 +89,10 @@ def scene_raw(res, scenes=()) -> dict | None:
     if toml.is_file():
         import tomllib
 
-        return tomllib.loads(toml.read_text())
+        try:
+            return tomllib.loads(toml.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise RunoutError(f"{toml}: not a readable scene file ({exc})") from None
     for sc in scenes:
         if sc.sha256 == res.info.get("scene_sha256"):
             return sc.raw

@@ -13,7 +13,12 @@ from __future__ import annotations
 import numpy as np
 
 from . import physics
-from .dem.solver import ENERGY_TOLERANCE, MAX_OVERLAP
+from .dem.solver import MAX_OVERLAP
+
+# Looser than the reference's 5 % of the available energy: an engine's frames may hold half-step
+# velocities beside full-step positions, so the kinetic/elastic split of a frame taken mid-contact is off
+# by O(omega*dt); a blow-up still passes this by orders of magnitude within a few frames.
+ENERGY_TOLERANCE = 0.25
 from .geometry import build
 from .results import read, read_frame, write_json
 
@@ -36,6 +41,8 @@ def check_frames(scene, run_dir) -> str | None:
     for k, (t, path) in enumerate(res.frames):
         p, ids = read_frame(path)
         where = f"frame {k} (t = {t:.6g} s)"
+        if len(p) == 0:  # every grain has left: nothing more to check
+            break
         arr = np.vstack([p.x, p.y, p.vx, p.vy, p.omega])
         if not np.isfinite(arr).all():
             i = int(ids[np.flatnonzero(~np.isfinite(arr).all(axis=0))[0]])
@@ -46,8 +53,9 @@ def check_frames(scene, run_dir) -> str | None:
         if problem:
             return f"unstable at {where}: {problem}"
         if worst is not None and worst[0] > MAX_OVERLAP:
+            other = f"particle {int(ids[worst[2]])}" if worst[2] >= 0 else "a wall"
             return (f"unstable at {where}: an overlap exceeded {MAX_OVERLAP:.0%} of the smaller radius "
-                    f"({worst[0]:.0%}), particle {int(ids[worst[1]])} and {worst[2]}")
+                    f"({worst[0]:.0%}), particle {int(ids[worst[1]])} and {other}")
         if prev is not None and k > 0:
             crossed = _crossing(prev, (ids, p.x, p.y), seg)
             if crossed is not None:
@@ -70,7 +78,7 @@ def check_frames(scene, run_dir) -> str | None:
 
 
 def _overlaps(p, seg, kn):
-    """Elastic normal energy (J) of all overlaps, the worst (ratio, index, 'particle j'/'wall') and the
+    """Elastic normal energy (J) of all overlaps, the worst (ratio, index i, index j or -1 for a wall), the
     largest number of contacts of one particle."""
     from scipy.spatial import cKDTree
 
@@ -88,7 +96,7 @@ def _overlaps(p, seg, kn):
             elastic += float(np.sum(0.5 * kn * ov**2))
             ratio = ov / np.minimum(p.r[i], p.r[j])
             a = int(np.argmax(ratio))
-            worst = (float(ratio[a]), int(i[a]), f"particle index {int(j[a])}")
+            worst = (float(ratio[a]), int(i[a]), int(j[a]))
     for s in seg:
         e = s[2:] - s[:2]
         u = np.clip(((pts - s[:2]) @ e) / float(e @ e), 0.0, 1.0)
@@ -99,7 +107,7 @@ def _overlaps(p, seg, kn):
         ratio = ov / p.r
         a = int(np.argmax(ratio))
         if worst is None or ratio[a] > worst[0]:
-            worst = (float(ratio[a]), a, "a wall")
+            worst = (float(ratio[a]), a, -1)
     return elastic, worst, int(contacts.max(initial=0))
 
 

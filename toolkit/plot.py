@@ -52,5 +52,8 @@ def scene_png(path, scene, geometry, particles, title=None):
     ax.set_ylabel("y (m)")
     ax.set_title(title or f"{scene.name}: {len(particles)} particles, {geometry.n_segments} segments")
     fig.tight_layout()
-    fig.savefig(path)
+    from .results import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)

@@ -43,6 +43,24 @@ def atomic_open(path, mode="w"):
         raise
 
 
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary file name beside ``path`` for writers that want a name (meshio, matplotlib);
+    renamed onto ``path`` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".part{path.suffix}")
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -92,9 +110,9 @@ def write_particles_vtu(path, p, extra: dict):
     mesh = meshio.Mesh(pts, [("vertex", np.arange(n, dtype=np.int64).reshape(-1, 1))], point_data=data)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.part")
-    meshio.write(str(tmp), mesh, file_format="vtu", binary=True)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        # meshio's binary reader refuses a grid of zero points: a frame after every grain has left is ASCII
+        meshio.write(tmp, mesh, file_format="vtu", binary=n > 0)
 
 
 class FrameWriter:
@@ -134,9 +152,16 @@ def read_frame(path):
     """Particles and ids of one VTU frame."""
     import meshio
 
+    from .errors import RunoutError
     from .packing import Particles
 
-    m = meshio.read(str(path))
+    try:
+        m = meshio.read(str(path))
+    except (ValueError, KeyError, IndexError) as exc:
+        head = Path(path).read_bytes()[:4096]
+        if b'NumberOfPoints="0"' in head:  # every grain had left the domain
+            return Particles.at_rest([], [], []), np.zeros(0, dtype=int)
+        raise RunoutError(f"{path}: not a readable particle frame ({exc})") from None
     pd = m.point_data
     v = pd["velocity"]
     p = Particles(m.points[:, 0].copy(), m.points[:, 1].copy(), pd["radius"].copy(), v[:, 0].copy(),
@@ -179,6 +204,8 @@ def read(run_dir) -> Result:
         info = json.loads(rj.read_text())
     except json.JSONDecodeError as exc:
         raise RunoutError(f"{rj}: not valid JSON ({exc})") from None
+    if not isinstance(info, dict):
+        raise RunoutError(f"{rj}: not a result (a JSON object with engine, status, ... expected)")
     fc = run_dir / "final.csv"
     if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost
         final = read_csv(fc)
@@ -187,6 +214,17 @@ def read(run_dir) -> Result:
         from .packing import Particles
         final, ids = Particles.at_rest([], [], []), np.zeros(0, dtype=int)
     return Result(path=run_dir, info=info, final=final, ids=ids, frames=read_pvd(run_dir))
+
+
+def clear_run(run_dir):
+    """Remove what an earlier run left in ``run_dir``, so no stale deposit sits beside a new result."""
+    import shutil
+
+    run_dir = Path(run_dir)
+    for name in ("result.json", "final.csv", "final.unstable.csv", "frames.pvd"):
+        (run_dir / name).unlink(missing_ok=True)
+    if (run_dir / "frames").is_dir():
+        shutil.rmtree(run_dir / "frames")
 
 
 def base_info(scene, engine: str, engine_version: str, seed: int) -> dict:

@@ -15,13 +15,7 @@ def parser() -> argparse.ArgumentParser:
                                 "(reference 2D DEM, YADE, LIGGGHTS).")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            mod = importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"{__name__}.{name}":
-                continue  # a command not built yet
-            raise
-        mod.add(sub)
+        importlib.import_module(f"{__name__}.{name}").add(sub)
     return p
 
 

@@ -1,12 +1,11 @@
 """``runout run SCENE [--engine E|all] [--seeds K] -o OUT``: run a scene, write the common layout."""
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 
 from .. import engines
-from ..errors import RunoutError
+from ..errors import EngineError, RunoutError
 from .common import load_scene, progress_flag
 
 
@@ -53,7 +52,14 @@ def main(args):
     runs = []
     for name, seed, folder in run_dirs(sc, out, names, args.seeds, args.seed):
         print(f"[{name}] seed {seed} -> {folder}")
-        info = engines.simulate(name, sc, folder, seed=seed, progress=progress_flag(args), **options)
+        try:
+            info = engines.simulate(name, sc, folder, seed=seed, progress=progress_flag(args), **options)
+        except EngineError as exc:  # one engine failing must not stop the others (result.json says failed)
+            print(f"[{name}] failed: {exc}", file=sys.stderr)
+            worst = max(worst, 4)
+            if (folder / "result.json").is_file():
+                runs.append(folder)
+            continue
         runs.append(folder)
         ro = info.get("runout") or {}
         dep = ro.get("front_x_deposit")
@@ -65,7 +71,7 @@ def main(args):
         for d in info.get("differences", []):
             print(f"[{name}] difference: {d}")
         worst = max(worst, {"ok": 0, "unstable": 3, "failed": 4}.get(info["status"], 4))
-    if len(runs) > 1 and importlib.util.find_spec("toolkit.compare") is not None:
+    if len(runs) > 1:
         from .. import compare
 
         report = compare.compare(runs, out / "report")

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .jit import kernel
 from .layout import (BAD_ENERGY, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, D_ELASTIC, D_ELOST, D_KE, D_KEROT,
                      D_LOST, D_MAXOV, D_NEED, D_NPAIRS, D_NWALL, D_PE, D_REBUILDS, D_STEPS, D_WHAT,

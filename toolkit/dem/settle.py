@@ -8,7 +8,8 @@ import numpy as np
 
 from .. import physics
 from ..packing import Particles
-from .solver import Simulation
+from ..errors import SceneError
+from .solver import Simulation, Unstable
 
 SETTLE_DAMPING = 0.5      # Cundall local damping added while settling, to reach rest quickly
 MAX_SETTLE_TIME = 5.0     # s of simulated time at most
@@ -36,7 +37,13 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
         t_min = 10.0 * physics.contact_time(scene.material.kn, float(physics.mass(scene, p.r.min())),
                                             scene.material.restitution)
         while sim.t < max_time:
-            sim.step(chunk)
+            try:
+                sim.step(chunk)
+            except Unstable as exc:
+                raise SceneError(scene.label, "packing", scene.raw.get("packing", {}).get("region", "settle"),
+                                 f"settling under gravity went unstable ({exc}); settling always runs at "
+                                 f"dt_fraction {SETTLE_DT_FRACTION:g}, so look at material.kn/kt against the "
+                                 "grains' weight, or overlapping grains") from None
             q, _ = sim.particles(only_alive=False)
             speed = np.hypot(q.vx, q.vy)[sim.alive > 0]
             if sim.t > t_min and (len(speed) == 0 or speed.max() < vstop):

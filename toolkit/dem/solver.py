@@ -9,13 +9,13 @@ The kernels (``kernels.py``) hold the physics; this module only decides what to 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__, metrics, physics
+from ..errors import RunoutError
 from ..geometry import build as build_geometry
 from ..packing import Particles
 from . import kernels as K
@@ -33,7 +33,7 @@ CAUSES = {
 }
 
 
-class Unstable(Exception):
+class Unstable(RunoutError):
     def __init__(self, message, step):
         super().__init__(message)
         self.step = step
@@ -322,9 +322,6 @@ class Simulation:
         self.prm[L.P_EREF] = e
         self.prm[L.P_ETOL] = ENERGY_TOLERANCE * available + 1e-300
 
-    def disarm_energy_guard(self):
-        self.prm[L.P_EREF] = math.inf
-
     def memory_bytes(self) -> int:
         """Bytes held in the arrays of this simulation (its whole working set: kernels allocate nothing)."""
         total = sum(v.nbytes for v in vars(self).values() if isinstance(v, np.ndarray))
@@ -364,6 +361,9 @@ class Simulation:
         spec = scene.run
         info = base_info(scene, "ref", f"runout-ref {__version__}", seed)
         info.update(n_particles=self.n, dt=self.dt, dt_crit=self.dt_crit, differences=[])
+        if out_dir is not None:
+            from ..results import clear_run
+            clear_run(out_dir)
         frames = FrameWriter(out_dir) if out_dir is not None else None
         total = max(int(math.ceil(spec.duration / self.dt)), 1)
         out_every = max(int(round(spec.output_interval / self.dt)), 1)
@@ -380,7 +380,17 @@ class Simulation:
             problem = physics.step_problem(scene, float(self.state[L.R].min()))
             if problem:
                 raise Unstable(f"unstable at step 0 (t = 0 s): {problem}", 0)
+            dropped = drop_step < 0
+
+            def drop_when_due():
+                nonlocal dropped
+                if not dropped and self.steps >= drop_step:  # at t = 0 it acts from the first step
+                    self.set_friction(scene.release.friction, scene.release.wall_friction)
+                    dropped = True
+
+            drop_when_due()
             self.step(1)
+            drop_when_due()
             self.arm_energy_guard()
             if frames:
                 self._frame(frames)
@@ -390,8 +400,7 @@ class Simulation:
                 if self.steps < drop_step < target:
                     target = drop_step
                 self.step(target - self.steps)
-                if self.steps == drop_step:
-                    self.set_friction(scene.release.friction, scene.release.wall_friction)
+                drop_when_due()
                 problem = physics.multi_contact_problem(scene, int(self.ncontact.max(initial=0)))
                 if problem:
                     raise Unstable(f"unstable at step {self.steps} (t = {self.t:.6g} s): {problem}", self.steps)
@@ -448,6 +457,3 @@ def _point_segment_distance(px, py, a, b):
     u = np.clip(((px - a[0]) * ex + (py - a[1]) * ey) / L2, 0.0, 1.0)
     return np.hypot(px - (a[0] + u * ex), py - (a[1] + u * ey))
 
-
-def progress_default() -> bool:
-    return sys.stderr.isatty()

@@ -433,7 +433,8 @@ def read(scene, out_dir, info=None) -> dict:
     summary = json.loads((yout / "summary.json").read_text())
     if info is None:
         info = base_info(scene, NAME, version(), 0)
-    info["engine_version"] = "yade " + str(summary.get("yade_version", "")).strip() or info["engine_version"]
+    reported = str(summary.get("yade_version", "")).strip()
+    info["engine_version"] = f"yade {reported}" if reported else info["engine_version"]
     frames_dir = out_dir / "frames"
     if frames_dir.exists():
         shutil.rmtree(frames_dir)
