@@ -16,6 +16,7 @@ The contact model all three engines reproduce:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,6 +95,31 @@ def critical_time_step(scene, rmin: float) -> dict:
     normal = 2.0 * math.sqrt(m / scene.material.kn)
     tangential = 2.0 * math.sqrt(mt / scene.material.kt) if scene.material.kt > 0 else math.inf
     return {"normal": normal, "tangential": tangential, "dt_crit": min(normal, tangential)}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The step counts every engine runs a scene with (the same numbers in all three)."""
+    dt: float           # s
+    dt_crit: float      # s
+    total: int          # steps in run.duration
+    out_every: int      # steps between frames
+    sample: int         # steps between kinetic-energy samples (and rest checks)
+    drop_step: int      # step of the friction drop, -1 if none
+
+
+def schedule(scene, rmin: float) -> Schedule:
+    dt, dtc = time_step(scene, rmin)
+    spec = scene.run
+    out_every = max(int(round(spec.output_interval / dt)), 1)
+    return Schedule(dt=dt, dt_crit=dtc, total=max(int(math.ceil(spec.duration / dt)), 1), out_every=out_every,
+                    sample=max(min(out_every // 10, 2000), 1),
+                    drop_step=int(round(scene.release.at / dt)) if scene.release.kind == "friction_drop" else -1)
+
+
+def neighbour_skin(rmin: float, rmax: float) -> float:
+    """Verlet skin (m) of the reference DEM's lists, also LIGGGHTS' neighbour skin."""
+    return 0.25 * (rmin + rmax)
 
 
 def time_step(scene, rmin: float) -> tuple[float, float]:

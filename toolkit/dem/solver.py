@@ -69,7 +69,7 @@ class Simulation:
         self.seg_active = np.ones(g.n_segments, dtype=np.uint8)
 
         rmax, rmin = float(r.max()), float(r.min())
-        skin = 0.25 * (rmin + rmax)
+        skin = physics.neighbour_skin(rmin, rmax)
         cell = 2.0 * rmax + skin
         (xmin, ymin), (xmax, ymax) = scene.domain.bounds
         prm = np.zeros(L.NPRM)
@@ -365,10 +365,8 @@ class Simulation:
             from ..results import clear_run
             clear_run(out_dir)
         frames = FrameWriter(out_dir) if out_dir is not None else None
-        total = max(int(math.ceil(spec.duration / self.dt)), 1)
-        out_every = max(int(round(spec.output_interval / self.dt)), 1)
-        sample = max(min(out_every // 10, 2000), 1)
-        drop_step = int(round(scene.release.at / self.dt)) if scene.release.kind == "friction_drop" else -1
+        plan = physics.schedule(scene, float(self.state[L.R].min()))
+        total, out_every, sample, drop_step = plan.total, plan.out_every, plan.sample, plan.drop_step
         rest_after = max(drop_step, 0)
         series_t, series_ke = [], []
         peak = 0.0

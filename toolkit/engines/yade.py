@@ -186,11 +186,9 @@ def parameters(scene, particles, seed) -> str:
     spec = scene.run
     g = build(scene)
     r = np.asarray(particles.r, float)
-    dt, dt_crit = physics.time_step(scene, float(r.min()))
-    total = max(int(math.ceil(spec.duration / dt)), 1)
-    out_every = max(int(round(spec.output_interval / dt)), 1)
-    sample = max(min(out_every // 10, 2000), 1)
-    drop = int(round(scene.release.at / dt)) if scene.release.kind == "friction_drop" else -1
+    plan = physics.schedule(scene, float(r.min()))
+    dt, dt_crit = plan.dt, plan.dt_crit
+    total, out_every, sample, drop = plan.total, plan.out_every, plan.sample, plan.drop_step
     wall_mu = []
     for k, owner in enumerate(g.owners):
         segs = np.flatnonzero(g.seg_owner == k)

@@ -233,12 +233,9 @@ class Plan:
 def plan(scene, particles) -> Plan:
     geometry = build_geometry(scene)
     r = np.asarray(particles.r, float)
-    dt, dtc = physics.time_step(scene, float(r.min()))
-    spec = scene.run
-    total = max(int(math.ceil(spec.duration / dt)), 1)
-    out_every = max(int(round(spec.output_interval / dt)), 1)
-    sample = max(min(out_every // 10, 2000), 1)
-    drop = int(round(scene.release.at / dt)) if scene.release.kind == "friction_drop" else -1
+    sch = physics.schedule(scene, float(r.min()))
+    dt, dtc = sch.dt, sch.dt_crit
+    total, out_every, sample, drop = sch.total, sch.out_every, sch.sample, sch.drop_step
     rmax = float(r.max())
     if scene.shape == "disk":
         dim, z_half, z_box = 2, DISK_Z_HALF, DISK_Z_HALF
@@ -246,7 +243,7 @@ def plan(scene, particles) -> Plan:
         dim, z_half, z_box = 3, 3.0 * rmax, 4.0 * rmax
     return Plan(name=scene.name, dim=dim, dt=dt, dt_crit=dtc, total=total, out_every=out_every,
                 sample=sample, drop_step=drop, n=len(r), types=atom_types(scene, particles, geometry),
-                z_half=z_half, z_box=z_box, skin=0.25 * (float(r.min()) + rmax))
+                z_half=z_half, z_box=z_box, skin=physics.neighbour_skin(float(r.min()), rmax))
 
 
 def data_text(scene, particles, pl: Plan, seed: int) -> str:
