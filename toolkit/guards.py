@@ -20,6 +20,7 @@ from .dem.solver import MAX_OVERLAP
 # by O(omega*dt); a blow-up still passes this by orders of magnitude within a few frames.
 ENERGY_TOLERANCE = 0.25
 from .geometry import build
+from .packing import distance_to_segment
 from .results import read, read_frame, write_json
 
 
@@ -98,9 +99,7 @@ def _overlaps(p, seg, kn):
             a = int(np.argmax(ratio))
             worst = (float(ratio[a]), int(i[a]), int(j[a]))
     for s in seg:
-        e = s[2:] - s[:2]
-        u = np.clip(((pts - s[:2]) @ e) / float(e @ e), 0.0, 1.0)
-        d = np.hypot(*(pts - (s[:2] + u[:, None] * e)).T)
+        d = distance_to_segment(pts, s[:2], s[2:])
         ov = np.maximum(p.r - d, 0.0)
         contacts += ov > 0
         elastic += float(np.sum(0.5 * kn * ov**2))

@@ -113,10 +113,13 @@ def _distance_to_polygon(x, y, poly):
 
 
 def distance_to_segment(p, a, b):
-    """Distance (m) from points p (n, 2) to the segment a-b."""
+    """Distance (m) from points p (n, 2) to the segment a-b (a point where a == b)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     d = b - a
-    u = np.clip(((p - a) @ d) / float(d @ d), 0.0, 1.0)
+    L2 = float(d @ d)
+    if L2 == 0.0:
+        return np.hypot(*(p - a).T)
+    u = np.clip(((p - a) @ d) / L2, 0.0, 1.0)
     return np.hypot(*(p - (a + u[:, None] * d)).T)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from .. import __version__, metrics, physics
 from ..errors import RunoutError
 from ..geometry import build as build_geometry
-from ..packing import Particles
+from ..packing import Particles, distance_to_segment
 from . import kernels as K
 from . import layout as L
 
@@ -181,7 +181,7 @@ class Simulation:
             ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1))
             cx = xmin + (ii.ravel() + 0.5) * wcell
             cy = ymin + (jj.ravel() + 0.5) * wcell
-            d = _point_segment_distance(cx, cy, a, b)
+            d = distance_to_segment(np.stack([cx, cy], axis=1), a, b)
             near = d <= reach + half_diag
             cells.append((jj.ravel() * wncx + ii.ravel())[near])
             feats.append(np.full(int(near.sum()), f, dtype=np.int32))
@@ -445,13 +445,4 @@ class Simulation:
     def _frame(self, frames):
         p, ids = self.particles()
         frames.write(self.t, p, ids, {"contacts": self.ncontact[self.alive > 0].copy()})
-
-
-def _point_segment_distance(px, py, a, b):
-    ex, ey = b[0] - a[0], b[1] - a[1]
-    L2 = ex * ex + ey * ey
-    if L2 == 0.0:
-        return np.hypot(px - a[0], py - a[1])
-    u = np.clip(((px - a[0]) * ex + (py - a[1]) * ey) / L2, 0.0, 1.0)
-    return np.hypot(px - (a[0] + u * ex), py - (a[1] + u * ey))
 

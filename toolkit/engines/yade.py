@@ -32,13 +32,13 @@ import numpy as np
 
 from .. import __version__, metrics, physics
 from ..errors import EngineError
+from ..dem.solver import MAX_OVERLAP  # the reference's overlap ratio that makes a run unstable
 
 NAME = "yade"
 SCRIPT = "runout_yade.py"
 TEMPLATE = Path(__file__).with_name("yade_script.py")
 WALL_HALF_THICKNESS = 1e-9   # x rmin: the wall boxes' half thickness (their faces sit this far off the line)
 CHECK_EVERY = 100            # steps between the script's NaN / overlap / leak checks (at most)
-MAX_OVERLAP = 0.5            # as the reference: overlap ratio that makes a run unstable
 
 
 # ---------------------------------------------------------------------------------------------
