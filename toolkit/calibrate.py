@@ -42,7 +42,6 @@ Metrics: the names of the comparison (:data:`toolkit.compare.METRICS`, e.g. ``fr
 from __future__ import annotations
 
 import difflib
-import json
 import math
 import os
 import re

@@ -981,7 +981,8 @@ def effect_summary(points, rows) -> list:
         H = np.asarray([r["collapse"]["height"] for r in rs])
         entry = {"variant": v, "factor": role if role != "main" else "baseline", "runs": len(rs),
                  "fit": power_fit(a, R), "experiments_fit": power_fit(a, experiment_runout(a)) if len(a) else None,
-                 "small_linear": prefactor_fit(a[a <= SMALL_A], R[a <= SMALL_A], 1.0), "by_aspect": []}
+                 "small_linear": prefactor_fit(a[a <= SMALL_A], R[a <= SMALL_A], 1.0),
+                 "height_fit": power_fit(a, H), "by_aspect": []}
         frozen = any(p.frozen for p in points if p.variant == v)
         for nominal in sorted({r["nominal"] for r in rs}):
             mine = {r["seed"]: r["collapse"] for r in rs if r["nominal"] == nominal}
