@@ -24,6 +24,8 @@ def add(sub):
                    help="allow runs of different scenes (a parameter study); the report lists the keys that differ")
     p.add_argument("--scene", action="append", default=[], metavar="SCENE",
                    help="scene file to take the keys of runs whose result.json lacks them (repeatable)")
+    p.add_argument("--use-nonempty", action="store_true",
+                   help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
                    help="a metric's tolerance: a percentage of the reference mean (front_q50=3%%) or an "
                         "absolute value in its unit (depth_max=0.002); repeatable (defaults: README)")
@@ -49,10 +51,13 @@ def parse_runs(items):
 def main(args):
     from .. import compare
 
+    from ..runfolder import RunFolder
+
     tolerances = dict(compare.parse_tolerance(s) for s in args.tolerance)
     scenes = [load_scene(s) for s in args.scene]
-    report = compare.compare(parse_runs(args.runs), Path(args.out), across_scenes=args.across_scenes,
-                             scenes=scenes, tolerances=tolerances)
+    with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
+        report = compare.compare(parse_runs(args.runs), Path(args.out), across_scenes=args.across_scenes,
+                                 scenes=scenes, tolerances=tolerances)
     for line in compare.headline_lines(compare.read_metrics(report.parent)):
         print(line)
     print(f"report: {report}")

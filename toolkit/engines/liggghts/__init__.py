@@ -10,10 +10,12 @@ import math
 import time
 from pathlib import Path
 
+
 from ... import physics
 from .. import lammps_family as lf
 from ..base import ExternalEngine, Outcome, Program, mpi_command, stop_message
 from . import case as _case
+from . import exits
 
 
 def _parse_version(text: str) -> str | None:
@@ -87,15 +89,16 @@ class Liggghts(ExternalEngine):
         if thermo.marker("finished") is None:
             return Outcome("failed", "failed", f"LIGGGHTS ended before the end of its input (log: {launched.log})",
                            fields=fields)
-        stop = "at_rest" if thermo.marker("at rest") else "all_lost" if thermo.marker("left the domain") else "duration"
         post = case / "post"
+        records = exits.Records(scene, dt)
+        stop = "at_rest" if thermo.marker("at rest") else "all_lost" if thermo.marker("left the domain") else "duration"
         final = post / "final.txt"
         p_final = None
         last_written = None
         entries = lf.dumps(post) + ([(None, final)] if final.is_file() else [])
         for _, path in entries:
             s, cols = lf.read_dump(path)
-            p, ids = lf.dump_particles(cols)
+            p, ids = records.inside(*lf.dump_particles(cols))
             if path == final:
                 p_final = (p, ids)
                 if s == last_written:
@@ -104,8 +107,12 @@ class Liggghts(ExternalEngine):
             last_written = s
         n_final = len(p_final[1]) if p_final is not None else (thermo.atoms[last] if steps else writer.info["n_particles"])
         lost = int(writer.info["n_particles"] - n_final)
+        fields = dict(fields, lost=lost)
+        why = records.stopped(post, thermo) or records.left_through_a_wall(post)
+        if why:
+            return Outcome("unstable", "unstable", why, fields=fields)
         message = stop_message(scene, stop) + (f"; {lost} particles left the domain (lost)" if lost else "")
-        return Outcome("ok", stop, message, final=p_final, fields=dict(fields, lost=lost))
+        return Outcome("ok", stop, message, final=p_final, fields=fields)
 
 
 ENGINE = Liggghts()
