@@ -188,12 +188,13 @@ def test_a_planted_rolling_resistance_is_recovered_within_its_uncertainty(tmp_pa
     quiet = open("/dev/null", "w")
     path = _small_scene(tmp_path)
     made = sweep.sweep(str(path), [("material.rolling_friction", [PLANTED])], out_dir=tmp_path / "target",
-                       seeds=3, first_seed=101, jobs=2, stream=quiet)
+                       seeds=3, first_seed=101, jobs=1, stream=quiet)
     values = [r["scalars"]["com_travel"] for r in made["rows"]]
     target = C.Target("com_travel", float(np.mean(values)), float(np.std(values, ddof=1) / np.sqrt(3)))
     out = tmp_path / "cal"
     vary = [C.parse_vary("material.rolling_friction=0.05:0.6")]
-    r = C.calibrate(str(path), [target], vary, out, seeds=3, jobs=2, stream=quiet)
+    # one process: an earlier test's in-process run may have started OpenMP, and a fork after that aborts
+    r = C.calibrate(str(path), [target], vary, out, seeds=3, jobs=1, stream=quiet)
     v = r["values"]["material.rolling_friction"]
     assert r["budget_used"] <= 12 and r["packings"] == 3 and r["common_random_numbers"] == "packings"
     assert v["interval_95"][0] <= PLANTED <= v["interval_95"][1], v
@@ -205,5 +206,5 @@ def test_a_planted_rolling_resistance_is_recovered_within_its_uncertainty(tmp_pa
     # reruns only those and gives the same answer
     for run in data["evaluations"][-1]["runs"]:
         shutil.rmtree(run["run_dir"])
-    again = C.calibrate(str(path), [target], vary, out, seeds=3, jobs=2, stream=quiet)
+    again = C.calibrate(str(path), [target], vary, out, seeds=3, jobs=1, stream=quiet)
     assert again["values"]["material.rolling_friction"]["value"] == pytest.approx(v["value"], rel=1e-9)

@@ -160,7 +160,8 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     import json
 
     out = tmp_path / "v"
-    kw = dict(aspects=(0.5, 1.0), seeds=2, grains_across=6, resolution=((0.5, 12),), jobs=2)
+    # one process: an earlier test's in-process run may have started OpenMP, and a fork after that aborts
+    kw = dict(aspects=(0.5, 1.0), seeds=2, grains_across=6, resolution=((0.5, 12),), jobs=1)
     data = V.run_collapse(out, stream=io.StringIO(), **kw)
     md = (out / "validation.md").read_text()
     f = data["fits"]["all"]

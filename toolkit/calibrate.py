@@ -561,10 +561,12 @@ class DemEvaluator:
         if not todo:
             return
         print(f"settling {len(todo)} packings of {self.base.label}", file=self.stream, flush=True)
-        if self.jobs == 1 or len(todo) == 1:
+        if self.jobs == 1:
             for s in todo:
                 packing.initial(self.base, s, progress=False)
             return
+        # in worker processes even for one packing: a DEM run in this process starts the OpenMP
+        # runtime, and GNU OpenMP aborts the children of a later fork (the run's process pool)
         with ProcessPoolExecutor(max_workers=min(self.jobs, len(todo))) as pool:
             for f in [pool.submit(_settle_one, self.base.raw, str(self.base.path), s) for s in todo]:
                 f.result()

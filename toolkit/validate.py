@@ -509,7 +509,11 @@ def _freeze(base_points, out: Path, seeds, fixed) -> dict:
     for pt in base_points:
         for s in seeds:
             sc = _scene_for(pt, out, fixed, s)
-            p = packing.initial(sc, s, progress=False)
+            # from the cache only: settling here would start OpenMP in this process, and GNU OpenMP
+            # aborts the children of the process pool forked next
+            p = packing.cached(sc, s)
+            if p is None:
+                continue        # the baseline's run did not settle it: its variants are left out (named)
             # "inputs/...": the reference engine copies the file into the run's inputs/, where the
             # scene of the run folder (scene_raw, placed in the run folder) finds it again
             rel = f"inputs/packing-{_safe(pt.label)}-seed-{s}.csv"
