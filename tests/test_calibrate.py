@@ -142,6 +142,16 @@ def test_a_target_beyond_the_response_says_so_and_stops_at_the_range_end():
     assert r["at_bound"] == ["p"] and any("widen --vary" in n for n in r["notes"])
 
 
+def test_a_target_on_a_plateau_of_the_response_is_reported_as_not_determined():
+    # the response stops changing above p = 0.5 and the target sits on that plateau: every p there
+    # fits it, and the result must say so rather than name one of them
+    r = C.calibrate_core(synthetic(truth=lambda x: 2.4 + 3.0 * max(0.0, 0.5 - x), offset_sd=0.03, jitter=0.05),
+                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 2.42, 0.05)], 3)
+    assert r["flat"] == ["m"] and any("does not determine" in n for n in r["notes"])
+    lo, hi = r["consistent"]["m"]["p"]
+    assert lo < 0.75 and hi > 0.9   # a range of the plateau, not a point
+
+
 def test_two_keys_for_one_target_are_reported_as_not_determined():
     def evaluate(evals):
         for e in evals:

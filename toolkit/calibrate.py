@@ -240,7 +240,7 @@ def _near(evals, centre, radius: float, ok, need: int) -> list:
 def local_fit(evals, centre, metric: str, radius: float = np.inf):
     """Weighted least-squares m(u) = c + g . (u - centre) over the usable evaluations within
     ``radius`` of ``centre`` (at least the d + 2 nearest): (c, g, se of c, residual sd, the
-    evaluations used)."""
+    evaluations used, se of g)."""
     es = _near(evals, centre, radius, lambda e: e.mean(metric) is not None, len(centre) + 2)
     U = np.array([e.u - centre for e in es])
     y = np.array([e.mean(metric) for e in es])
@@ -258,9 +258,10 @@ def local_fit(evals, centre, metric: str, radius: float = np.inf):
     try:
         cov = s2 * np.linalg.inv((A * w[:, None]).T @ A / np.mean(w))
         se_c = float(math.sqrt(max(cov[0, 0], 0.0)))
+        se_g = np.sqrt(np.maximum(np.diag(cov)[1:], 0.0))
     except np.linalg.LinAlgError:
-        se_c = float("nan")
-    return float(coef[0]), np.asarray(coef[1:], float), se_c, math.sqrt(s2), es
+        se_c, se_g = float("nan"), np.full(len(centre), np.nan)
+    return float(coef[0]), np.asarray(coef[1:], float), se_c, math.sqrt(s2), es, se_g
 
 
 def packing_sd(evals, metric: str) -> float:
@@ -281,7 +282,7 @@ def solve(evals, targets, centre, radius: float, k: int) -> dict:
     d = len(centre)
     J, r, s, parts = [], [], [], []
     for t in targets:
-        c, g, se_c, res_sd, used = local_fit(evals, centre, t.metric, radius)
+        c, g, se_c, res_sd, used, se_g = local_fit(evals, centre, t.metric, radius)
         sd = packing_sd(used, t.metric)
         se_stat = sd / math.sqrt(k) if math.isfinite(sd) else 0.0
         se_fit = se_c if math.isfinite(se_c) else 0.0
@@ -292,17 +293,31 @@ def solve(evals, targets, centre, radius: float, k: int) -> dict:
         # degrees of freedom: the packings are the same at every candidate, so their spread has K - 1
         # however many candidates it is pooled over; the fit has its points less its parameters
         dof = _welch_dof(((se_stat, k - 1), (se_fit, len(used) - d - 1), (t.sigma, math.inf)))
-        parts.append({"metric": t.metric, "at_centre": c, "slope_u": g.tolist(), "packing_sd": sd,
-                      "se_packings": se_stat, "se_fit": se_fit, "sigma_target": t.sigma,
-                      "evaluations_used": len(used), "dof": dof})
+        # a slope within the noise: the line says nothing about where the target is
+        tq = float(_t975(len(used) - d - 1))
+        flat = bool(np.all(~(np.abs(g) > tq * se_g)))
+        parts.append({"metric": t.metric, "at_centre": c, "slope_u": g.tolist(), "slope_se_u": se_g.tolist(),
+                      "flat": flat, "packing_sd": sd, "se_packings": se_stat, "se_fit": se_fit,
+                      "sigma_target": t.sigma, "evaluations_used": len(used), "dof": dof})
     J, r, s = np.array(J), np.array(r), np.array(s)
     Jw, rw = J / s[:, None], r / s
     step, *_ = np.linalg.lstsq(Jw, rw, rcond=None)
+    # trust region: the line holds where its points are, so a step goes no farther than they reach
+    clipped = bool(np.isfinite(radius) and np.any(np.abs(step) > radius))
+    if clipped:
+        step = np.clip(step, -radius, radius)
     F = Jw.T @ Jw
     determined = np.linalg.matrix_rank(F) == d
     cov = np.linalg.inv(F) if determined else None
     return {"u": np.clip(centre + step, 0.0, 1.0), "step": step, "cov_u": cov, "determined": bool(determined),
-            "parts": parts, "raw_u": centre + step}
+            "parts": parts, "raw_u": centre + step, "clipped": clipped,
+            "flat": [p["metric"] for p in parts if p["flat"]]}
+
+
+def _t975(dof) -> float:
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof)) if dof > 0 else math.inf
 
 
 def _welch_dof(parts) -> float:
@@ -451,12 +466,13 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
         sd = float(math.sqrt(cov_x[j, j])) if cov_x is not None else None
         vals[v.key] = {"value": xv, "uncertainty": sd, "dof": dof,
                        "interval_95": [xv - tq * sd, xv + tq * sd] if sd is not None else None}
-        if final["raw_u"][j] < -1e-9 or final["raw_u"][j] > 1 + 1e-9:
+        if (final["raw_u"][j] < -1e-9 or final["raw_u"][j] > 1 + 1e-9) and not final.get("flat"):
             at_bound.append(v.key)
     out["values"] = vals
     out["covariance"] = cov_x.tolist() if cov_x is not None else None
     out["determined"] = final["determined"]
     out["at_bound"] = at_bound
+    out["flat"] = final.get("flat", [])
     out["error_budget"] = []
     for t, p in zip(targets, final["parts"]):
         slope_x = (np.asarray(p["slope_u"]) / span).tolist()
@@ -474,6 +490,22 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
     if not final["determined"]:
         notes.append("the targets do not fix every varied key (fewer independent targets than keys, or a flat "
                      "response): the values are the smallest change that meets them, without a finite uncertainty")
+    for p in final["parts"]:
+        if not p["flat"]:
+            continue
+        band = 2.0 * math.sqrt(p["se_packings"] ** 2 + p["sigma_target"] ** 2)
+        t = next(t for t in targets if t.metric == p["metric"])
+        near = [e for e in evals if e.mean(t.metric) is not None and abs(e.mean(t.metric) - t.value) <= band]
+        span = {v.key: [min(e.x[v.key] for e in near), max(e.x[v.key] for e in near)] for v in keys} if near else {}
+        out.setdefault("consistent", {})[t.metric] = span
+        notes.append(f"{t.metric} is flat within the noise near the answer (its slope is within its 95 % interval of "
+                     "0): this target does not determine the value; "
+                     + ("the candidates whose mean lies within 2 sd of the target span "
+                        + ", ".join(f"{k} {a:.4g} to {b:.4g}" for k, (a, b) in span.items()) if span
+                        else "no candidate's mean lies within 2 sd of it"))
+    if final.get("clipped") and not final.get("flat") and not at_bound:
+        notes.append("the last step was longer than the fit's neighbourhood and was cut to it: the value is where "
+                     "the evaluations end, not a solution; raise --budget")
     if at_bound:
         notes.append(f"the solution lies beyond the range of {', '.join(at_bound)}: the value is the range's end; "
                      "widen --vary")
