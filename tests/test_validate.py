@@ -125,10 +125,11 @@ def test_scene_text_reads_back_as_the_scene_for_hostile_names(text):
 
 def test_the_validate_scene_command_writes_a_scene_that_loads(tmp_path):
     out = tmp_path / "a2.toml"
-    assert cli_main(["validate", "scene", "--aspect", "2", "--grains-across", "12", "--set",
+    assert cli_main(["validate", "scene", "--aspect", "2", "--grains-across", "12", "--width", "0.02", "--set",
                      "material.rolling_friction=0.2", "-o", str(out)]) == 0
     sc = scene_mod.load(out)
     assert sc.material.rolling_friction == 0.2 and sc.release.wall == "gate"
+    assert max(x for x, _ in sc.packing.region) == pytest.approx(0.02)
 
 
 def test_a_bad_aspect_list_is_refused_without_a_traceback(tmp_path, capsys):

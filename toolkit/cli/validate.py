@@ -60,6 +60,8 @@ def add(sub):
     s.add_argument("--aspect", type=float, required=True, help="nominal a = H0/L0 (settled: ~0.82 of it)")
     s.add_argument("--grains-across", type=float, default=None, help="mean diameters across L0 (default 20)")
     s.add_argument("--spread", type=float, default=None, help="radii r_mean x [1 - s, 1 + s] (default 0.2)")
+    s.add_argument("--width", type=common.positive_number(10.0), default=None, metavar="L0",
+                   help="column width L0 in m (default 0.05)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene change")
     s.add_argument("-o", "--out", required=True, help="scene file to write")
     s.set_defaults(func=main_scene)
@@ -108,6 +110,8 @@ def main_scene(args):
         kw["grains_across"] = args.grains_across
     if args.spread is not None:
         kw["spread"] = args.spread
+    if args.width is not None:
+        kw["L0"] = args.width
     raw = validate.collapse_raw(args.aspect, **kw)
     out = Path(args.out)
     try:
