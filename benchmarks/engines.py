@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from toolkit import engines, physics  # noqa: E402
-from toolkit.packing import write_csv  # noqa: E402
+from toolkit.particles import write_csv  # noqa: E402
 
 TARGET_PARTICLE_STEPS = 1.5e7   # per run: long enough to time, short enough for the slow engines
 

@@ -23,7 +23,7 @@ STEPS = int(sys.argv[2])
 P = {}
 with open(os.path.join(CASE, "runout_yade_native.py")) as fh:
     text = fh.read()
-block = text.split("# ---- scene parameters", 1)[1].split("# ---- end of parameters ----", 1)[0]
+block = text.split("# ---- scene parameters", 1)[1].split("\n", 1)[1].split("# ---- end of parameters ----", 1)[0]
 for node in ast.parse(block).body:            # NAME = literal lines only
     if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
         P[node.targets[0].id] = ast.literal_eval(node.value)

@@ -125,7 +125,8 @@ def test_wall_radius_classes_bound_the_wall_stiffness():
 
 
 def rolling_scene(tmp_path, v0):
-    """One sphere rolling without slip at v0 on a flat floor (mu = 0.5 keeps it rolling)."""
+    """One sphere rolling at v0 on a flat floor. mu = 0.9 keeps it rolling without slip under the viscous
+    torque too: at spin w it needs mu >= mu_r (w / omega_c) / 1.4, 0.64 at the start here."""
     m = 4 / 3 * math.pi * R**3 * RHO
     delta0 = m * 9.81 / KN
     toml = f"""
@@ -136,8 +137,8 @@ def rolling_scene(tmp_path, v0):
     density = {RHO}
     kn = {KN}
     kt = 5000.0
-    friction = 0.5
-    wall_friction = 0.5
+    friction = 0.9
+    wall_friction = 0.9
     restitution = 0.5
     rolling_friction = 0.1
     [[wall]]
@@ -173,7 +174,7 @@ def test_native_rolling_grain_stops_where_its_viscous_law_says(tmp_path):
     print(f"\nstop: ref {s_ref * 1e3:.3f} mm (analytic {s_analytic * 1e3:.3f}), native {s_nat * 1e3:.3f} mm "
           f"(declared {factor:.3f} x ref x {reached:.4f})")
     assert s_ref == pytest.approx(s_analytic, rel=0.02)
-    assert s_nat == pytest.approx(factor * s_ref * reached, rel=0.03)
+    assert s_nat == pytest.approx(factor * s_ref * reached, rel=0.01)
     assert any("rolling resistance is viscous" in d for d in nat.info["differences"])
 
 

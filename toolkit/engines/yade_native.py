@@ -220,7 +220,10 @@ def differences(scene, particles) -> list[str]:
                    "the explicit torque's stability bound in the scene's hardest impact")
             out.append(
                 f"rolling resistance is viscous (YADE ViscElMat mRtype = 1): torque mu_r*r_eff*|Fn|*|w_rel|/"
-                f"{wc:.4g} rad/s instead of the constant mu_r*r_eff*|Fn| ({wc:.4g} rad/s: {why}); equal at |w_rel| = {wc:.4g} rad/s, 10x weaker at a tenth of it, none at rest "
+                f"{wc:.4g} rad/s instead of the constant mu_r*r_eff*|Fn| ({wc:.4g} rad/s: {why}); stronger above "
+                f"it (a grain rolling on a wall faster than "
+                f"{(1 + physics.inertia_factor(scene)) * mat.wall_friction / mat.rolling_friction * wc:.4g} rad/s "
+                f"slides instead), equal at |w_rel| = {wc:.4g} rad/s, 10x weaker at a tenth of it, none at rest "
                 f"(nothing holds a grain on a slope against rolling); a grain rolling on a flat bed at v0 goes "
                 f"{v_eq:.3g} m/s / v0 times the reference's distance")
         else:

@@ -148,6 +148,13 @@ WALL_OF = {bid: k for k, ids in enumerate(WALL_BODIES) for bid in ids}
 # @MONITOR@ (the exact script's monitor: outputs, guards and the rest criterion)
 
 
+def kinetic_energy():
+    """Translation + rotation (J) of the grains in the domain, from the half-step velocities: YADE's own
+    sum over its dynamic bodies (the grains; the walls are fixed), the same number as the exact script's
+    Python loop, in C++."""
+    return utils.kineticEnergy()
+
+
 def friction_drop():
     """The scene's friction drop: a new MatchMaker (contacts made later) and new coefficients on every
     existing contact."""
