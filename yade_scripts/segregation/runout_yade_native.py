@@ -327,6 +327,13 @@ def monitor(k=None):
             return stop("ok", "at rest: kinetic energy below %g x its peak" % REST_FRACTION, "at_rest")
 
 
+def kinetic_energy():
+    """Translation + rotation (J) of the grains in the domain, from the half-step velocities: YADE's own
+    sum over its dynamic bodies (the grains; the walls are fixed), the same number as the exact script's
+    Python loop, in C++."""
+    return utils.kineticEnergy()
+
+
 def friction_drop():
     """The scene's friction drop: a new MatchMaker (contacts made later) and new coefficients on every
     existing contact."""
