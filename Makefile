@@ -3,6 +3,9 @@
 PY ?= python3
 DEMO ?= demo
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+# the demo runs YADE's C++-only model (about 5x faster; its declared differences are in every
+# result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
+YADE_MODEL ?= native
 
 .PHONY: setup engines test test-nojit demo inputs bench study
 
@@ -31,7 +34,7 @@ demo: setup
 	runout new column-collapse $(DEMO)/column-collapse --force
 	runout check $(DEMO)/column-collapse/scene.toml
 	runout build $(DEMO)/column-collapse/scene.toml -o $(DEMO)/column-collapse/build
-	runout run $(DEMO)/column-collapse/scene.toml --engine all --seeds 3 --jobs $(JOBS) -o $(DEMO)/column-collapse/runs
+	runout run $(DEMO)/column-collapse/scene.toml --engine all --seeds 3 --jobs $(JOBS) --yade-model $(YADE_MODEL) -o $(DEMO)/column-collapse/runs
 	@echo "picture: $(DEMO)/column-collapse/build/scene.png; runs and report: $(DEMO)/column-collapse/runs"
 
 # the committed YADE scripts and LIGGGHTS cases of every shipped scene (a test checks they are current)
