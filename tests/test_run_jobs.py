@@ -1,6 +1,8 @@
 """`runout run --jobs J` runs engines x packings in parallel processes with the same results as one by one."""
 from __future__ import annotations
 
+import json
+
 from toolkit.cli import main as cli
 from conftest import small_column
 
@@ -17,3 +19,27 @@ def test_parallel_runs_give_the_results_of_serial_runs(tmp_path):
         b = (tmp_path / "parallel" / f"seed-{s}" / "final.csv").read_text()
         assert a == b
     assert (tmp_path / "parallel" / "report" / "report.md").is_file()
+
+
+def test_threads_option_reaches_the_reference(tmp_path):
+    # --threads has one meaning for the reference: its kernels' threads (recorded, results unchanged)
+    sc = small_column(tmp_path / "scene", 1)
+    sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.01"))
+    assert cli(["run", str(sc.path), "--threads", "2", "--no-progress", "-o", str(tmp_path / "t2")]) == 0
+    info = json.loads((tmp_path / "t2" / "result.json").read_text())
+    assert info["threads"] == 2
+
+
+def test_parallel_runs_share_the_free_cores(tmp_path, capsys):
+    # J runs at once get the free cores / J threads each: more would oversubscribe the cores
+    from toolkit.dem.jit import cores_per_job
+
+    sc = small_column(tmp_path / "scene", 1)
+    sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.01"))
+    assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--no-progress", "-o", str(tmp_path / "p")]) == 0
+    for s in (1, 2):
+        info = json.loads((tmp_path / "p" / f"seed-{s}" / "result.json").read_text())
+        assert info["threads"] == cores_per_job(2)
+    assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--threads", "64", "--no-progress",
+                "-o", str(tmp_path / "q")]) == 0
+    assert "oversubscribe" in capsys.readouterr().err

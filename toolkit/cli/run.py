@@ -36,7 +36,10 @@ def add_engine_options(p):
     p.add_argument("--np", type=common.processes, default=None, help="MPI processes (LIGGGHTS; default 1)")
     p.add_argument("--mpirun", type=common.launcher, default=None,
                    help='launcher template for LIGGGHTS under MPI, e.g. "srun -n {np}" (default: mpirun)')
-    p.add_argument("--threads", type=common.processes, default=None, help="threads (YADE -j; default 1)")
+    p.add_argument("--threads", type=common.processes, default=None,
+                   help="threads of one run: the reference's kernel threads (default: the free cores, one below "
+                        "4000 grains; results identical bit for bit) and YADE's -j (default 1); LIGGGHTS and "
+                        "LAMMPS run --np MPI ranks instead. With --jobs J the default is the free cores / J")
     p.add_argument("--timeout", type=common.timeout, default=None, help="seconds an external engine may run")
     add_model_option(p)
 
@@ -77,8 +80,8 @@ def main(args):
         names = [args.engine]
     out = Path(args.out)
     options = engine_options(args)
-    if args.jobs > 1 and options.get("threads") is None:
-        options["threads"] = 1   # runs share the cores: one each
+    if args.jobs > 1:
+        _share_cores(options, args.jobs)
     for name in names:       # a bad option is refused before any work starts
         engines.check_options(name, options)
     common.preflight(sc, [out] + [f for _, _, f in run_dirs(sc, out, names, args.seeds, args.seed)], args.seed,
@@ -112,6 +115,22 @@ def main(args):
             print(line)
         print(f"comparison: {report}")
     return worst
+
+
+def _share_cores(options: dict, jobs: int):
+    """One budget for the cores: ``jobs`` runs at once, each with the free cores / jobs as threads
+    (the reference's, YADE's -j) unless told; MPI ranks asked for beyond that budget are said to
+    oversubscribe (a parallel region or an MPI rank waiting for a descheduled peer costs far more
+    than an idle core)."""
+    from ..dem.jit import cores_per_job, free_cores
+
+    share = cores_per_job(jobs)
+    if options.get("threads") is None:
+        options["threads"] = share
+    for key in ("threads", "np"):
+        if options.get(key) is not None and options[key] * jobs > free_cores():
+            print(f"note: --jobs {jobs} x --{key} {options[key]} = {options[key] * jobs} on {free_cores()} free "
+                  "cores: the runs oversubscribe them and each runs slower", file=sys.stderr)
 
 
 def _one(name, scene, seed, folder, options, progress, use_nonempty):

@@ -19,7 +19,7 @@ from .base import Engine, Interrupted, RunWriter, _Signals, stop_message
 
 class Reference(Engine):
     name = "ref"
-    options = ()
+    options = ("threads",)  # the kernels' threads; the result does not depend on them, bit for bit
 
     def version(self) -> str:
         return f"runout-ref {__version__}"
@@ -31,7 +31,11 @@ class Reference(Engine):
     def run(self, scene, particles, out_dir, seed, progress=True, folder=None, **options) -> dict:
         out = Path(out_dir)
         _inputs(scene, particles, out, seed, folder)
-        return run_simulation(scene, particles, RunWriter(out, scene, self.name, self.version(), seed), progress)
+        from ..dem.solver import Simulation
+
+        sim = Simulation(scene, particles, threads=options.get("threads"))
+        return run_simulation(scene, particles, RunWriter(out, scene, self.name, self.version(), seed), progress,
+                              sim=sim)
 
 
 def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
@@ -59,7 +63,7 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
     from ..progress import Progress
 
     sim = Simulation(scene, particles) if sim is None else sim
-    writer.info.update(n_particles=sim.n, dt=sim.dt, dt_crit=sim.dt_crit, differences=[])
+    writer.info.update(n_particles=sim.n, dt=sim.dt, dt_crit=sim.dt_crit, differences=[], threads=sim.threads)
     plan = physics.schedule(scene, float(particles.r.min()))
     series_t, series_ke = [], []
     bar = Progress(plan.total * sim.dt, "ref", enabled=progress)

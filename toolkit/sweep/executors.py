@@ -42,6 +42,21 @@ def worker_context():
     return multiprocessing.get_context("forkserver")
 
 
+def share_cores(jobs: int):
+    """In a worker of ``jobs``: the reference's threads capped at the free cores / jobs (one budget for
+    the cores; a run told its threads keeps them)."""
+    import os
+
+    from ..dem.jit import THREADS_ENV, cores_per_job
+
+    share = cores_per_job(jobs)
+    try:
+        share = min(share, max(int(os.environ.get(THREADS_ENV, "")), 1))
+    except ValueError:
+        pass
+    os.environ[THREADS_ENV] = str(share)
+
+
 def local(tasks, jobs: int, stream) -> list:
     """The tasks in ``jobs`` processes (in this process for jobs = 1); one progress line per run."""
     import multiprocessing
@@ -63,7 +78,9 @@ def local(tasks, jobs: int, stream) -> list:
             rows[i] = run_task(t)
             progress(stream, i + 1, total, rows[i], t_start)
         return rows
-    with ProcessPoolExecutor(max_workers=min(jobs, max(len(tasks), 1)), mp_context=worker_context()) as pool:
+    workers = min(jobs, max(len(tasks), 1))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=worker_context(), initializer=share_cores,
+                             initargs=(workers,)) as pool:
         try:
             if settle:
                 print(f"settling {len(settle)} packings", file=stream, flush=True)
