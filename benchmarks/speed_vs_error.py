@@ -34,7 +34,6 @@ import csv
 import math
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
