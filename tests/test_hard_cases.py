@@ -649,17 +649,10 @@ FAST = {  # (speed m/s, height above the floor m, domain bottom m): dt is 1.0e-5
 
 
 @pytest.mark.parametrize("case", list(FAST))
-def test_a_fast_grain_through_a_floor_is_a_tunnelling_naming_the_floor(engine, tmp_path, case, request):
+def test_a_fast_grain_through_a_floor_is_a_tunnelling_naming_the_floor(engine, tmp_path, case):
     # a step longer than the contact zone carries the grain past the floor without a contact force:
     # whether it lands below the floor or out of the domain, it went through the wall, never "lost"
     speed, height, bottom = FAST[case]
-    if engine == "lammps" and "out of the domain" in case or engine == "lammps" and case.startswith("5000"):
-        # LAMMPS counts grains behind each wall face at every check (count(all,region)); a grain that
-        # crosses the floor and leaves the domain within one check interval is removed by LAMMPS as lost
-        # before it is counted. A known gap (issue 12, item 5, for LAMMPS): strict, so fixing it shows.
-        request.node.add_marker(pytest.mark.xfail(
-            reason="LAMMPS: a grain through a wall and out of the domain between two checks reads as lost",
-            strict=True))
     sc = write_scene(tmp_path, floor_toml(bottom=bottom), [(0.0, height, 0.001, 0.0, -speed)])
     res = run(engine, sc, tmp_path / "out")
     assert_tunnelled_through(res, "floor")

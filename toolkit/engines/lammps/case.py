@@ -638,7 +638,10 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         a(f"variable         lim equal {num(pl.move_limit)}")
         a("variable         dsq atom (x-f_moved[1])^2+(y-f_moved[2])^2")
         a("compute          dmax all reduce max v_dsq")
-        a("variable         over equal sqrt(c_dmax)-v_lim")
+        # with no atom left, `reduce max` is LAMMPS' -BIG (-1e20) and sqrt() would stop the run with an error:
+        # the (c_dmax>0.0) factor keeps it real, so the natoms check ends the run and the frames tell where
+        # the grains went (a grain through a wall and out of the domain within one check: tunnelling)
+        a("variable         over equal sqrt((c_dmax>0.0)*c_dmax)-v_lim")
         a(f"fix              toofar all halt {pl.sample} v_over > 0.0 error hard message yes")
         a(f"fix              moved all store/state {pl.sample} x y")
     a("")
