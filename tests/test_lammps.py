@@ -438,19 +438,64 @@ def test_small_column_serial_and_reference_spread(tmp_path):
     assert abs(g.mean() - r.mean()) <= 0.15 * r.mean()
 
 
+def _one_check_interval(sc, grains):
+    """The scene cut to one check interval (the steps between two `fix balance` looks and the first
+    near-group refresh), and that number of steps."""
+    pl = case.plan(sc, grains)
+    return sc.with_changes({"run.duration": (pl.sample - 0.5) * pl.dt}), pl.sample
+
+
+def _lamda_rounded(sc, grains):
+    """The grains after LAMMPS' x -> lamda -> x round trip in the case's box (Domain::x2lamda and
+    lamda2x, which Balance::shift applies to every atom at each rebalance): up to an ulp per coordinate."""
+    (xlo, ylo), (xhi, yhi) = sc.domain.bounds
+
+    def trip(v, lo, hi):
+        prd = hi - lo
+        return prd * ((1.0 / prd) * (np.asarray(v, float) - lo)) + lo
+
+    return [(x, y, r, vx, vy, w) for x, y, r, vx, vy, w in zip(trip(grains.x, xlo, xhi), trip(grains.y, ylo, yhi),
+                                                            grains.r, grains.vx, grains.vy, grains.omega)]
+
+
 @needs_lammps
-@pytest.mark.xfail(strict=True, reason="known: LAMMPS under -np 2 deposits this column 12 % shorter on front_q90 "
-                   "than serially from the same packing (0.064 vs 0.073 m, seed 1; the reference's three "
-                   "packings span 0.0006 m): a decomposition-dependent difference not yet found")
-def test_small_column_np2_matches_serial(tmp_path):
-    # the same packing under MPI is another rounding of the same flow: its mass front within the
-    # reference's seed range of the serial one
-    sc = small_column(tmp_path / "seed-1", 1)
-    assert run("lammps", sc, tmp_path / "serial").status == "ok"
-    mpi = run("lammps", sc, tmp_path / "np2", np=2)
-    assert mpi.status == "ok", mpi.info["message"]
-    assert len(mpi.final) + mpi.info["lost"] == mpi.info["n_particles"]
-    assert abs(_front(tmp_path / "np2") - _front(tmp_path / "serial")) <= 0.01 * _front(tmp_path / "serial")
+def test_np2_keeps_serial_positions_over_one_check_interval(tmp_path):
+    """MPI changes the rounding, not the physics: the small column under -np 2 (fix balance on) is where
+    the serial run is to 1e-9 m (a millionth of a radius) after one check interval (494 steps). A longer
+    window is no test: the collapse multiplies a difference by about 1e4 per interval (1e-17 m at the
+    start, 5e-5 m after 2000 steps), so whole runs are compared as ensembles (measured, 12 round-off
+    realisations each, front_q90: serial 0.0696 +- 0.0024 m, -np 2 0.0698 +- 0.0019 m)."""
+    sc = small_column(tmp_path, 1)
+    short, n = _one_check_interval(sc, packing.initial(sc))
+    serial = run("lammps", short, tmp_path / "serial")
+    mpi = run("lammps", short, tmp_path / "np2", np=2)
+    assert serial.status == mpi.status == "ok", mpi.info["message"]
+    assert serial.info["steps"] == mpi.info["steps"] == n
+    assert np.array_equal(serial.ids, mpi.ids)
+    assert np.abs(mpi.final.x - serial.final.x).max() <= 1e-9
+    assert np.abs(mpi.final.y - serial.final.y).max() <= 1e-9
+
+
+@needs_lammps
+def test_np2_differs_from_serial_only_by_fix_balance_s_coordinate_rounding(tmp_path):
+    """What -np 2 changes: fix balance moves every atom through lamda coordinates (an ulp per coordinate);
+    serial LAMMPS started from those rounded coordinates follows -np 2 to 1e-14 m over one check interval
+    (measured 2e-16 m, the order of summation), while from the scene's own it is 1e-12 m away."""
+    sc = small_column(tmp_path, 1)
+    grains = packing.initial(sc)
+    short, n = _one_check_interval(sc, grains)
+    mpi = run("lammps", short, tmp_path / "np2", np=2)
+    toml = (tmp_path / "scene.toml").read_text()
+    packing_block = toml[toml.index("[packing]"):toml.index("[release]")]
+    rounded_sc = write_scene(tmp_path / "rounded", toml.replace(packing_block, '[packing]\nfile = "particles.csv"\n'),
+                             _lamda_rounded(sc, grains))
+    rounded_short, _ = _one_check_interval(rounded_sc, grains)
+    rounded = run("lammps", rounded_short, tmp_path / "serial-rounded")
+    serial = run("lammps", short, tmp_path / "serial")
+    assert rounded.info["steps"] == mpi.info["steps"] == n
+    assert np.abs(mpi.final.x - rounded.final.x).max() <= 1e-14
+    assert np.abs(mpi.final.y - rounded.final.y).max() <= 1e-14
+    assert np.abs(mpi.final.x - serial.final.x).max() > 1e-14     # the rounding is what differs
 
 
 @needs_lammps
