@@ -398,6 +398,73 @@ def test_a_grain_tunnelling_out_between_frames_is_caught(tmp_path):
     assert "tunnelling" in res.info["message"] and "'floor'" in res.info["message"]
 
 
+TWO_ROLLING = """units si
+atom_style sphere
+atom_modify map array ${sorting}
+dimension 2
+boundary f f p
+newton off
+comm_modify vel yes
+read_data two.data
+neighbor 0.0005 bin
+neigh_modify delay 0 every 1 check yes
+pair_style granular
+pair_coeff * * hooke 1.0e4 0.5 damping tsuji tangential linear_history 5.0e3 0.0 0.0 rolling sds 5.0e3 0.0 1.0
+fix integrate all nve/sphere
+fix inplane all enforce2d
+variable fx atom (3-2*id)*{fx!r}
+variable fy atom (3-2*id)*{fy!r}
+fix press all addforce v_fx v_fy 0.0
+compute spin all property/atom omegaz
+variable w1 equal c_spin[1]
+timestep 1.0e-6
+thermo_style custom step v_w1
+thermo_modify format float %.17g
+thermo 100
+run 20000
+"""
+
+
+@needs_lammps
+def test_lammps_reverses_a_rolling_spring_when_an_atom_sort_hands_the_contact_over(tmp_path):
+    """Why the rolling case turns the atom sort off: two grains pressed together (no friction, a rolling
+    spring only: the spin oscillates) drift up through LAMMPS' sort bins; once a re-sort puts them in the
+    other order the contact is the other grain's, its rolling history negated, and the spin departs
+    from the unsorted run by most of its swing. (If a LAMMPS release fixes this, this fails: the
+    deck may sort again.)"""
+    r, kn, delta, dy = 0.001, 1.0e4, 1.0e-7, 0.0006
+    d = 2 * r - delta
+    dx = -math.sqrt(d * d - dy * dy)
+    (tmp_path / "two.data").write_text(
+        "two grains\n\n2 atoms\n1 atom types\n\n-0.01 0.01 xlo xhi\n-0.01 0.2 ylo yhi\n-0.004 0.004 zlo zhi\n\n"
+        f"Atoms\n\n1 1 {2 * r!r} 2650.0 0.0 0.002 0.0\n2 1 {2 * r!r} 2650.0 {dx!r} {0.002 + dy!r} 0.0\n\n"
+        "Velocities\n\n1 0.0 0.05 0.0 0.0 0.0 10.0\n2 0.0 0.05 0.0 0.0 0.0 0.0\n")
+    f = kn * delta          # the contact's own repulsion, pressed back: the pair stays in contact
+    (tmp_path / "in.two").write_text(TWO_ROLLING.replace("{fx!r}", repr(f * dx / d)).replace("{fy!r}", repr(f * dy / d)))
+    spins = {}
+    for tag, sorting in (("sorted", "sort 1000 0.0"), ("unsorted", "sort 0 0.0")):
+        out = subprocess.run([lm.program.path(), "-in", "in.two", "-var", "sorting", sorting, "-log", f"{tag}.log"],
+                             cwd=tmp_path, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stdout[-2000:]
+        rows = [w for w in (ln.split() for ln in out.stdout.splitlines())
+                if len(w) == 2 and w[0].isdigit() and w[1][-1].isdigit()]     # thermo rows: step, spin
+        spins[tag] = np.array([[float(v) for v in w] for w in rows])
+    a, b = spins["sorted"], spins["unsorted"]
+    assert a.shape == b.shape and a.shape[0] > 100
+    assert np.ptp(b[:, 1]) > 9.0                                   # the rolling spring swings the spin
+    assert np.abs(a[:, 1] - b[:, 1]).max() > 5.0
+
+
+def test_a_rolling_case_turns_lammps_atom_sort_off(tmp_path):
+    # the sort would reverse rolling springs (above); without rolling resistance LAMMPS keeps its default
+    sc = small_column(tmp_path, 1)
+    grains = packing.initial(sc)
+    rolling = lm.write(sc, grains, tmp_path / "rolling", 1).read_text().splitlines()
+    plain = lm.write(sc.with_changes({"material.rolling_friction": 0.0}), grains, tmp_path / "plain", 1).read_text()
+    assert "atom_modify      map array sort 0 0.0" in rolling
+    assert "atom_modify      map array" in plain.splitlines() and "sort 0" not in plain
+
+
 @needs_lammps
 def test_near_groups_change_no_number(tmp_path, monkeypatch):
     # testing only the grains near each wall region is an optimisation: the frames must be bit-identical

@@ -443,6 +443,16 @@ def differences(scene, particles=None) -> list[str]:
                    "collapse (mu_r = 0.1, 3 packings) deposits 10 % shorter (0.142 against 0.158 m; k_roll x 10 or "
                    "no rolling dashpot change that by under 3 %; without rolling resistance +5 %, within the "
                    "seed spread)")
+    if mat.rolling_friction > 0:
+        out.append("rolling spring handover: LAMMPS 20220106 stores a contact's rolling sds spring with one grain "
+                   "of the pair and, when the other grain takes the contact over, negates it (FixNeighHistory's "
+                   "default, right for the tangential spring, wrong for the rolling one, which is the same seen "
+                   "from either grain). The case turns LAMMPS' periodic atom sort off, which did it all over the "
+                   "packing; under MPI it still happens to a contact whose grains change or straddle ranks: its "
+                   "rolling torque (at most mu_r*r_eff*|Fn|) reverses, and across ranks the two grains' torques "
+                   "no longer cancel. Measured on a 300-grain column collapse (mu_r = 0.1), 12 round-off "
+                   "realisations each: front_q90 0.0696 +- 0.0024 m serial with the sort, 0.0704 +- 0.0030 m "
+                   "without, 0.0698 +- 0.0019 m at -np 2: within the spread")
     out.append("tangential sliding velocity: LAMMPS takes the contact point's spin velocity at the full radius "
                "(r*omega), the reference at the mid-overlap arm (r - delta/2)*omega; both use r - delta/2 for "
                "the moment (a relative difference of delta/(2r) in the spin part of the slip)")
@@ -552,7 +562,16 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("# ---- 1. domain")
     a("units            si")
     a("atom_style       sphere")
-    a("atom_modify      map array")
+    if pl.roll:
+        # a contact's history is kept by the grain of lower local index; when that changes, LAMMPS hands it
+        # to the other grain negated (FixNeighHistory's default transfer), right for the tangential spring
+        # and wrong for rolling sds' spring, which is the same seen from either grain: the periodic atom
+        # sort would reverse rolling springs all over the packing (MPI migrations still do: differences)
+        a("# no periodic atom sort: it would reverse rolling springs (LAMMPS hands a contact's rolling")
+        a("# history to the other grain negated); see the case's differences")
+        a("atom_modify      map array sort 0 0.0")
+    else:
+        a("atom_modify      map array")
     a("dimension        2")
     a("boundary         f f p")
     a("newton           off")
