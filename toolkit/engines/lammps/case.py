@@ -448,11 +448,13 @@ def differences(scene, particles=None) -> list[str]:
                    "of the pair and, when the other grain takes the contact over, negates it (FixNeighHistory's "
                    "default, right for the tangential spring, wrong for the rolling one, which is the same seen "
                    "from either grain). The case turns LAMMPS' periodic atom sort off, which did it all over the "
-                   "packing; under MPI it still happens to a contact whose grains change or straddle ranks: its "
-                   "rolling torque (at most mu_r*r_eff*|Fn|) reverses, and across ranks the two grains' torques "
-                   "no longer cancel. Measured on a 300-grain column collapse (mu_r = 0.1), 12 round-off "
+                   "packing; it still happens to the contacts of a grain that takes over the index of one leaving "
+                   "the domain and, under MPI, to a contact whose grains change or straddle ranks: its rolling "
+                   "torque (at most mu_r*r_eff*|Fn|) reverses, and across ranks the two grains' torques no "
+                   "longer cancel. Measured on a 300-grain column collapse (mu_r = 0.1), 12 round-off "
                    "realisations each: front_q90 0.0696 +- 0.0024 m serial with the sort, 0.0704 +- 0.0030 m "
-                   "without, 0.0698 +- 0.0019 m at -np 2: within the spread")
+                   "without, 0.0698 +- 0.0019 m at -np 2: within the spread; the column-collapse template's 90 % "
+                   "mass front (3 packings) is 0.122 m with the sort and without")
     out.append("tangential sliding velocity: LAMMPS takes the contact point's spin velocity at the full radius "
                "(r*omega), the reference at the mid-overlap arm (r - delta/2)*omega; both use r - delta/2 for "
                "the moment (a relative difference of delta/(2r) in the spin part of the slip)")
