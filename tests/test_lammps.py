@@ -547,7 +547,8 @@ def test_np2_keeps_serial_positions_over_one_check_interval(tmp_path):
 def test_np2_differs_from_serial_only_by_fix_balance_s_coordinate_rounding(tmp_path):
     """What -np 2 changes: fix balance moves every atom through lamda coordinates (an ulp per coordinate);
     serial LAMMPS started from those rounded coordinates follows -np 2 to 1e-14 m over one check interval
-    (measured 2e-16 m, the order of summation), while from the scene's own it is 1e-12 m away."""
+    (measured 2e-16 m, the order of summation), while from the scene's own it is 1e-12 m away. (The
+    round trip is redone here as Debian's build does it, without fused multiply-adds.)"""
     sc = small_column(tmp_path, 1)
     grains = packing.initial(sc)
     short, n = _one_check_interval(sc, grains)
