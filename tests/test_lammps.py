@@ -398,6 +398,73 @@ def test_a_grain_tunnelling_out_between_frames_is_caught(tmp_path):
     assert "tunnelling" in res.info["message"] and "'floor'" in res.info["message"]
 
 
+TWO_ROLLING = """units si
+atom_style sphere
+atom_modify map array ${sorting}
+dimension 2
+boundary f f p
+newton off
+comm_modify vel yes
+read_data two.data
+neighbor 0.0005 bin
+neigh_modify delay 0 every 1 check yes
+pair_style granular
+pair_coeff * * hooke 1.0e4 0.5 damping tsuji tangential linear_history 5.0e3 0.0 0.0 rolling sds 5.0e3 0.0 1.0
+fix integrate all nve/sphere
+fix inplane all enforce2d
+variable fx atom (3-2*id)*{fx!r}
+variable fy atom (3-2*id)*{fy!r}
+fix press all addforce v_fx v_fy 0.0
+compute spin all property/atom omegaz
+variable w1 equal c_spin[1]
+timestep 1.0e-6
+thermo_style custom step v_w1
+thermo_modify format float %.17g
+thermo 100
+run 20000
+"""
+
+
+@needs_lammps
+def test_lammps_reverses_a_rolling_spring_when_an_atom_sort_hands_the_contact_over(tmp_path):
+    """Why the rolling case turns the atom sort off: two grains pressed together (no friction, a rolling
+    spring only: the spin oscillates) drift up through LAMMPS' sort bins; once a re-sort puts them in the
+    other order the contact is the other grain's, its rolling history negated, and the spin departs
+    from the unsorted run by most of its swing. (If a LAMMPS release fixes this, this fails: the
+    deck may sort again.)"""
+    r, kn, delta, dy = 0.001, 1.0e4, 1.0e-7, 0.0006
+    d = 2 * r - delta
+    dx = -math.sqrt(d * d - dy * dy)
+    (tmp_path / "two.data").write_text(
+        "two grains\n\n2 atoms\n1 atom types\n\n-0.01 0.01 xlo xhi\n-0.01 0.2 ylo yhi\n-0.004 0.004 zlo zhi\n\n"
+        f"Atoms\n\n1 1 {2 * r!r} 2650.0 0.0 0.002 0.0\n2 1 {2 * r!r} 2650.0 {dx!r} {0.002 + dy!r} 0.0\n\n"
+        "Velocities\n\n1 0.0 0.05 0.0 0.0 0.0 10.0\n2 0.0 0.05 0.0 0.0 0.0 0.0\n")
+    f = kn * delta          # the contact's own repulsion, pressed back: the pair stays in contact
+    (tmp_path / "in.two").write_text(TWO_ROLLING.replace("{fx!r}", repr(f * dx / d)).replace("{fy!r}", repr(f * dy / d)))
+    spins = {}
+    for tag, sorting in (("sorted", "sort 1000 0.0"), ("unsorted", "sort 0 0.0")):
+        out = subprocess.run([lm.program.path(), "-in", "in.two", "-var", "sorting", sorting, "-log", f"{tag}.log"],
+                             cwd=tmp_path, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stdout[-2000:]
+        rows = [w for w in (ln.split() for ln in out.stdout.splitlines())
+                if len(w) == 2 and w[0].isdigit() and w[1][-1].isdigit()]     # thermo rows: step, spin
+        spins[tag] = np.array([[float(v) for v in w] for w in rows])
+    a, b = spins["sorted"], spins["unsorted"]
+    assert a.shape == b.shape and a.shape[0] > 100
+    assert np.ptp(b[:, 1]) > 9.0                                   # the rolling spring swings the spin
+    assert np.abs(a[:, 1] - b[:, 1]).max() > 5.0
+
+
+def test_a_rolling_case_turns_lammps_atom_sort_off(tmp_path):
+    # the sort would reverse rolling springs (above); without rolling resistance LAMMPS keeps its default
+    sc = small_column(tmp_path, 1)
+    grains = packing.initial(sc)
+    rolling = lm.write(sc, grains, tmp_path / "rolling", 1).read_text().splitlines()
+    plain = lm.write(sc.with_changes({"material.rolling_friction": 0.0}), grains, tmp_path / "plain", 1).read_text()
+    assert "atom_modify      map array sort 0 0.0" in rolling
+    assert "atom_modify      map array" in plain.splitlines() and "sort 0" not in plain
+
+
 @needs_lammps
 def test_near_groups_change_no_number(tmp_path, monkeypatch):
     # testing only the grains near each wall region is an optimisation: the frames must be bit-identical
@@ -438,19 +505,65 @@ def test_small_column_serial_and_reference_spread(tmp_path):
     assert abs(g.mean() - r.mean()) <= 0.15 * r.mean()
 
 
+def _one_check_interval(sc, grains):
+    """The scene cut to one check interval (the steps between two `fix balance` looks and the first
+    near-group refresh), and that number of steps."""
+    pl = case.plan(sc, grains)
+    return sc.with_changes({"run.duration": (pl.sample - 0.5) * pl.dt}), pl.sample
+
+
+def _lamda_rounded(sc, grains):
+    """The grains after LAMMPS' x -> lamda -> x round trip in the case's box (Domain::x2lamda and
+    lamda2x, which Balance::shift applies to every atom at each rebalance): up to an ulp per coordinate."""
+    (xlo, ylo), (xhi, yhi) = sc.domain.bounds
+
+    def trip(v, lo, hi):
+        prd = hi - lo
+        return prd * ((1.0 / prd) * (np.asarray(v, float) - lo)) + lo
+
+    return [(x, y, r, vx, vy, w) for x, y, r, vx, vy, w in zip(trip(grains.x, xlo, xhi), trip(grains.y, ylo, yhi),
+                                                            grains.r, grains.vx, grains.vy, grains.omega)]
+
+
 @needs_lammps
-@pytest.mark.xfail(strict=True, reason="known: LAMMPS under -np 2 deposits this column 12 % shorter on front_q90 "
-                   "than serially from the same packing (0.064 vs 0.073 m, seed 1; the reference's three "
-                   "packings span 0.0006 m): a decomposition-dependent difference not yet found")
-def test_small_column_np2_matches_serial(tmp_path):
-    # the same packing under MPI is another rounding of the same flow: its mass front within the
-    # reference's seed range of the serial one
-    sc = small_column(tmp_path / "seed-1", 1)
-    assert run("lammps", sc, tmp_path / "serial").status == "ok"
-    mpi = run("lammps", sc, tmp_path / "np2", np=2)
-    assert mpi.status == "ok", mpi.info["message"]
-    assert len(mpi.final) + mpi.info["lost"] == mpi.info["n_particles"]
-    assert abs(_front(tmp_path / "np2") - _front(tmp_path / "serial")) <= 0.01 * _front(tmp_path / "serial")
+def test_np2_keeps_serial_positions_over_one_check_interval(tmp_path):
+    """MPI changes the rounding, not the physics: the small column under -np 2 (fix balance on) is where
+    the serial run is to 1e-9 m (a millionth of a radius) after one check interval (494 steps). A longer
+    window is no test: the collapse multiplies a difference by about 1e4 per interval (1e-17 m at the
+    start, 5e-5 m after 2000 steps), so whole runs are compared as ensembles (measured, 12 round-off
+    realisations each, front_q90: serial 0.0696 +- 0.0024 m, -np 2 0.0698 +- 0.0019 m)."""
+    sc = small_column(tmp_path, 1)
+    short, n = _one_check_interval(sc, packing.initial(sc))
+    serial = run("lammps", short, tmp_path / "serial")
+    mpi = run("lammps", short, tmp_path / "np2", np=2)
+    assert serial.status == mpi.status == "ok", mpi.info["message"]
+    assert serial.info["steps"] == mpi.info["steps"] == n
+    assert np.array_equal(serial.ids, mpi.ids)
+    assert np.abs(mpi.final.x - serial.final.x).max() <= 1e-9
+    assert np.abs(mpi.final.y - serial.final.y).max() <= 1e-9
+
+
+@needs_lammps
+def test_np2_differs_from_serial_only_by_fix_balance_s_coordinate_rounding(tmp_path):
+    """What -np 2 changes: fix balance moves every atom through lamda coordinates (an ulp per coordinate);
+    serial LAMMPS started from those rounded coordinates follows -np 2 to 1e-14 m over one check interval
+    (measured 2e-16 m, the order of summation), while from the scene's own it is 1e-12 m away. (The
+    round trip is redone here as Debian's build does it, without fused multiply-adds.)"""
+    sc = small_column(tmp_path, 1)
+    grains = packing.initial(sc)
+    short, n = _one_check_interval(sc, grains)
+    mpi = run("lammps", short, tmp_path / "np2", np=2)
+    toml = (tmp_path / "scene.toml").read_text()
+    packing_block = toml[toml.index("[packing]"):toml.index("[release]")]
+    rounded_sc = write_scene(tmp_path / "rounded", toml.replace(packing_block, '[packing]\nfile = "particles.csv"\n'),
+                             _lamda_rounded(sc, grains))
+    rounded_short, _ = _one_check_interval(rounded_sc, grains)
+    rounded = run("lammps", rounded_short, tmp_path / "serial-rounded")
+    serial = run("lammps", short, tmp_path / "serial")
+    assert rounded.info["steps"] == mpi.info["steps"] == n
+    assert np.abs(mpi.final.x - rounded.final.x).max() <= 1e-14
+    assert np.abs(mpi.final.y - rounded.final.y).max() <= 1e-14
+    assert np.abs(mpi.final.x - serial.final.x).max() > 1e-14     # the rounding is what differs
 
 
 @needs_lammps
