@@ -19,7 +19,8 @@ from conftest import small_column
 from toolkit.cli import main as cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
-VARY = ["--vary", "friction=0.2,0.6", "--seeds", "1", "--set", "run.duration=1.0"]
+# two packings a point: the verdicts have a scatter to judge against (Welch's t, packings needed)
+VARY = ["--vary", "friction=0.2,0.6", "--seeds", "2", "--set", "run.duration=1.0"]
 
 
 def _env(**extra) -> dict:
@@ -30,17 +31,19 @@ def _env(**extra) -> dict:
 
 
 def _tables(folder: Path) -> dict:
-    """sweep.csv and runs.csv without their timing columns (the only ones two machines may differ in)."""
+    """sweep.csv and runs.csv without their timing columns (the only ones two machines may differ in),
+    and the verdicts (verdicts.json)."""
     out = {}
     for name in ("sweep.csv", "runs.csv"):
         with open(folder / name) as fh:
             out[name] = [{k: v for k, v in r.items() if "wall_seconds" not in k} for r in csv.DictReader(fh)]
+    out["verdicts"] = json.loads((folder / "verdicts.json").read_text())["verdicts"]
     return out
 
 
 @pytest.fixture(scope="module")
 def local(tmp_path_factory):
-    """One local sweep: 2 friction values x 1 packing of the small column, the reference to match."""
+    """One local sweep: 2 friction values x 2 packings of the small column, the reference to match."""
     root = tmp_path_factory.mktemp("cluster")
     small_column(root / "col")
     scene = str(root / "col" / "scene.toml")
@@ -73,14 +76,15 @@ def _toolkit(*args, **kw):
 
 def test_plan_writes_one_entry_per_run_and_settles_each_packing_once(local, tmp_path, capsys):
     plan = _plan(local, tmp_path, fresh=True)
-    assert "2 packings settled" in capsys.readouterr().out
+    assert "4 packings settled" in capsys.readouterr().out
     doc = json.loads((plan / "manifest.json").read_text())
     runs = doc["runs"]
-    assert len(runs) == 2 and {r["run_dir"] for r in runs} == {"runs/friction=0.2/seed-1", "runs/friction=0.6/seed-1"}
+    assert len(runs) == 4 and {r["run_dir"] for r in runs} == {f"runs/friction={f}/seed-{s}" for f in ("0.2", "0.6")
+                                                                for s in (1, 2)}
     for r in runs:
-        assert r["engine"] == "ref" and r["seed"] == 1 and len(r["id"]) == 16 and r["raw"]["run"]["duration"] == 1.0
-    # friction acts while the packing settles, so each point has its own packing: two, cached in the plan
-    assert len(list((plan / "cache").glob("packing-*.csv"))) == 2
+        assert r["engine"] == "ref" and r["seed"] in (1, 2) and len(r["id"]) == 16 and r["raw"]["run"]["duration"] == 1.0
+    # friction acts while the packing settles, so each point has its own packings: four, cached in the plan
+    assert len(list((plan / "cache").glob("packing-*.csv"))) == 4
     assert not (plan / "runs").exists()      # planning runs nothing
 
 
@@ -91,10 +95,16 @@ def test_shards_in_two_processes_then_collect_give_the_local_sweeps_tables(local
     procs = [_toolkit("--run", str(plan), "--shard", f"{i}/2", "--jobs", "1", env=env) for i in (1, 2)]
     outs = [p.communicate(timeout=300)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
-    assert all("1 of 1 runs ended ok" in o for o in outs)
+    assert all("2 of 2 runs ended ok" in o for o in outs)
     assert not (tmp_path / "elsewhere").exists()
     assert cli_main(["sweep", "--collect", str(plan)]) == 0
-    assert _tables(plan) == local["tables"]
+    tables = _tables(plan)
+    assert tables == local["tables"]
+    # the verdicts too: the same rows, p-values and packings needed, judged the same way
+    (v,) = tables["verdicts"]
+    assert (v["reference"], v["group"], v["paired"]) == ("friction=0.2", "friction=0.6", False)
+    front = next(r for r in v["rows"] if r["metric"] == "front_q95")
+    assert front["test"] == "Welch t" and front["n_a"] == front["n_b"] == 2 and front["p"] is not None
 
 
 def test_collect_names_the_runs_not_finished(local, tmp_path, capsys):
@@ -102,11 +112,17 @@ def test_collect_names_the_runs_not_finished(local, tmp_path, capsys):
     assert cli_main(["sweep", "--run", str(plan), "--shard", "2/2", "--jobs", "1"]) == 0
     assert cli_main(["sweep", "--collect", str(plan)]) == 3
     out = capsys.readouterr().out
-    assert "1 of 2 runs not finished: friction=0.2 seed 1" in out
+    assert "2 of 4 runs not finished: friction=0.2 seed 1, friction=0.6 seed 1" in out
     with open(plan / "sweep.csv") as fh:
         status = {r["friction"]: r["status"] for r in csv.DictReader(fh)}
-    assert status == {"0.2": "missing 1", "0.6": "ok 1"}
-    assert "1 of 2 runs have not finished" in (plan / "sweep.md").read_text()
+    assert status == {"0.2": "missing 1, ok 1", "0.6": "missing 1, ok 1"}
+    md = (plan / "sweep.md").read_text()
+    assert "2 of 4 runs have not finished" in md
+    # the verdicts are on the runs that finished, one a side here, and say which did not
+    (v,) = json.loads((plan / "verdicts.json").read_text())["verdicts"]
+    assert v["missing"] == {"reference": ["friction=0.2 seed 1"], "group": ["friction=0.6 seed 1"]}
+    assert {r["verdict"] for r in v["rows"]} == {"inconclusive"} and all(r["n_a"] == 1 for r in v["rows"])
+    assert "not finished: 1 of friction=0.2, 1 of friction=0.6 runs" in out and "not finished: 1 of" in md
 
 
 def test_a_killed_shard_rerun_completes_without_redoing_finished_runs(local, tmp_path):
@@ -204,7 +220,7 @@ def test_a_sweep_on_a_dask_cluster_matches_the_local_pool(local, tmp_path, dask_
             "-o", str(out)]
     assert cli_main(argv) == 0
     assert _tables(out) == local["tables"]
-    assert len(list((out / "cache").glob("packing-*.csv"))) == 2   # settled once, in the sweep's own cache
+    assert len(list((out / "cache").glob("packing-*.csv"))) == 4   # settled once, in the sweep's own cache
 
 
 def test_dask_without_a_scheduler_is_a_named_error_before_any_run(local, tmp_path, capsys):
@@ -247,3 +263,17 @@ def test_an_sbatch_option_cannot_add_lines_to_the_script(local, tmp_path, capsys
             "--sbatch=--partition=a\n#SBATCH --wrap=rm"]
     assert cli_main(argv) == 2
     assert "not one sbatch option" in capsys.readouterr().err
+
+
+def test_the_sweeps_verdicts_are_runout_compares_on_the_same_runs(local, tmp_path):
+    # one implementation of the verdicts: a point against the reference point gives exactly what
+    # runout compare gives on the two points' run folders (deposit profiles on shared bins included)
+    from toolkit import compare
+
+    runs = local["root"] / "local" / "runs"
+    compare.compare({"friction=0.2": [runs / "friction=0.2"], "friction=0.6": [runs / "friction=0.6"]},
+                    tmp_path / "report", across_scenes=True)
+    (want,) = compare.read_metrics(tmp_path / "report")["verdicts"]
+    (got,) = local["tables"]["verdicts"]
+    for key in ("reference", "group", "rows", "descriptive", "paired", "paired_seeds", "holm_m", "alpha"):
+        assert got[key] == want[key], key

@@ -167,3 +167,41 @@ def test_a_kept_record_without_a_stop_reason_is_run_again(tmp_path):
     assert S._kept(t) is None
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest"}))
     assert S._kept(t)["stop"] == "at_rest"
+
+
+def test_each_point_is_judged_against_the_base_scenes_point_else_the_first(tmp_path):
+    # a verdict needs a reference: the scene the user started from when it is a grid point (the
+    # standard scene of a study), else the table's first point; the plan file keeps it
+    sc = small_column(tmp_path / "col")
+    mu = sc.material.friction
+    p = S.plan(sc, [("material.friction", [0.2, mu, 0.6])], out_dir=tmp_path / "a")
+    assert p.groups[0].reference == f"material.friction={S.format_value(mu)}"
+    assert S.load_plan(tmp_path / "a").groups[0].reference == p.groups[0].reference
+    p = S.plan(sc, [("material.friction", [0.2, 0.6])], out_dir=tmp_path / "b")
+    assert p.groups[0].reference == "material.friction=0.2"
+    base, groups, _, _ = S.study_plan("dissertation", quick=True)
+    p = S.plan(base, out_dir=tmp_path / "study", groups=groups)
+    folder = {t.id: Path(t.run_dir).parent.name for t in p.tasks}
+    for g in p.groups:           # the standard scene's runs: the one folder "base" every parameter shares
+        assert {folder[i] for i in p.point_tasks[(g.name, g.reference)]} == {"base"}, g.name
+
+
+def test_collect_before_any_run_says_there_is_nothing_to_judge(tmp_path, capsys):
+    sc = small_column(tmp_path / "col")
+    p = S.plan(sc, [("material.friction", [0.2, 0.6])], out_dir=tmp_path / "p", seeds=2)
+    res = S.collect(p)
+    (v,) = res["verdicts"]
+    assert v["rows"] == [] and "no run of material.friction=0.2 finished" in v["note"]
+    assert v["missing"]["group"] == ["material.friction=0.6 seed 1", "material.friction=0.6 seed 2"]
+    assert "nothing to judge" in capsys.readouterr().out and "nothing to judge" in res["md"].read_text()
+
+
+def test_a_tolerance_for_the_verdicts_is_checked_when_planning(tmp_path, capsys):
+    sc = small_column(tmp_path / "col")
+    p = S.plan(sc, [("material.friction", [0.2, 0.6])], out_dir=tmp_path / "p", tolerances={"front_q95": ("rel", 0.03)})
+    assert S.load_plan(tmp_path / "p").meta["tolerances"] == {"front_q95": ["rel", 0.03]} == p.meta["tolerances"]
+    with pytest.raises(S.SweepError, match="descriptive metric is never judged"):
+        S.plan(sc, [("material.friction", [0.2])], out_dir=tmp_path / "q", tolerances={"front_x": ("abs", 0.01)})
+    assert cli_main(["sweep", str(tmp_path / "col" / "scene.toml"), "--vary", "friction=0.2", "--tolerance",
+                     "front_q95=fast", "-o", str(tmp_path / "r")]) == 2
+    assert "is not a number" in capsys.readouterr().err

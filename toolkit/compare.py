@@ -330,6 +330,27 @@ def _cdf_series(axis, origin, x, m, points: int = 200) -> dict:
     return {"s": s[keep].tolist(), "fraction": cum[keep].tolist()}
 
 
+def common_bins(finals) -> tuple:
+    """(bin_width, origin) of the deposit profiles of runs compared together (m): bins of 3 mean
+    diameters of all their final grains, from the rearmost grain's back; (None, None) for none, and
+    then each run bins its own."""
+    finals = [f for f in finals if f is not None and len(f)]
+    if not finals:
+        return None, None
+    bin_width = 3.0 * 2.0 * float(np.mean(np.concatenate([f.r for f in finals])))
+    return bin_width, float(min((f.x - f.r).min() for f in finals))
+
+
+def binned_scalars(p, bed, bin_width=None, origin=None) -> tuple[dict, dict]:
+    """The metrics of a deposit ``p`` (Particles) that depend on its profile's bins (deposit_area,
+    depth_max, depth_mean, the profile's ends, segregation), and the profile."""
+    prof = M.depth_profile(p.x, p.y, p.r, bed=bed, bin_width=bin_width, origin=origin)
+    s = dict(deposit_area=prof["area"], depth_max=prof["depth_max"], depth_mean=prof["depth_mean"],
+             x_head_start=prof["x_head_start"], x_tail_end=prof["x_tail_end"], x_rear=prof["x_rear"])
+    s.update(M.segregation(p.x, p.y, p.r, bed=bed, bin_width=bin_width))
+    return s, prof
+
+
 def run_metrics(res, scenes=(), bin_width=None, origin=None) -> RunMetrics:
     """Every metric of one run (SI units), from its common layout only (see :data:`METRICS`).
 
@@ -382,10 +403,8 @@ def run_metrics(res, scenes=(), bin_width=None, origin=None) -> RunMetrics:
         rm.series["origin_s"] = s0
     else:
         s.update(M.front(p.x, p.r))
-    prof = M.depth_profile(p.x, p.y, p.r, bed=bed, bin_width=bin_width, origin=origin)
-    s.update(deposit_area=prof["area"], depth_max=prof["depth_max"], depth_mean=prof["depth_mean"],
-             x_head_start=prof["x_head_start"], x_tail_end=prof["x_tail_end"], x_rear=prof["x_rear"])
-    s.update(M.segregation(p.x, p.y, p.r, bed=bed, bin_width=bin_width))
+    binned, prof = binned_scalars(p, bed, bin_width, origin)
+    s.update(binned)
     rm.series.update(profile={"centres": prof["centres"], "h": prof["h"], "part": prof["part"]},
                      front=_frames_series(res))
     if sc is not None and res.frames:
@@ -632,11 +651,7 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
                           "like with like: " + "; ".join(parts) + ". Give --across-scenes for a parameter study.")
 
     # a common bin width and origin so the deposit profiles share bins
-    finals = [r.final for _, r in loaded if run_stop(r.info)[2] and len(r.final)]
-    bin_width = origin = None
-    if finals:
-        bin_width = 3.0 * 2.0 * float(np.mean(np.concatenate([f.r for f in finals])))
-        origin = float(min((f.x - f.r).min() for f in finals))
+    bin_width, origin = common_bins([r.final for _, r in loaded if run_stop(r.info)[2]])
     runs = [(label, run_metrics(res, scenes, bin_width=bin_width, origin=origin)) for label, res in loaded]
 
     # scene keys that differ
@@ -891,6 +906,25 @@ def _verdict_table(L, v, rows):
     L.append("")
 
 
+def pair_markdown(v, roles=("headline",)) -> list[str]:
+    """One pair's verdicts in Markdown (a verdict of :func:`judge_pair` with its ``reference`` and
+    ``group``): the counts of each verdict, the runs dropped from the deposit metrics and the table of
+    the metrics of ``roles``. The comparison's report and the sweep's tables both write them so."""
+    L = []
+    words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
+    L.append(f"**{v['group']} vs {v['reference']}** ({'paired t: the same packings, seeds ' + ', '.join(map(str, v['paired_seeds'])) if v['paired'] else 'Welch t'}; "
+             f"Holm over {v['holm_m']} p-values): "
+             + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
+                         for w in S.VERDICTS) + ".")
+    L.append("")
+    if v["dropped"]:
+        L.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
+            f"`{x['run']}` ({x['side']}, seed {x['seed']}: {x['reason']})" for x in v["dropped"]))
+        L.append("")
+    _verdict_table(L, v, [r for r in v["rows"] if r["role"] in roles])
+    return L
+
+
 def _markdown(data, groups, figures) -> str:
     d = data["definitions"]
     L = [f"# Comparison: {', '.join(data['scene'])}", ""]
@@ -911,17 +945,7 @@ def _markdown(data, groups, figures) -> str:
         L.append(f"Only one group ({data['reference']}): nothing to compare against; its statistics are below.")
         L.append("")
     for v in data["verdicts"]:
-        words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
-        L.append(f"**{v['group']} vs {v['reference']}** ({'paired t: the same packings, seeds ' + ', '.join(map(str, v['paired_seeds'])) if v['paired'] else 'Welch t'}; "
-                 f"Holm over {v['holm_m']} p-values): "
-                 + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
-                             for w in S.VERDICTS) + ".")
-        L.append("")
-        if v["dropped"]:
-            L.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
-                f"`{x['run']}` ({x['side']}, seed {x['seed']}: {x['reason']})" for x in v["dropped"]))
-            L.append("")
-        _verdict_table(L, v, [r for r in v["rows"] if r["role"] == "headline"])
+        L += pair_markdown(v)
     if data["verdicts"]:
         L.append("## Other judged metrics")
         L.append("")

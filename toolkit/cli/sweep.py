@@ -15,12 +15,14 @@ def add(sub):
                       "Markdown) and plots",
         description="Run the cartesian product of the --vary lists, each point with --seeds packings, in "
                     "--jobs processes; write OUT/sweep.csv, OUT/sweep.md (mean, std, min, max over the "
-                    "seeds of each metric), OUT/runs.csv and OUT/plots/<metric>_vs_<key>.png. "
+                    "seeds of each metric), OUT/runs.csv, OUT/plots/<metric>_vs_<key>.png and "
+                    "OUT/verdicts.json: runout compare's verdicts of every point against the base scene's "
+                    "point (else the first point). "
                     "Values are TOML literals; a bare word is a string. Special keys: " + special + ". "
                     "--study dissertation varies the dissertation's parameters one at a time around the "
                     "standard scene. On a cluster: --plan DIR writes the manifest and settles every packing "
                     "once; --run DIR --shard I/N runs one slice (finished runs are kept); --collect DIR "
-                    "writes the tables of whatever finished.")
+                    "writes the tables and verdicts of whatever finished.")
     p.add_argument("scene", nargs="?", default=None,
                    help="scene file or template name (optional with --vary template=... / scene=... or --study)")
     p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
@@ -44,6 +46,9 @@ def add(sub):
     p.add_argument("--allow-large", action="store_true",
                    help="plan grid points past the resource limits (memory, particle-steps, steps, frames, "
                         "disk) that are otherwise refused before any run (README, \"Safety\")")
+    p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
+                   help="a metric's tolerance for the verdicts, as runout compare takes it: a percentage of "
+                        "the reference point's mean (front_q95=3%%) or an absolute value in its unit")
     p.add_argument("-o", "--out", default=None, help="output folder (a sweep run here, start to end)")
     cl = p.add_argument_group("cluster: plan, run shards anywhere, collect")
     mode = cl.add_mutually_exclusive_group()
@@ -53,7 +58,7 @@ def add(sub):
     mode.add_argument("--run", metavar="DIR", default=None,
                       help="run the runs of the plan in DIR (or one --shard of them); finished runs are kept")
     mode.add_argument("--collect", metavar="DIR", default=None,
-                      help="the tables and plots of whatever finished in DIR; names what is missing")
+                      help="the tables, plots and verdicts of whatever finished in DIR; names what is missing")
     cl.add_argument("--shard", default=None, metavar="I/N",
                     help="with --run: the I-th of N slices (every N-th run from the I-th; 1 <= I <= N)")
     cl.add_argument("--executor", choices=sweep.EXECUTORS, default="local",
@@ -88,7 +93,8 @@ def _executor(args) -> dict:
 
 def _done(res) -> int:
     bad = [r for r in res["rows"] if r["status"] != "ok"]
-    print(f"table: {res['md']} and {res['csv']}; {len(res['plots'])} plots in {res['out'] / 'plots'}")
+    print(f"table: {res['md']} and {res['csv']}; {len(res['plots'])} plots in {res['out'] / 'plots'}; "
+          f"verdicts: {res['verdicts_json']}")
     missing = len(res.get("missing") or ())
     if bad:
         print(f"{len(bad)} of {len(res['rows'])} runs did not end ok" + (f" ({missing} not finished)" if missing
@@ -105,7 +111,7 @@ def main(args):
         raise RunoutError("--shard goes with --run DIR")
     if args.run or args.collect:
         _refuse(args, "--run / --collect (the plan holds the grid)", "scene", "--vary", "--set", "--study",
-                "--quick", "--seeds", "--seed", "--timeout", "--allow-large", "--out")
+                "--quick", "--seeds", "--seed", "--timeout", "--allow-large", "--tolerance", "--out")
     if args.collect:
         _refuse(args, "--collect", "--force", "--jobs", "--scheduler", "--scheduler-file")
         return _done(sweep.collect(args.collect))
@@ -130,6 +136,8 @@ def main(args):
     else:
         _executor(args)
     common.check_writable(out)
+    from .. import compare
+
     fixed = {}
     for spec in args.set:
         k, (v,) = sweep.parse_assignment(spec, "--set", single=True)
@@ -148,7 +156,8 @@ def main(args):
         grid = {"base": args.scene, "axes": [sweep.parse_assignment(v) for v in args.vary],
                 "seeds": args.seeds if args.seeds is not None else 2}
     grid.update(out_dir=out, engine=args.engine, first_seed=args.seed, fixed=fixed, options=options,
-                allow_large=args.allow_large)
+                allow_large=args.allow_large,
+                tolerances=dict(compare.parse_tolerance(t) for t in args.tolerance))
     if args.plan:
         _refuse(args, "--plan (shards run it later)", "--force", "--scheduler", "--scheduler-file")
         if args.executor != "local":

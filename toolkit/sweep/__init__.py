@@ -10,16 +10,20 @@ packing.seed + K - 1), and writes
 * ``OUT/scenes/`` -- the scene file of every shipped template the sweep used;
 * ``OUT/runs.csv`` -- one row per run; ``OUT/sweep.csv`` and ``OUT/sweep.md`` -- one row per grid
   point: the status counts and, for every metric, toolkit.compare's group statistics over the seeds
-  (mean, sample std, min, max, clusters); ``OUT/plots/<metric>_vs_<key>.png``.
+  (mean, sample std, min, max, clusters); ``OUT/plots/<metric>_vs_<key>.png``;
+* ``OUT/verdicts.json`` -- every grid point against its table's reference point (the base scene's
+  point, the standard scene of a study; else the first point): the verdict rows ``runout compare``
+  writes into metrics.json for those two points' runs (toolkit.compare.judge_pair), the headline ones
+  in sweep.md, with the runs missing or excluded on each side.
 
 On a cluster the three steps are apart: ``--plan DIR`` (the manifest, every packing settled once into
 DIR/cache), ``--run DIR --shard I/N`` (one slice, anywhere DIR is mounted, by any executor: local
-processes or Dask; SLURM arrays by ``--emit-slurm``) and ``--collect DIR`` (the tables of whatever
-finished, naming what did not).
+processes or Dask; SLURM arrays by ``--emit-slurm``) and ``--collect DIR`` (the tables and verdicts
+of whatever finished, naming what did not).
 
 The package: :mod:`.grid` (values, special keys, grid points), :mod:`.studies` (the catalogue),
-:mod:`.manifest` (runs and the plan file), :mod:`.executors`, :mod:`.report` (tables and plots from
-compare's statistics) and :mod:`.workflow` (plan, execute, collect).
+:mod:`.manifest` (runs and the plan file), :mod:`.executors`, :mod:`.report` (tables, plots and
+verdicts from compare's statistics) and :mod:`.workflow` (plan, execute, collect).
 """
 from __future__ import annotations
 

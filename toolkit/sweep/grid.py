@@ -228,6 +228,7 @@ class Group:
     keys: list
     points: list              # [[(key, value), ...]]
     labels: list = field(default_factory=list)
+    reference: str = ""       # label of the point the others are judged against (set by the plan)
 
 
 def grid(axes) -> list:

@@ -1,7 +1,8 @@
 """The manifest of a sweep: every run it needs, planned before any runs, and how one run is done.
 
 A plan folder holds ``manifest.json`` (one entry per run: the scene's data and path, engine, seed,
-options, identity hash and output folder, relative to the plan folder) and, for a plan made with
+options, identity hash and output folder, relative to the plan folder; one per table: its points, their
+runs and the reference point the others are judged against) and, for a plan made with
 ``--plan``, ``cache/``: every packing settled once at planning, so shards on other nodes never settle
 again or race for the same packing. A run is finished when its folder holds ``sweep-run.json`` with the
 same identity and a stop reason (written only after result.json's final ``stop``); anything else is
@@ -216,7 +217,8 @@ def save(plan: Plan) -> Path:
     doc = {"format": FORMAT, "version": VERSION, "meta": plan.meta,
            "cache": _rel(plan.cache, root) if plan.cache else None,
            "groups": [{"name": g.name, "keys": g.keys, "points": [[list(kv) for kv in p] for p in g.points],
-                       "labels": g.labels, "runs": [plan.point_tasks[(g.name, lab)] for lab in g.labels]}
+                       "labels": g.labels, "reference": g.reference,
+                       "runs": [plan.point_tasks[(g.name, lab)] for lab in g.labels]}
                       for g in plan.groups],
            "runs": [{"id": t.id, "label": t.label, "seed": t.seed, "engine": t.engine, "options": t.options,
                      "run_dir": _rel(t.run_dir, root), "scene": t.path, "raw": t.raw} for t in plan.tasks]}
@@ -248,7 +250,10 @@ def load(root) -> Plan:
         groups, point_tasks = [], {}
         for g in doc["groups"]:
             grp = Group(name=g["name"], keys=list(g["keys"]),
-                        points=[[tuple(kv) for kv in p] for p in g["points"]], labels=list(g["labels"]))
+                        points=[[tuple(kv) for kv in p] for p in g["points"]], labels=list(g["labels"]),
+                        reference=g.get("reference") or (g["labels"][0] if g["labels"] else ""))
+            if grp.reference not in grp.labels:
+                raise ValueError(f"group {grp.name}: its reference {grp.reference!r} is none of its points")
             for lab, runs in zip(grp.labels, g["runs"]):
                 if set(runs) - ids:
                     raise ValueError(f"grid point {lab} names runs not in 'runs'")

@@ -1,6 +1,8 @@
-"""The report of a sweep: one row per grid point (CSV, Markdown), one row per run (CSV), and plots of
-each metric against each varied key. Every number in it is toolkit.compare's: the group statistics,
-the stop rule and the metrics' definitions; this module only lays them out.
+"""The report of a sweep: one row per grid point (CSV, Markdown), one row per run (CSV), plots of
+each metric against each varied key, and the verdicts of every point against its table's reference
+(verdicts.json, and the headline ones in the Markdown). Every number in it is toolkit.compare's: the
+group statistics, the stop rule, the metrics' definitions and the verdicts (judge_pair); this module
+only lays them out.
 """
 from __future__ import annotations
 
@@ -62,12 +64,33 @@ def _value(row, key):
     return v if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
-def _counts(row, key) -> bool:
-    """Whether a run's value of a metric counts: it ended ok with a known stop, and for a metric of
-    the final state (toolkit.compare.METRICS' deposit flag; any metric not listed there) it came to rest."""
+def run_metrics(row, engine: str = "", scene=None, root=None):
+    """A sweep run's row as toolkit.compare.RunMetrics: how it ended by compare.run_stop on the row's
+    stop fields (result.json's, copied when it finished), its metrics those measured then. ``root``:
+    the sweep folder its path is given relative to."""
     from .. import compare
 
-    if row["status"] != "ok" or not row.get("usable", False):
+    info = {k: row.get(k) for k in ("stop", "at_rest", "status", "message")}
+    if row.get("status") == "missing":
+        stop, at_rest, usable, why = "missing", False, False, row.get("message", "")
+    else:
+        stop, at_rest, usable, why = compare.run_stop(info)
+    run_dir = row.get("run_dir", "")
+    return compare.RunMetrics(path=Path(_relative(run_dir, root) if root else run_dir),
+                              engine=engine, seed=row.get("seed"), status=row.get("status", "failed"),
+                              message=row.get("message", ""), scene_sha256="", scene_name=getattr(scene, "name", "?"),
+                              raw=getattr(scene, "raw", None), stop=stop, at_rest=at_rest, usable=usable, why=why,
+                              scalars=dict(row.get("scalars") or {}), scene=scene)
+
+
+def _counts(row, key) -> bool:
+    """Whether a run's value of a metric counts (toolkit.compare's rule): it ended ok with a known
+    stop, and for a metric of the final state (compare.METRICS' deposit flag; any metric not listed
+    there) it came to rest."""
+    from .. import compare
+
+    rm = run_metrics(row)
+    if not rm.usable:
         return False
     if key in RUN_FIELDS:
         return True
@@ -75,7 +98,7 @@ def _counts(row, key) -> bool:
         deposit = compare.metric_info(key).deposit
     except KeyError:
         deposit = True
-    return deposit is False or bool(row.get("at_rest"))
+    return rm.deposit_final if deposit else True
 
 
 def aggregate(rows) -> dict:
@@ -95,6 +118,153 @@ def aggregate(rows) -> dict:
             "metrics": {k: stats(v) for k, v in vals.items()}, "values": vals,
             "messages": sorted({r["message"] for r in rows if r["status"] != "ok"}
                                | {f"not at rest: {r['message']}" for r in ok if not r.get("at_rest")})}
+
+
+# verdicts
+
+
+def verdicts(plan, row_of) -> list:
+    """Every grid point against its table's reference point (Group.reference): the verdicts
+    ``runout compare --across-scenes`` gives on the two points' run folders (toolkit.compare.judge_pair:
+    Welch or paired t, TOST, Holm, clusters, packings needed) over the runs of each that finished and
+    can be judged, with compare's metric keys, the plan's tolerances and, as compare does, the two
+    points' deposit profiles on common bins. One entry per pair: ``table``, ``reference``, ``group``
+    (point labels), ``missing`` and ``excluded`` runs of each side, and judge_pair's fields (``rows``,
+    ``descriptive``, ``paired``, ``dropped`` ...), or ``rows`` empty and a ``note`` when a side has
+    no run to judge."""
+    import dataclasses
+
+    from .. import compare, results
+    from .manifest import _scene_of
+
+    tasks = {t.id: t for t in plan.tasks}
+    tolerances = {k: tuple(v) for k, v in (plan.meta.get("tolerances") or {}).items()}
+    rms, finals, beds = {}, {}, {}
+
+    def final_of(rm):
+        key = str(rm.path)
+        if key not in finals:
+            finals[key] = results.read(Path(plan.root) / rm.path).final
+        return finals[key]
+
+    def bed_of(rm):
+        key = json.dumps(rm.raw, sort_keys=True, default=str)
+        if key not in beds:
+            beds[key] = compare.path_axis(rm.scene)[0].bed
+        return beds[key]
+
+    def common_binned(a, b):
+        """The runs with their profile metrics on the bins the pair shares (compare.common_bins)."""
+        width, origin = compare.common_bins([final_of(rm) for rm in a + b])
+        out = []
+        for side in (a, b):
+            got = []
+            for rm in side:
+                p = final_of(rm)
+                binned = compare.binned_scalars(p, bed_of(rm), width, origin)[0] if len(p) else {}
+                got.append(dataclasses.replace(rm, scalars={**rm.scalars, **binned}))
+            out.append(got)
+        return out
+
+    def side(ids):
+        got, missing, excluded = [], [], []
+        for i in ids:
+            t, row = tasks[i], row_of[i]
+            if i not in rms:
+                rms[i] = run_metrics(row, t.engine, _scene_of(t), plan.root)
+            rm = rms[i]
+            if row["status"] == "missing":
+                missing.append(f"{t.label} seed {t.seed}")
+            elif not rm.usable:
+                excluded.append({"run": str(rm.path), "seed": t.seed, "stop": rm.stop, "reason": rm.why})
+            else:
+                got.append(rm)
+        return got, missing, excluded
+
+    out = []
+    for g in plan.groups:
+        ref = g.reference or g.labels[0]
+        a, miss_a, exc_a = side(plan.point_tasks[(g.name, ref)])
+        for label in g.labels:
+            if label == ref:
+                continue
+            b, miss_b, exc_b = side(plan.point_tasks[(g.name, label)])
+            v = {"table": g.name, "reference": ref, "group": label,
+                 "missing": {"reference": miss_a, "group": miss_b},
+                 "excluded": {"reference": exc_a, "group": exc_b}}
+            if a and b:
+                ca, cb = common_binned(a, b)
+                keys = compare.metric_keys({ref: ca, label: cb})
+                v.update(compare.judge_pair(ca, cb, keys, tolerances))
+            else:
+                empty = ref if not a else label
+                v.update(rows=[], descriptive=[], paired=False, paired_seeds=None, dropped=[], holm_m=0,
+                         alpha=compare.ALPHA, note=f"no run of {empty} finished and ended ok: nothing to judge")
+            out.append(v)
+    return out
+
+
+def write_verdicts(path, verdicts_, meta) -> Path:
+    """verdicts.json: the pairs' verdicts as compare's metrics.json ``verdicts[]`` (same rows)."""
+    fileio.write_json(path, {
+        "format": "runout-sweep-verdicts", "engine": meta["engine"], "seeds": meta["seeds"],
+        "tolerances": meta.get("tolerances") or {},
+        "definitions": "each point against its table's reference point: the verdicts of runout compare "
+                       "--across-scenes on the two points' runs (toolkit.compare.judge_pair; README, Metrics "
+                       "and verdicts), on each run's metrics as measured when it finished (sweep-run.json) "
+                       "with the deposit profiles (deposit_area, depth_*, segregation) on the bins the pair "
+                       "shares, as compare bins them (sweep.csv: each run on its own bins)",
+        "missing": meta.get("missing") or [], "verdicts": verdicts_})
+    return Path(path)
+
+
+def _pair_missing(v) -> str:
+    parts = [f"{len(v['missing'][s])} of {k}" for s, k in (("reference", v["reference"]), ("group", v["group"]))
+             if v["missing"][s]]
+    return f"not finished: {', '.join(parts)} runs (the verdict is on the runs that finished)" if parts else ""
+
+
+def verdict_lines(groups, verdicts_) -> list:
+    """The headline verdicts of every pair, as ``runout compare`` prints them (compare.headline_lines)."""
+    from .. import compare
+
+    out = []
+    for g in groups:
+        vs = [v for v in verdicts_ if v["table"] == g.name]
+        if not vs:
+            continue
+        out.append(f"verdicts{f' ({g.name})' if len(groups) > 1 else ''}, against {g.reference}:")
+        for v in vs:
+            if not v["rows"]:
+                out.append(f"{v['group']} vs {v['reference']}: {v['note']}")
+                continue
+            out += compare.headline_lines({"verdicts": [v], "reference": v["reference"], "excluded": []})
+            note = _pair_missing(v)
+            if note:
+                out.append(f"  {note}")
+    return out
+
+
+def _verdict_markdown(g, verdicts_) -> list:
+    from .. import compare
+
+    vs = [v for v in verdicts_ if v["table"] == g.name]
+    if not vs:
+        return []
+    lines = [f"Verdicts against {g.reference} (toolkit.compare's, as `runout compare` writes them; every judged "
+             "metric in verdicts.json):", ""]
+    for v in vs:
+        if not v["rows"]:
+            lines += [f"**{v['group']} vs {v['reference']}**: {v['note']}.", ""]
+            continue
+        note = _pair_missing(v)
+        if note:
+            lines += [f"**{v['group']} vs {v['reference']}**: {note}.", ""]
+        for side in ("reference", "group"):
+            for e in v["excluded"][side]:
+                lines += [f"Excluded `{e['run']}` (seed {e['seed']}): stop {e['stop']} - {e['reason']}", ""]
+        lines += compare.pair_markdown(v)
+    return lines
 
 
 # writing
@@ -170,7 +340,7 @@ def _md_cell(s: dict) -> str:
     return cell + " **clusters**" if s.get("clusters") else cell
 
 
-def write_markdown(path, groups, table, meta, plots, out) -> Path:
+def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
     seeds = meta["seeds"]
     lines = [f"# {meta['title'] or 'Parameter sweep'}", ""]
     if meta["command"]:
@@ -207,6 +377,7 @@ def write_markdown(path, groups, table, meta, plots, out) -> Path:
         if msgs:
             lines += ["", "Runs that did not end ok:"] + [f"- {m}" for m in msgs]
         lines.append("")
+        lines += _verdict_markdown(g, verdicts_)
         mine = [p for p in plots if p.get("key") in g.keys and p.get("group") == g.name]
         if mine:
             lines += ["Plots: " + ", ".join(f"[{Path(p['path']).name}]({Path(p['path']).relative_to(out)})"

@@ -17,14 +17,17 @@ from .studies import STUDIES, study_groups
 
 def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
          fixed: dict | None = None, options=None, groups=None, title: str = "", own_cache: bool = False,
-         allow_large: bool = False) -> Plan:
+         allow_large: bool = False, tolerances: dict | None = None) -> Plan:
     """Every run of a sweep, each grid point validated and its cost checked (toolkit.budget) before
     anything runs; written to OUT/manifest.json. ``own_cache``: the runs' packings go to OUT/cache
     (a plan for other machines carries its packings), else where RUNOUT_CACHE or the scene puts them.
 
     ``base``: a Scene, a scene path or a template name (None when an axis is template or scene);
     ``axes``: [(key, [values])] for one cartesian grid, or ``groups``: [Group] for several tables
-    (a study) that share runs; ``fixed``: changes applied to every point (--set)."""
+    (a study) that share runs; ``fixed``: changes applied to every point (--set); ``tolerances``:
+    {metric: ("rel" | "abs", value)} (toolkit.compare.parse_tolerance) over compare's defaults, for the
+    verdicts of every point against its table's reference point: the point whose scene is the base
+    scene (the standard one of a study), else the table's first point."""
     out = Path(out_dir)
     fixed = dict(fixed or {})
     if seeds < 1:
@@ -50,11 +53,13 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     first_seed = base_sc.packing.seed if first_seed is None else int(first_seed)
     seed_list = [first_seed + k for k in range(seeds)]
     cache = str((out / "cache").resolve()) if own_cache else None
+    tolerances = _check_tolerances(tolerances)
 
     tasks, by_identity, point_tasks = [], {}, {}
     warnings = []
     for g in groups:
         g.labels = []
+        g.reference = ""
         for point in g.points:
             sc = point_scene(base_sc, point, out, fixed)
             try:
@@ -67,8 +72,10 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
                     warnings.append(w)
             label = folder_name(point)
             g.labels.append(label)
+            standard = sc.raw == base_sc.raw and sc.path == base_sc.path
+            g.reference = g.reference or (label if standard else "")
             # in a study the standard point recurs in every parameter: one folder, "base"
-            folder = "base" if len(groups) > 1 and sc.raw == base_sc.raw and sc.path == base_sc.path else label
+            folder = "base" if len(groups) > 1 and standard else label
             ids = []
             for s in seed_list:
                 t = Task(label=label, seed=s, run_dir="", raw=sc.raw, path=str(Path(sc.path).resolve()),
@@ -79,6 +86,7 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
                     tasks.append(t)
                 ids.append(t.id)
             point_tasks[(g.name, label)] = ids
+        g.reference = g.reference or g.labels[0]
     if len({t.run_dir for t in tasks}) != len(tasks):
         raise SweepError("two grid points give the same folder name (values equal to 6 significant digits?)")
     for w in warnings:
@@ -86,10 +94,27 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     out.mkdir(parents=True, exist_ok=True)
     meta = {"title": title, "base": f"{base_sc.name} ({base_sc.path})", "engine": engine, "seeds": seed_list,
             "fixed": fixed, "command": report.command_line(), "n_points": sum(len(g.points) for g in groups),
-            "shared": len(groups) > 1}
+            "shared": len(groups) > 1, "tolerances": {k: list(v) for k, v in tolerances.items()}}
     p = Plan(root=out, tasks=tasks, groups=groups, point_tasks=point_tasks, meta=meta, cache=cache)
     manifest.save(p)
     return p
+
+
+def _check_tolerances(tolerances) -> dict:
+    """{metric: (kind, value)} of judged metrics, or a SweepError naming the metric."""
+    from .. import compare
+
+    out = {}
+    for k, spec in dict(tolerances or {}).items():
+        try:
+            role = compare.metric_info(k).role
+        except KeyError:
+            raise SweepError(f"--tolerance {k}: no such metric") from None
+        if role == "descriptive":
+            raise SweepError(f"--tolerance {k}: a descriptive metric is never judged")
+        kind, v = spec
+        out[k] = (str(kind), float(v))
+    return out
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -142,7 +167,9 @@ def settle(p: Plan, jobs: int | None = None, stream=None) -> int:
 
 def collect(p, how: str = "", stream=None) -> dict:
     """The tables and plots of every finished run of a plan (a Plan or its folder); the runs not
-    finished are listed as missing. Returns {"rows", "points", "csv", "md", "plots", "out", "missing"}."""
+    finished are listed as missing. With them the verdicts of every point against its table's
+    reference point (toolkit.compare.judge_pair on the runs that finished; OUT/verdicts.json, sweep.md).
+    Returns {"rows", "points", "csv", "md", "plots", "out", "missing", "verdicts", "verdicts_json"}."""
     stream = sys.stdout if stream is None else stream
     if not isinstance(p, Plan):
         p = manifest.load(p)
@@ -163,26 +190,30 @@ def collect(p, how: str = "", stream=None) -> dict:
             rs = [row_of[i] for i in p.point_tasks[(g.name, label)]]
             table.append({"group": g.name, "point": point, "label": label, **report.aggregate(rs)})
     meta = dict(p.meta, executor=how or "collected from the run folders", missing=missing, n_runs=len(rows))
+    verdicts = report.verdicts(p, row_of)
     csv_path = report.write_csv(out / "sweep.csv", p.groups, table)
     report.write_runs_csv(out / "runs.csv", p.tasks, rows, out)
+    verdicts_path = report.write_verdicts(out / "verdicts.json", verdicts, meta)
     plots = report.write_plots(out / "plots", p.groups, table)
-    md_path = report.write_markdown(out / "sweep.md", p.groups, table, meta, plots, out)
+    md_path = report.write_markdown(out / "sweep.md", p.groups, table, meta, plots, out, verdicts)
+    for line in report.verdict_lines(p.groups, verdicts):
+        print(line, file=stream)
     if missing:
         print(f"{len(missing)} of {len(rows)} runs not finished: " + ", ".join(missing[:10])
               + (", ..." if len(missing) > 10 else ""), file=stream, flush=True)
     return {"rows": rows, "points": table, "csv": csv_path, "md": md_path, "plots": plots, "out": out,
-            "missing": missing}
+            "missing": missing, "verdicts": verdicts, "verdicts_json": verdicts_path}
 
 
 def sweep(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
           jobs: int | None = None, fixed: dict | None = None, force: bool = False, options=None,
           groups=None, title: str = "", stream=None, executor: str = "local", scheduler=None,
-          scheduler_file=None, allow_large: bool = False) -> dict:
-    """Plan, run every run with one executor and write the tables and plots (:func:`collect`)."""
+          scheduler_file=None, allow_large: bool = False, tolerances: dict | None = None) -> dict:
+    """Plan, run every run with one executor and write the tables, plots and verdicts (:func:`collect`)."""
     executors.check(executor, scheduler, scheduler_file)
     p = plan(base, axes, out_dir, engine=engine, seeds=seeds, first_seed=first_seed, fixed=fixed,
              options=options, groups=groups, title=title, own_cache=executor != "local",
-             allow_large=allow_large)
+             allow_large=allow_large, tolerances=tolerances)
     execute(p, executor, jobs=jobs, force=force, scheduler=scheduler, scheduler_file=scheduler_file,
             stream=stream)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
