@@ -210,45 +210,99 @@ def pure_yade_run(scene_path: Path, out: Path, timeout: float):
             "n": r["n"], "psps": r["steps"] * r["n"] / r["stepping_s"]}
 
 
-def lammps_wall_cost(scene_path: Path, folder: Path) -> str:
-    """What LAMMPS' walls cost on this scene: its deck run three ways with LAMMPS' timing breakdown
-    (section Modify holds the wall fixes): as written (near groups), with every grain tested against every
-    wall region, and with the wall fixes on an empty group (no wall work; the few steps keep the grains
-    in the domain). Returns one line."""
+LAMMPS_SECTIONS = ("Pair", "Neigh", "Comm", "Modify", "Output", "Other")
+
+
+def timed_deck(text: str) -> str:
+    """A runout LAMMPS or LIGGGHTS deck whose every ``run`` prints the engine's timing breakdown and
+    its grains per process (``post yes``: the decks run in chunks with ``post no``)."""
+    import re
+
+    return re.sub(r"^(run\s.*\bpost\s+)no\b", r"\1yes", text, flags=re.M)
+
+
+def run_deck(engine: str, folder: Path, deck_name: str, np: int = 1, timeout: float = 3600, **options) -> dict:
+    """Run the deck ``folder/deck_name`` of LAMMPS or LIGGGHTS with the command ``runout run --engine
+    E`` uses (under mpirun for ``np`` > 1; ``options`` as the engine's, e.g. LAMMPS' balance=False: its
+    ``fix balance`` off) and read its log: ``loop`` (s, "Loop time" summed over the deck's runs) and
+    ``steps``, ``sections`` ({Pair, Neigh, Comm, Modify, Output, Other: {min, avg, max}} s over the
+    processes, summed over the runs: LAMMPS' table form; Modify holds the wall fixes) and ``nlocal``
+    (grains per process at the end of the last run: ave, max, min). The deck prints these from
+    :func:`timed_deck` only."""
+    import re
+
+    eng = engines.get(engine)
+    cmd = eng.command(eng.program.path(), Path(deck_name), dict(options, np=np))
+    log = folder / cmd[cmd.index("-log") + 1]
+    log.unlink(missing_ok=True)
+    proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=timeout)
+    text = log.read_text(errors="replace") if log.is_file() else proc.stdout
+    sections = {}
+    for name, mn, avg, mx in re.findall(r"^(\w+)\s*\|\s*(\S+)\s*\|\s*(\S+)\s*\|\s*(\S+)\s*\|", text, re.M):
+        if name in LAMMPS_SECTIONS:
+            acc = sections.setdefault(name, {"min": 0.0, "avg": 0.0, "max": 0.0})
+            for k, v in (("min", mn), ("avg", avg), ("max", mx)):
+                acc[k] += float(v)
+    nl = re.findall(r"^Nlocal:\s+(\S+)\s+ave\s+(\S+)\s+max\s+(\S+)\s+min", text, re.M)
+    errors = re.findall(r"^ERROR.*$", text + "\n" + proc.stderr, re.M)
+    loops = re.findall(r"Loop time of (\S+) on \d+ procs for (\d+) steps", text)
+    return {"loop": sum(float(t) for t, _ in loops), "steps": sum(int(n) for _, n in loops), "sections": sections,
+            "nlocal": dict(zip(("ave", "max", "min"), map(float, nl[-1]))) if nl else None,
+            "returncode": proc.returncode, "error": errors[0] if errors else ""}
+
+
+def lammps_wall_timings(scene, folder: Path, every_grain: bool = True, np: int = 1) -> tuple[dict, int]:
+    """LAMMPS' deck of a scene (a Scene or its file) run three ways with its timing breakdown: as
+    written (``near groups``: each wall fix acts on the grains near its wall), with every grain tested
+    against every wall region (``every grain``; left out when not ``every_grain``: grains x walls
+    tests a step), and with the wall fixes on an empty group (``no wall work``; the few steps keep the
+    grains in the domain). Returns ({variant: run_deck's dict}, the number of wall fixes)."""
     import re
     import shutil
 
     from toolkit import packing, scene as scene_mod
     from toolkit.engines.lammps import case as lcase
 
-    sc = scene_mod.load(scene_path)
+    sc = scene if isinstance(scene, scene_mod.Scene) else scene_mod.load(scene)
     deck = engines.emit("lammps", sc, folder / "as_written", progress=False, use_nonempty=True)
-    text = deck.read_text().replace("pre no post no", "pre no post yes")
-    variants = {
-        "near groups": text,
-        "every grain": re.sub(r"^(fix\s+\S+) near\d+ wall/gran/region", r"\1 all wall/gran/region", text, flags=re.M),
-        # (and no exit count: grains sink through the floor it no longer holds)
-        "no wall work": re.sub(r'^if "\$\{n_.*$', "", re.sub(r"^(fix\s+\S+) (?:near\d+|all) (wall/gran)",
-                                                             r"\1 nowall \2", text, flags=re.M), flags=re.M)
-        .replace("# ---- 4. walls", "# ---- 4. walls\ngroup            nowall empty", 1),
-    }
+    text = timed_deck(deck.read_text())
+    variants = {"near groups": text}
+    if every_grain:
+        variants["every grain"] = re.sub(r"^(fix\s+\S+) near\d+ wall/gran/region", r"\1 all wall/gran/region",
+                                         text, flags=re.M)
+    # (and no exit count: grains sink through the floor it no longer holds)
+    variants["no wall work"] = re.sub(r'^if "\$\{n_.*$', "", re.sub(r"^(fix\s+\S+) (?:near\d+|all) (wall/gran)",
+                                                                  r"\1 nowall \2", text, flags=re.M),
+                                      flags=re.M).replace("# ---- 4. walls", "# ---- 4. walls\ngroup            nowall empty", 1)
     got = {}
     for name, t in variants.items():
         d = folder / name.replace(" ", "_")
         shutil.rmtree(d, ignore_errors=True)
         shutil.copytree(deck.parent, d, ignore=shutil.ignore_patterns(".runout*"))
         (d / deck.name).write_text(t)
-        out = subprocess.run([engines.get("lammps").program.path(), "-in", deck.name, "-log", "none"], cwd=d,
-                             capture_output=True, text=True, stdin=subprocess.DEVNULL).stdout
-        loop = sum(float(m) for m in re.findall(r"Loop time of (\S+)", out))
-        modify = sum(float(ln.split("|")[2]) for ln in re.findall(r"^Modify\s+\|.*$", out, re.M))
-        got[name] = (loop, modify)
-    n_pieces = len(lcase.plan(sc, packing.initial(sc)).pieces)
-    (l0, m0), (l1, m1), (l2, m2) = got["near groups"], got["every grain"], got["no wall work"]
-    return (f"LAMMPS walls ({n_pieces} wall fixes; loop without wall work {l2:.2f} s): "
-            f"{m0 - m2:.2f} s of a {l0:.2f} s loop with near groups "
-            f"({100 * (m0 - m2) / l0:.0f} %), {m1 - m2:.2f} s of {l1:.2f} s testing every grain against every "
-            f"wall region ({100 * (m1 - m2) / l1:.0f} %)")
+        got[name] = run_deck("lammps", d, deck.name, np=np)
+    return got, len(lcase.plan(sc, packing.initial(sc, progress=False)).pieces)
+
+
+def wall_cost_line(got: dict, n_pieces: int) -> str:
+    """One line from :func:`lammps_wall_timings`: what the wall fixes cost of the loop."""
+    def modify(name):
+        return got[name]["sections"].get("Modify", {}).get("avg", 0.0)
+
+    l0, l2, m2 = got["near groups"]["loop"], got["no wall work"]["loop"], modify("no wall work")
+    line = (f"LAMMPS walls ({n_pieces} wall fixes; loop without wall work {l2:.2f} s): "
+            f"{modify('near groups') - m2:.2f} s of a {l0:.2f} s loop with near groups "
+            f"({100 * (modify('near groups') - m2) / l0:.0f} %)")
+    if "every grain" in got:
+        l1 = got["every grain"]["loop"]
+        line += (f", {modify('every grain') - m2:.2f} s of {l1:.2f} s testing every grain against every "
+                 f"wall region ({100 * (modify('every grain') - m2) / l1:.0f} %)")
+    return line
+
+
+def lammps_wall_cost(scene_path: Path, folder: Path) -> str:
+    """What LAMMPS' walls cost on this scene (:func:`lammps_wall_timings`), in one line."""
+    return wall_cost_line(*lammps_wall_timings(scene_path, folder))
 
 
 def ref_label(threads: int) -> str:

@@ -1,24 +1,37 @@
-"""One large run on several processes: a >= 10^5-grain spline-slope flow under LIGGGHTS -np 1 and -np 2.
+"""One large run on several processes: a >= 10^5-grain spline-slope flow under LIGGGHTS and LAMMPS.
 
-    python benchmarks/large_run.py [--scale 10.7] [--steps 400] [--repeats 1] [--out DIR]
+    python benchmarks/large_run.py [--scale 10.7] [--steps 400] [--repeats 1] [--engines liggghts,lammps]
+                                   [--every-grain] [--out DIR]
 
 The spline-slope template with its whole geometry (its built slope segments, walls, release region,
 domain; segments longer than 0.2 m cut, which LIGGGHTS' mesh needs; the gate open from t = 0) scaled by
 ``--scale`` and the same grains, so about 886 x scale^2 grains (10.7: ~1.0e5), from the generated
 packing (no settling: settling 10^5 grains takes hours on one core, and the window measures stepping
-only); a bounded window of ``--steps`` steps, no stop at rest, two frames.
-Reported per process count: LIGGGHTS' own loop time ("Loop time", result.json liggghts_loop_seconds),
-particle-steps per second, the speed-up against -np 1 measured in the same run, and the load
-imbalance of LIGGGHTS' static decomposition: the largest over the mean particles per process
-(LIGGGHTS' "Nlocal: ave max min" line at the end of its log; 1 = balanced, 2 = one process idle at -np 2).
+only); a bounded window of ``--steps`` steps, no stop at rest. The same scene, the same window, in:
+
+* LIGGGHTS -np 1 and -np 2: its static decomposition, a grid over the whole domain;
+* LAMMPS -np 1, -np 2 with its dynamic load balancing (``fix balance ... shift x``, the default of
+  ``runout run --engine lammps --np 2``) and -np 2 static (``-var balance no``).
+
+Each is the deck runout writes (``runout emit``), run with the command ``runout run --engine E --np P``
+uses, every chunk of it printing the engine's timing breakdown and grains per process (``post yes``;
+benchmarks/engines.py ``timed_deck`` and ``run_deck``).
+
+Reported per run: the engine's own loop time ("Loop time": LIGGGHTS' liggghts_loop_seconds, LAMMPS'
+log), particle-steps per second, the speed-up against the same engine's -np 1 measured in the same
+run, and the load imbalance: the largest over the mean grains per process at the end of the window
+(the "Nlocal: ave max min" line of the log; 1 = balanced, 2 = one process idle at -np 2). For LAMMPS,
+what its loop spends the time on (its timing sections, averaged over the processes: Pair, Neigh,
+Comm, Modify) and what its region walls cost: the serial deck run again with the wall fixes on an
+empty group (benchmarks/engines.py ``lammps_wall_timings``; ``--every-grain`` adds every grain tested
+against every wall region, grains x walls tests a step: slow at 10^5 grains).
 
 Measured (2026-12-16, a shared 2-core VM at load average ~9, LIGGGHTS-PUBLIC 3.8.0; --scale 10.7
---steps 400 --repeats 2, medians): 103064 grains; -np 1 loop 10.3 s (4.0e6 particle-steps/s); -np 2 loop
-23.8 s, speed-up 0.43, imbalance 2.00 (Nlocal 103064 max, 0 min): the static grid halves the domain in x,
-and the whole mass sits in the first 5 % of it, so one process does all the work and the other only
-adds communication.
+--steps 400 --repeats 2, medians, LIGGGHTS only): 103064 grains; -np 1 loop 10.3 s (4.0e6
+particle-steps/s); -np 2 loop 23.8 s, speed-up 0.43, imbalance 2.00 (Nlocal 103064 max, 0 min): the
+static grid halves the domain in x, and the whole mass sits in the first 5 % of it, so one process does
+all the work and the other only adds communication. The run with LAMMPS beside it: README.
 
-LAMMPS (-np 2 with and without fix balance) is not measured: no LAMMPS engine in toolkit/engines yet.
 The machine is printed: on a shared 2-core machine only ratios measured side by side mean anything.
 """
 from __future__ import annotations
@@ -28,6 +41,7 @@ import json
 import os
 import platform
 import re
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -36,11 +50,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(ROOT / "benchmarks"))
 
+import engines as bench  # noqa: E402  (benchmarks/engines.py: LAMMPS deck runs and wall costs)
 from toolkit import budget, engines, templates  # noqa: E402
 from toolkit import scene as scene_mod  # noqa: E402
-
-NLOCAL = re.compile(r"^Nlocal:\s+(\S+) ave (\S+) max (\S+) min", re.M)
 
 
 MAX_PIECE = 0.2   # m: LIGGGHTS refuses mesh triangles thinner than its curvature angle (a 5 m segment
@@ -84,68 +98,115 @@ def scaled_scene(folder: Path, scale: float, steps: int):
                             "run.stop_when_kinetic_below": 0.0})
 
 
-def imbalance(run_dir: Path):
-    """(max / mean particles per process, the Nlocal numbers) from the run's LIGGGHTS log."""
-    for log in sorted(Path(run_dir).rglob("log.liggghts")):
-        m = NLOCAL.findall(log.read_text(errors="replace"))
-        if m:
-            ave, mx, mn = (float(v) for v in m[-1])
-            return (mx / ave if ave > 0 else None), {"ave": ave, "max": mx, "min": mn}
-    return None, None
+def imbalance(nlocal):
+    """max / mean grains per process of an {ave, max, min} (None when unknown)."""
+    return nlocal["max"] / nlocal["ave"] if nlocal and nlocal["ave"] > 0 else None
+
+
+def write_case(engine: str, sc, folder: Path) -> Path:
+    """The engine's deck of the scene, written once, every run in it printing its timing breakdown."""
+    deck = engines.emit(engine, sc, folder, progress=False)
+    deck.write_text(bench.timed_deck(deck.read_text()))
+    return deck
+
+
+def one_run(engine: str, deck: Path, run_dir: Path, np_: int, balance) -> dict:
+    shutil.rmtree(run_dir, ignore_errors=True)
+    shutil.copytree(deck.parent, run_dir)
+    r = bench.run_deck(engine, run_dir, deck.name, np=np_, **({} if balance is None else {"balance": balance}))
+    ok = r["returncode"] == 0 and not r["error"] and r["loop"] > 0
+    return {"ok": ok, "message": r["error"] or (f"exit {r['returncode']}" if not ok else ""), "loop": r["loop"],
+            "steps": r["steps"], "nlocal": r["nlocal"], "imbalance": imbalance(r["nlocal"]),
+            "sections": r["sections"] or None}
+
+
+VARIANTS = (  # (label, engine, processes, LAMMPS' fix balance)
+    ("liggghts -np 1", "liggghts", 1, None),
+    ("liggghts -np 2", "liggghts", 2, None),
+    ("lammps -np 1", "lammps", 1, True),
+    ("lammps -np 2 balance", "lammps", 2, True),
+    ("lammps -np 2 static", "lammps", 2, False),
+)
 
 
 def main(argv=None):
+    import statistics
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=float, default=10.7)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--nps", default="1,2")
+    ap.add_argument("--engines", default="liggghts,lammps")
+    ap.add_argument("--every-grain", action="store_true",
+                    help="also time LAMMPS testing every grain against every wall region (slow)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    why = engines.unavailable("liggghts")
-    if why:
-        print(f"LIGGGHTS not available: {why}")
-        return 1
+    names = [e for e in args.engines.split(",") if e]
+    for e in names:
+        why = engines.unavailable(e)
+        if why:
+            print(f"{e} not available: {why}")
+            return 1
     out = Path(args.out or tempfile.mkdtemp(prefix="runout-large-"))
     out.mkdir(parents=True, exist_ok=True)
     sc = scaled_scene(out, args.scale, args.steps)
     from toolkit import packing
 
     n = len(packing.initial(sc, progress=False))
+    start_load = " ".join(f"{v:.1f}" for v in os.getloadavg())
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}; {engines.get('liggghts').version()}")
-    print(f"scene: spline-slope x {args.scale:g} ({n} grains, generated packing), {args.steps} steps")
-    nps = [int(v) for v in args.nps.split(",")]
-    res = {p: [] for p in nps}
+          f"load average {start_load}; " + "; ".join(engines.get(e).version() or e for e in names))
+    print(f"scene: spline-slope x {args.scale:g} ({n} grains, generated packing), {args.steps} steps", flush=True)
+    variants = [v for v in VARIANTS if v[1] in names]
+    decks = {e: write_case(e, sc, out / f"{e}-case") for e in names}
+    res = {v[0]: [] for v in variants}
     for rep in range(args.repeats):
-        for p in nps:                       # interleaved, so a load change hits every count alike
-            run_dir = out / f"np{p}-{rep}"
-            info = engines.simulate("liggghts", sc, run_dir, progress=False, np=p)
-            ratio, nl = imbalance(run_dir)
-            res[p].append({"status": info["status"], "message": info.get("message", ""), "loop": info.get("liggghts_loop_seconds"),
-                           "wall": info.get("wall_seconds"), "steps": info.get("steps"), "imbalance": ratio,
-                           "nlocal": nl})
-            print(f"  -np {p} repeat {rep}: {info['status']}, loop {info.get('liggghts_loop_seconds')} s, "
-                  f"command {info.get('wall_seconds')} s, Nlocal {nl}", flush=True)
-    import statistics
-
-    failed = [f"-np {p}: {r['message']}" for p in nps for r in res[p] if r["status"] != "ok"]
+        for label, eng, np_, balance in variants:     # interleaved, so a load change hits every run alike
+            run_dir = out / f"{label.replace(' ', '_')}-{rep}"
+            r = one_run(eng, decks[eng], run_dir, np_, balance)
+            res[label].append(r)
+            print(f"  {label} repeat {rep}: {'ok' if r['ok'] else 'FAILED ' + r['message']}, loop {r['loop']} s, "
+                  f"{r['steps']} steps, Nlocal {r['nlocal']}", flush=True)
+    failed = [f"{label}: {r['message']}" for label, rs in res.items() for r in rs if not r["ok"]]
     if failed:
         print("runs failed:\n" + "\n".join(failed))
         return 1
-    loop1 = statistics.median(r["loop"] for r in res[nps[0]] if r["loop"])
-    print(f"\n| -np | loop time (s) | particle-steps/s | speed-up vs -np {nps[0]} | imbalance (max/mean grains) |")
-    print("|---|---|---|---|---|")
+    walls = None
+    if "lammps" in decks:
+        got, pieces = bench.lammps_wall_timings(sc, out / "lammps-walls", every_grain=args.every_grain)
+        walls = {"pieces": pieces, "runs": got, "line": bench.wall_cost_line(got, pieces)}
+
     summary = {}
-    for p in nps:
-        loop = statistics.median(r["loop"] for r in res[p] if r["loop"])
-        steps = res[p][0]["steps"] or args.steps
-        imb = res[p][0]["imbalance"]
-        summary[p] = {"loop_s": loop, "rate": n * steps / loop, "speedup": loop1 / loop, "imbalance": imb}
-        print(f"| {p} | {loop:.3g} | {n * steps / loop:.3g} | {loop1 / loop:.2f} | "
-              f"{imb:.2f} |" if imb else f"| {p} | {loop:.3g} | {n * steps / loop:.3g} | {loop1 / loop:.2f} | - |")
-    (out / "large_run.json").write_text(json.dumps({"grains": n, "steps": args.steps, "runs": res,
-                                                    "summary": summary}, indent=2))
+    for label, eng, np_, _ in variants:
+        rs = res[label]
+        loop = statistics.median(r["loop"] for r in rs)
+        steps = rs[0]["steps"] or args.steps
+        summary[label] = {"engine": eng, "np": np_, "loop_s": loop, "steps": steps, "rate": n * steps / loop,
+                          "imbalance": rs[-1]["imbalance"], "nlocal": rs[-1]["nlocal"], "sections": rs[-1]["sections"]}
+    for label, s_ in summary.items():
+        one = next(v for k, v in summary.items() if v["engine"] == s_["engine"] and v["np"] == 1)
+        s_["speedup"] = one["loop_s"] / s_["loop_s"]
+    print(f"\nload average at the end {' '.join(f'{v:.1f}' for v in os.getloadavg())} (start {start_load})")
+    print(f"\n| run | loop time (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: max/mean (max, min) |")
+    print("|---|---|---|---|---|")
+    for label, s_ in summary.items():
+        nl = s_["nlocal"]
+        imb = (f"{s_['imbalance']:.2f} ({nl['max']:.0f}, {nl['min']:.0f})" if s_["imbalance"] else "-")
+        print(f"| {label} | {s_['loop_s']:.3g} | {s_['rate']:.3g} | {s_['speedup']:.2f} | {imb} |")
+    lmp = {k: v for k, v in summary.items() if v["sections"]}
+    if lmp:
+        print("\nLAMMPS' loop by timing section (% of the loop, mean over the processes; Modify holds the wall fixes):")
+        print("| run | " + " | ".join(bench.LAMMPS_SECTIONS[:5]) + " | other |")
+        print("|---|" + "---|" * 6)
+        for label, s_ in lmp.items():
+            sec = s_["sections"]
+            cells = [100 * sec.get(k, {}).get("avg", 0.0) / s_["loop_s"] for k in bench.LAMMPS_SECTIONS[:5]]
+            print(f"| {label} | " + " | ".join(f"{c:.0f} %" for c in cells) + f" | {100 - sum(cells):.0f} % |")
+    if walls:
+        print("\n" + walls["line"])
+    (out / "large_run.json").write_text(json.dumps({"grains": n, "steps": args.steps, "scale": args.scale,
+                                                    "runs": res, "summary": summary, "lammps_walls": walls},
+                                                   indent=2))
     print(f"\n(details: {out / 'large_run.json'})")
     return 0
 
