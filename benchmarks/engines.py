@@ -227,7 +227,9 @@ def run_deck(engine: str, folder: Path, deck_name: str, np: int = 1, timeout: fl
     ``fix balance`` off) and read its log: ``loop`` (s, "Loop time" summed over the deck's runs) and
     ``steps``, ``sections`` ({Pair, Neigh, Comm, Modify, Output, Other: {min, avg, max}} s over the
     processes, summed over the runs: LAMMPS' table form; Modify holds the wall fixes) and ``nlocal``
-    (grains per process at the end of the last run: ave, max, min). The deck prints these from
+    (grains per process at the end of the last run: ave, max, min), the whole command's wall time
+    ``command_s`` (start-up and the deck's work between its runs too) and the CPU seconds its processes
+    used, ``cpu_s`` (below np x command_s: the processes waited for a core). The deck prints these from
     :func:`timed_deck` only."""
     import re
 
@@ -235,7 +237,13 @@ def run_deck(engine: str, folder: Path, deck_name: str, np: int = 1, timeout: fl
     cmd = eng.command(eng.program.path(), Path(deck_name), dict(options, np=np))
     log = folder / cmd[cmd.index("-log") + 1]
     log.unlink(missing_ok=True)
+    import resource
+
+    before, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
     proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=timeout)
+    command_s = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     text = log.read_text(errors="replace") if log.is_file() else proc.stdout
     sections = {}
     for name, mn, avg, mx in re.findall(r"^(\w+)\s*\|\s*(\S+)\s*\|\s*(\S+)\s*\|\s*(\S+)\s*\|", text, re.M):
@@ -248,15 +256,18 @@ def run_deck(engine: str, folder: Path, deck_name: str, np: int = 1, timeout: fl
     loops = re.findall(r"Loop time of (\S+) on \d+ procs for (\d+) steps", text)
     return {"loop": sum(float(t) for t, _ in loops), "steps": sum(int(n) for _, n in loops), "sections": sections,
             "nlocal": dict(zip(("ave", "max", "min"), map(float, nl[-1]))) if nl else None,
-            "returncode": proc.returncode, "error": errors[0] if errors else ""}
+            "command_s": command_s, "cpu_s": cpu_s, "returncode": proc.returncode, "error": errors[0] if errors else ""}
 
 
-def lammps_wall_timings(scene, folder: Path, every_grain: bool = True, np: int = 1) -> tuple[dict, int]:
+def lammps_wall_timings(scene, folder: Path, every_grain: bool = True, np: int = 1,
+                        no_fixes: bool = False) -> tuple[dict, int]:
     """LAMMPS' deck of a scene (a Scene or its file) run three ways with its timing breakdown: as
     written (``near groups``: each wall fix acts on the grains near its wall), with every grain tested
     against every wall region (``every grain``; left out when not ``every_grain``: grains x walls
     tests a step), and with the wall fixes on an empty group (``no wall work``; the few steps keep the
-    grains in the domain). Returns ({variant: run_deck's dict}, the number of wall fixes)."""
+    grains in the domain); with ``no_fixes`` also without any wall fix (``no wall fixes``: an emptied
+    fix still passes over every grain each step to test its group). Returns ({variant: run_deck's
+    dict}, the number of wall fixes)."""
     import re
     import shutil
 
@@ -274,6 +285,9 @@ def lammps_wall_timings(scene, folder: Path, every_grain: bool = True, np: int =
     variants["no wall work"] = re.sub(r'^if "\$\{n_.*$', "", re.sub(r"^(fix\s+\S+) (?:near\d+|all) (wall/gran)",
                                                                   r"\1 nowall \2", text, flags=re.M),
                                       flags=re.M).replace("# ---- 4. walls", "# ---- 4. walls\ngroup            nowall empty", 1)
+    if no_fixes:
+        variants["no wall fixes"] = re.sub(r'^if "\$\{n_.*$', "", re.sub(r"^fix\s+\S+ \S+ wall/gran.*$", "", text,
+                                                                       flags=re.M), flags=re.M)
     got = {}
     for name, t in variants.items():
         d = folder / name.replace(" ", "_")
@@ -297,6 +311,11 @@ def wall_cost_line(got: dict, n_pieces: int) -> str:
         l1 = got["every grain"]["loop"]
         line += (f", {modify('every grain') - m2:.2f} s of {l1:.2f} s testing every grain against every "
                  f"wall region ({100 * (modify('every grain') - m2) / l1:.0f} %)")
+    if "no wall fixes" in got:
+        m3 = modify("no wall fixes")
+        line += (f"; the {n_pieces} emptied fixes themselves (each passing over every grain a step) "
+                 f"{m2 - m3:.2f} s more than none ({100 * (m2 - m3) / l0:.0f} % of the loop as written): "
+                 f"the walls in all {modify('near groups') - m3:.2f} s ({100 * (modify('near groups') - m3) / l0:.0f} %)")
     return line
 
 

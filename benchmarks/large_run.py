@@ -117,7 +117,8 @@ def one_run(engine: str, deck: Path, run_dir: Path, np_: int, balance) -> dict:
     ok = r["returncode"] == 0 and not r["error"] and r["loop"] > 0
     return {"ok": ok, "message": r["error"] or (f"exit {r['returncode']}" if not ok else ""), "loop": r["loop"],
             "steps": r["steps"], "nlocal": r["nlocal"], "imbalance": imbalance(r["nlocal"]),
-            "sections": r["sections"] or None}
+            "sections": r["sections"] or None, "command_s": r["command_s"],
+            "cpu_share": r["cpu_s"] / (np_ * r["command_s"]) if r["command_s"] > 0 else None}
 
 
 VARIANTS = (  # (label, engine, processes, LAMMPS' fix balance)
@@ -173,7 +174,7 @@ def main(argv=None):
         return 1
     walls = None
     if "lammps" in decks:
-        got, pieces = bench.lammps_wall_timings(sc, out / "lammps-walls", every_grain=args.every_grain)
+        got, pieces = bench.lammps_wall_timings(sc, out / "lammps-walls", every_grain=args.every_grain, no_fixes=True)
         walls = {"pieces": pieces, "runs": got, "line": bench.wall_cost_line(got, pieces)}
 
     summary = {}
@@ -182,17 +183,23 @@ def main(argv=None):
         loop = statistics.median(r["loop"] for r in rs)
         steps = rs[0]["steps"] or args.steps
         summary[label] = {"engine": eng, "np": np_, "loop_s": loop, "steps": steps, "rate": n * steps / loop,
+                          "command_s": statistics.median(r["command_s"] for r in rs),
+                          "cpu_share": statistics.median(r["cpu_share"] for r in rs),
                           "imbalance": rs[-1]["imbalance"], "nlocal": rs[-1]["nlocal"], "sections": rs[-1]["sections"]}
     for label, s_ in summary.items():
         one = next(v for k, v in summary.items() if v["engine"] == s_["engine"] and v["np"] == 1)
         s_["speedup"] = one["loop_s"] / s_["loop_s"]
     print(f"\nload average at the end {' '.join(f'{v:.1f}' for v in os.getloadavg())} (start {start_load})")
-    print(f"\n| run | loop time (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: max/mean (max, min) |")
-    print("|---|---|---|---|---|")
+    print(f"\n| run | loop time (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: max/mean "
+          f"(max, min) | whole command (s) | CPU share |")
+    print("|---|---|---|---|---|---|---|")
     for label, s_ in summary.items():
         nl = s_["nlocal"]
         imb = (f"{s_['imbalance']:.2f} ({nl['max']:.0f}, {nl['min']:.0f})" if s_["imbalance"] else "-")
-        print(f"| {label} | {s_['loop_s']:.3g} | {s_['rate']:.3g} | {s_['speedup']:.2f} | {imb} |")
+        print(f"| {label} | {s_['loop_s']:.3g} | {s_['rate']:.3g} | {s_['speedup']:.2f} | {imb} | "
+              f"{s_['command_s']:.3g} | {s_['cpu_share']:.2f} |")
+    print("(whole command: start-up, reading 10^5 grains and the deck's checks between its chunks too; CPU share: "
+          "the CPU seconds of its processes over processes x wall time, below 1 where they waited for a core)")
     lmp = {k: v for k, v in summary.items() if v["sections"]}
     if lmp:
         print("\nLAMMPS' loop by timing section (% of the loop, mean over the processes; Modify holds the wall fixes):")
