@@ -131,8 +131,6 @@ VARIANTS = (  # (label, engine, processes, LAMMPS' fix balance)
 
 
 def main(argv=None):
-    import statistics
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=float, default=10.7)
     ap.add_argument("--steps", type=int, default=400)
@@ -177,27 +175,28 @@ def main(argv=None):
         got, pieces = bench.lammps_wall_timings(sc, out / "lammps-walls", every_grain=args.every_grain, no_fixes=True)
         walls = {"pieces": pieces, "runs": got, "line": bench.wall_cost_line(got, pieces)}
 
+    # the best of the repeats: other work on a shared machine only ever slows a run down
     summary = {}
     for label, eng, np_, _ in variants:
         rs = res[label]
-        loop = statistics.median(r["loop"] for r in rs)
-        steps = rs[0]["steps"] or args.steps
-        summary[label] = {"engine": eng, "np": np_, "loop_s": loop, "steps": steps, "rate": n * steps / loop,
-                          "command_s": statistics.median(r["command_s"] for r in rs),
-                          "cpu_share": statistics.median(r["cpu_share"] for r in rs),
-                          "imbalance": rs[-1]["imbalance"], "nlocal": rs[-1]["nlocal"], "sections": rs[-1]["sections"]}
+        best = min(rs, key=lambda r: r["loop"])
+        loop, steps = best["loop"], best["steps"] or args.steps
+        summary[label] = {"engine": eng, "np": np_, "loop_s": loop, "loops_s": [r["loop"] for r in rs], "steps": steps,
+                          "rate": n * steps / loop, "command_s": best["command_s"], "cpu_share": best["cpu_share"],
+                          "imbalance": best["imbalance"], "nlocal": best["nlocal"], "sections": best["sections"]}
     for label, s_ in summary.items():
         one = next(v for k, v in summary.items() if v["engine"] == s_["engine"] and v["np"] == 1)
         s_["speedup"] = one["loop_s"] / s_["loop_s"]
     print(f"\nload average at the end {' '.join(f'{v:.1f}' for v in os.getloadavg())} (start {start_load})")
-    print(f"\n| run | loop time (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: max/mean "
-          f"(max, min) | whole command (s) | CPU share |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"\nbest of {args.repeats} repeat(s), each run's numbers from its best repeat:")
+    print(f"| run | loop time (s) | every repeat (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: "
+          f"max/mean (max, min) | whole command (s) | CPU share |")
+    print("|---|---|---|---|---|---|---|---|")
     for label, s_ in summary.items():
         nl = s_["nlocal"]
         imb = (f"{s_['imbalance']:.2f} ({nl['max']:.0f}, {nl['min']:.0f})" if s_["imbalance"] else "-")
-        print(f"| {label} | {s_['loop_s']:.3g} | {s_['rate']:.3g} | {s_['speedup']:.2f} | {imb} | "
-              f"{s_['command_s']:.3g} | {s_['cpu_share']:.2f} |")
+        print(f"| {label} | {s_['loop_s']:.3g} | {', '.join(f'{x:.3g}' for x in s_['loops_s'])} | {s_['rate']:.3g} | "
+              f"{s_['speedup']:.2f} | {imb} | {s_['command_s']:.3g} | {s_['cpu_share']:.2f} |")
     print("(whole command: start-up, reading 10^5 grains and the deck's checks between its chunks too; CPU share: "
           "the CPU seconds of its processes over processes x wall time, below 1 where they waited for a core)")
     lmp = {k: v for k, v in summary.items() if v["sections"]}
