@@ -26,11 +26,28 @@ Comm, Modify) and what its region walls cost: the serial deck run again with the
 empty group (benchmarks/engines.py ``lammps_wall_timings``; ``--every-grain`` adds every grain tested
 against every wall region, grains x walls tests a step: slow at 10^5 grains).
 
-Measured (2026-12-16, a shared 2-core VM at load average ~9, LIGGGHTS-PUBLIC 3.8.0; --scale 10.7
---steps 400 --repeats 2, medians, LIGGGHTS only): 103064 grains; -np 1 loop 10.3 s (4.0e6
-particle-steps/s); -np 2 loop 23.8 s, speed-up 0.43, imbalance 2.00 (Nlocal 103064 max, 0 min): the
-static grid halves the domain in x, and the whole mass sits in the first 5 % of it, so one process does
-all the work and the other only adds communication. The run with LAMMPS beside it: README.
+Measured (2026-12-16 17:50, a 2-core VM shared with other agents, load average 2.1-2.4; LIGGGHTS-PUBLIC
+3.8.0, LAMMPS 29 Sep 2021; --scale 10.7 --steps 400 --repeats 3 --every-grain, best of 3, each run's
+processes at 88-95 % of their cores in it), 103064 grains:
+
+    run                    loop (s)  particle-steps/s  speed-up  grains per process max/mean (max, min)
+    liggghts -np 1          1.95      2.11e7            1.00      1.00
+    liggghts -np 2          2.10      1.96e7            0.93      2.00 (103064, 0)
+    lammps -np 1            5.20      7.93e6            1.00      1.00
+    lammps -np 2 balance    2.82      1.46e7            1.84      1.01 (52210, 50854)
+    lammps -np 2 static     5.02      8.20e6            1.03      2.00 (103064, 0)
+
+The static grids (LIGGGHTS', LAMMPS' without fix balance) halve the domain in x and the whole mass sits
+in its first 5 %: one process does all the work, and the other only waits (LAMMPS' "Other" time, 49 %
+of the static loop). fix balance (shift x every 40 steps) evens the grains to 1.01 and nearly doubles
+LAMMPS' speed. What LAMMPS' loop spends its time on is its 83 region walls (Modify 76 % of the serial
+loop): with their fixes on an empty group the loop loses 25 % (the wall contacts and near-group
+tests), with no wall fix at all 61 % -- 36 % of the loop is the 83 fixes each passing over every grain
+every step just to test its group, a cost that grows as segments x grains whatever the contacts;
+testing every grain against every region instead of the near ones takes 91 % of a 10x longer loop.
+Serial LAMMPS runs at 0.38 x LIGGGHTS' particle-steps (whose mesh walls cost little here); balanced
+-np 2 at 0.69 x serial LIGGGHTS. Outside the loop the whole command adds start-up and the decks' checks
+between chunks: 4.8 s for LIGGGHTS -np 1, 7.7 s for LAMMPS -np 1.
 
 The machine is printed: on a shared 2-core machine only ratios measured side by side mean anything.
 """
