@@ -44,8 +44,8 @@ LAMMPS' speed. What LAMMPS' loop spends its time on is its 83 region walls (Modi
 loop): with their fixes on an empty group the loop loses 25 % (the wall contacts and near-group
 tests), with no wall fix at all 61 % -- 36 % of the loop is the 83 fixes each passing over every grain
 every step just to test its group, a cost that grows as segments x grains whatever the contacts;
-testing every grain against every region instead of the near ones takes 91 % of a 10x longer loop.
-Serial LAMMPS runs at 0.38 x LIGGGHTS' particle-steps (whose mesh walls cost little here); balanced
+testing every grain against every region instead of the near ones takes 91 % of a 7x longer loop.
+Serial LAMMPS runs at 0.38 x the particle-steps of serial LIGGGHTS (mesh walls, not timed apart); balanced
 -np 2 at 0.69 x serial LIGGGHTS. Outside the loop the whole command adds start-up and the decks' checks
 between chunks: 4.8 s for LIGGGHTS -np 1, 7.7 s for LAMMPS -np 1.
 
