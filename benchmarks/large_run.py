@@ -41,10 +41,11 @@ The static grids (LIGGGHTS', LAMMPS' without fix balance) halve the domain in x 
 in its first 5 %: one process does all the work, and the other only waits (LAMMPS' "Other" time, 49 %
 of the static loop). fix balance (shift x every 40 steps) evens the grains to 1.01 and nearly doubles
 LAMMPS' speed. What LAMMPS' loop spends its time on is its 83 region walls (Modify 76 % of the serial
-loop): with their fixes on an empty group the loop loses 25 % (the wall contacts and near-group
-tests), with no wall fix at all 61 % -- 36 % of the loop is the 83 fixes each passing over every grain
-every step just to test its group, a cost that grows as segments x grains whatever the contacts;
-testing every grain against every region instead of the near ones takes 91 % of a 7x longer loop.
+loop; the wall variants one serial run each, 7.3 s as written there): with their fixes on an empty
+group the loop loses 25 % (the wall contacts and near-group tests), with no wall fix at all 61 % -- 36 %
+of the loop is the 83 fixes' own overhead with nothing to do (each still loops over every grain every
+step to test its group), a cost that grows as segments x grains whatever the contacts; testing every
+grain against every region instead of the near ones takes 91 % of a 7x longer loop.
 Serial LAMMPS runs at 0.38 x the particle-steps of serial LIGGGHTS (mesh walls, not timed apart); balanced
 -np 2 at 0.69 x serial LIGGGHTS. Outside the loop the whole command adds start-up and the decks' checks
 between chunks: 4.8 s for LIGGGHTS -np 1, 7.7 s for LAMMPS -np 1.
