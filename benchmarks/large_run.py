@@ -58,7 +58,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import shutil
 import sys
 import tempfile
@@ -202,13 +201,13 @@ def main(argv=None):
         summary[label] = {"engine": eng, "np": np_, "loop_s": loop, "loops_s": [r["loop"] for r in rs], "steps": steps,
                           "rate": n * steps / loop, "command_s": best["command_s"], "cpu_share": best["cpu_share"],
                           "imbalance": best["imbalance"], "nlocal": best["nlocal"], "sections": best["sections"]}
-    for label, s_ in summary.items():
-        one = next(v for k, v in summary.items() if v["engine"] == s_["engine"] and v["np"] == 1)
+    for s_ in summary.values():
+        one = next(v for v in summary.values() if v["engine"] == s_["engine"] and v["np"] == 1)
         s_["speedup"] = one["loop_s"] / s_["loop_s"]
     print(f"\nload average at the end {' '.join(f'{v:.1f}' for v in os.getloadavg())} (start {start_load})")
     print(f"\nbest of {args.repeats} repeat(s), each run's numbers from its best repeat:")
-    print(f"| run | loop time (s) | every repeat (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: "
-          f"max/mean (max, min) | whole command (s) | CPU share |")
+    print("| run | loop time (s) | every repeat (s) | particle-steps/s | speed-up vs its -np 1 | grains per process: "
+          "max/mean (max, min) | whole command (s) | CPU share |")
     print("|---|---|---|---|---|---|---|---|")
     for label, s_ in summary.items():
         nl = s_["nlocal"]
