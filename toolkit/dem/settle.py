@@ -9,6 +9,7 @@ import numpy as np
 from .. import physics
 from ..particles import Particles
 from ..errors import SceneError
+from ..geometry import build as build_geometry
 from .solver import Simulation, Unstable
 
 SETTLE_DAMPING = 0.5      # Cundall local damping added while settling, to reach rest quickly
@@ -17,6 +18,9 @@ SPEED_AT_REST = 5e-3      # of sqrt(g * mean diameter): the largest speed called
 SETTLE_DT_FRACTION = 0.2  # always: the packing must not depend on (or blow up with) the run's step
 QUIET_CHECKS = 5          # consecutive checks (0.01 s apart) below the rest speed: one quiet instant of a
                           # creeping packing is not rest
+MAX_DRIFT = 3.0           # mean diameters the mass centre may move in the last phase (under the scene's own
+                          # physics, from a packing at rest under damping): rearranging moves it a small
+                          # fraction of a diameter; more is a mass flowing away, not a packing settling
 
 
 def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SETTLE_TIME) -> Particles:
@@ -29,14 +33,18 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
         return particles.copy()
     scene = scene.with_changes({"run.dt_fraction": SETTLE_DT_FRACTION})
     p = particles
-    extra = max(SETTLE_DAMPING, scene.material.local_damping)
+    own = scene.material.local_damping if scene.material.local else 0.0  # what the run itself will use
+    extra = max(SETTLE_DAMPING, own)
     # (friction, local damping) of each phase: the damped phases reach rest quickly, the last one checks
     # that it is rest under the scene's own physics (a grain creeping under strong local damping looks
     # still, then slides once the run starts without it)
     phases = [(0.0, extra), (None, extra)] if scene.packing.settle_frictionless else [(None, extra)]
-    if scene.material.local_damping < extra:
-        phases.append((None, scene.material.local_damping))
-    for mu, alpha in phases:
+    if own < extra:
+        phases.append((None, own))
+    d_mean = 2.0 * float(np.mean(p.r)) if len(p) else 0.0
+    for k, (mu, alpha) in enumerate(phases):
+        check = k == len(phases) - 1 and len(phases) > 1   # starts from a packing at rest: must stay
+        start = _centre(scene, p)
         sim = Simulation(scene, p, local_damping=alpha)
         if mu is not None:
             sim.set_friction(mu, mu)
@@ -58,6 +66,52 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
             quiet = quiet + 1 if len(speed) == 0 or speed.max() < vstop else 0
             if sim.t > t_min and quiet >= QUIET_CHECKS:
                 break
+            if check and _moved(scene, sim, start) > MAX_DRIFT * d_mean:
+                break                  # flowing away: no need to watch it reach the foot of the slope
         q, _ = sim.particles(only_alive=True)
+        moved = _moved(scene, sim, start)
+        at_rest = quiet >= QUIET_CHECKS
+        if not at_rest or (check and moved > MAX_DRIFT * d_mean):
+            raise not_stable(scene, alpha, sim.t, moved, d_mean, float(speed.max()) if len(speed) else 0.0,
+                             vstop, at_rest, check, len(particles) - len(q))
         p = Particles.at_rest(q.x, q.y, q.r)
     return p
+
+
+def _centre(scene, p) -> np.ndarray:
+    """Centre of mass (m) of the particles."""
+    m = physics.mass(scene, p.r)
+    return np.array([np.dot(m, p.x), np.dot(m, p.y)]) / m.sum()
+
+
+def _moved(scene, sim, start) -> float:
+    """How far (m) the mass centre of the grains still in the domain is from ``start``."""
+    q, _ = sim.particles(only_alive=True)
+    return float(np.hypot(*(_centre(scene, q) - start))) if len(q) else 0.0
+
+
+def not_stable(scene, alpha, t, moved, d_mean, vmax, vstop, at_rest, check, lost) -> SceneError:
+    """The error of a packing that does not come to (or stay at) rest under its own physics, with how far it
+    went and, where it applies, the usual cause: grains rolling on a flat wall steeper than the rolling
+    friction. ``check``: the phase started from a packing at rest (its drift is then held to MAX_DRIFT)."""
+    allowed = f"; at most {MAX_DRIFT:g} allowed" if check else ""
+    how = (f"its mass centre moved {moved:.3g} m ({moved / d_mean:.1f} mean diameters{allowed}) in {t:.2f} s"
+           + ("" if at_rest else f" and it was still moving ({vmax:.3g} m/s, rest is below {vstop:.3g} m/s)"))
+    if lost:
+        how += f", {lost} grains left the domain"
+    why = ""
+    if scene.material.rolling_friction < 1.0:  # rolling is what a flat wall cannot hold beyond mu_r = tan(theta)
+        geo = build_geometry(scene)
+        steep = 0.0
+        for c in scene.slope:
+            seg = geo.seg[geo.segments_of(c.id)]
+            steep = max(steep, float(np.max(np.abs(seg[:, 3] - seg[:, 1]) /
+                                            np.maximum(np.abs(seg[:, 2] - seg[:, 0]), 1e-300), initial=0.0)))
+        if steep > scene.material.rolling_friction and 0.0 < steep < 1e3:
+            why = (f"; material.rolling_friction = {scene.material.rolling_friction:g} is below the tangent of "
+                   f"the steepest slope segment ({steep:.3g}, {math.degrees(math.atan(steep)):.1f} deg): on a "
+                   "flat wall the grains touching it roll like bearings unless mu_r exceeds tan(slope)")
+    phase = "without local damping" if alpha == 0.0 else f"with local damping {alpha:g}"
+    return SceneError(scene.label, "packing", scene.raw.get("packing", {}).get("region", "settle"),
+                      f"the settled packing is not stable under the scene's own physics ({phase}): {how}; "
+                      f"the run would start from a mass already flowing, not at rest{why}")
