@@ -126,3 +126,14 @@ def test_settling_keeps_a_layer_held_by_rolling_friction(tmp_path):
     x_centre = float(np.dot(m, p.x) / m.sum())
     assert 0.10 < x_centre < 0.14 + MAX_DRIFT * 2 * float(np.mean(p.r))
     assert np.all(p.vx == 0.0)
+
+
+@pytest.mark.parametrize("name", ["friction-drop", "friction-drop-wedge"])
+def test_friction_drop_templates_hold_by_rolling_and_slide_after_the_drop(name):
+    # before the drop: no grain on the flat slope can roll (mu_r > tan) or slide (wall friction > tan);
+    # after it the wall friction is below tan, so the layer slides, and above 0 it stops on the flat
+    sc = scene_mod.load(TEMPLATES / name / "scene.toml")
+    pts = np.asarray(sc.raw["slope"][0]["points"])
+    tan = max(abs(np.diff(pts[:, 1]) / np.diff(pts[:, 0])))
+    assert sc.material.rolling_friction > tan and sc.material.wall_friction > tan
+    assert 0.0 < sc.release.wall_friction < tan
