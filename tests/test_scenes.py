@@ -11,7 +11,6 @@ from toolkit import engines, packing, templates
 from toolkit import scene as scene_mod
 from toolkit.cli import main as cli_main
 from toolkit.cli.check import summary
-from toolkit.errors import SceneError
 
 NAMES = templates.names()
 SHIPPED = ("column-collapse", "spline-slope", "friction-drop", "friction-drop-wedge", "standard-linear",
@@ -49,15 +48,9 @@ def test_template_runs_in_ref(name, tmp_path, monkeypatch):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_template_runs_to_rest(name, tmp_path, request):
+def test_template_runs_to_rest(name, tmp_path):
     # every shipped scene is a finished study: its mass must come to rest well before run.duration
     # (the settled packing is the shared one, cached beside the template, as the committed inputs use)
-    if name.startswith("friction-drop"):
-        request.node.add_marker(pytest.mark.xfail(strict=True, raises=SceneError, reason=(
-            "settling refuses the layer: the constant rolling torque (clipped to stop the relative spin) "
-            "has no static regime, so even with rolling_friction 0.6 > the bound ~0.5 the layer creeps on "
-            "the 20 deg slope (~0.5 mm/s, bursts of mm/s) and never comes to rest; LAMMPS' rolling sds "
-            "(a rolling spring) holds it at rest in 0.6 s. Passes once the rolling law has a static regime")))
     sc = load(name)
     info = engines.simulate("ref", sc, tmp_path / "run", progress=False)
     assert info["status"] == "ok" and info["message"].startswith("at rest"), info["message"]

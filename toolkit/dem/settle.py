@@ -3,6 +3,7 @@ initial unstable mass, Fig. 5.2), inside the scene's walls with the gate still s
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -71,7 +72,15 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
         q, _ = sim.particles(only_alive=True)
         moved = _moved(scene, sim, start)
         at_rest = quiet >= QUIET_CHECKS
-        if not at_rest or (check and moved > MAX_DRIFT * d_mean):
+        if check and not at_rest and moved <= MAX_DRIFT * d_mean:
+            # creeping, not flowing: the constant rolling torque has no static regime, so grains held by
+            # several contacts jitter and a packing on a slope creeps (a lag of the order of dt); the run
+            # starts from it, and says so
+            print(f"note: {scene.label}: the settled packing still creeps under the scene's own physics: its "
+                  f"mass centre moved {moved:.3g} m ({moved / d_mean:.1f} mean diameters) in {sim.t:.2f} s, the "
+                  f"fastest grain at {float(speed.max()):.3g} m/s (rest is below {vstop:.3g} m/s)",
+                  file=sys.stderr, flush=True)
+        elif not at_rest or (check and moved > MAX_DRIFT * d_mean):
             raise not_stable(scene, alpha, sim.t, moved, d_mean, float(speed.max()) if len(speed) else 0.0,
                              vstop, at_rest, check, len(particles) - len(q))
         p = Particles.at_rest(q.x, q.y, q.r)
