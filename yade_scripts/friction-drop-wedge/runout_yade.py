@@ -40,7 +40,7 @@ from yade import *  # noqa: F401,F403 (O, ViscElMat, sphere, box, ... as in any 
 from yade import utils
 
 # ---- scene parameters (written by runout; SI units) ----
-# scene_sha256 c1fbcbf38f9fa46b0f9e1e7cb40301b2f09a1feedf34e25b64854a6d54798eff, packing seed 1, runout 0.1.0
+# scene_sha256 5d1d02fba03684e31c7534a0e94a30e64375cb61f8fe27ef59f58ce6a47f8970, packing seed 1, runout 0.1.0
 NAME = 'friction-drop-wedge'
 SHAPE = 'sphere'                # mass and inertia per grain are in particles.txt
 DENSITY = 2650.0           # kg/m^3
@@ -51,26 +51,26 @@ ZETA = 0.2552756376486514   # damping ratio, cn = 2*ZETA*sqrt(m_eff*KN): head-on
 C0 = 51.055127529730285   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff) = 2*ZETA*sqrt(m_eff*KN)
 NO_TENSION = True        # clip Fn at zero
 FRICTION = 0.5          # grain-grain Coulomb coefficient
-MU_R = 0.1              # rolling resistance coefficient
+MU_R = 0.6              # rolling resistance coefficient
 LOCAL_DAMPING = 0.0     # Cundall's alpha (NewtonIntegrator.damping)
 GRAVITY = (0.0, -9.81)
 BOUNDS = (-0.02, -0.05, 1.85, 0.45)   # grains outside are deleted
 WALL_NAMES = ['slope']
 WALL_FRICTION = [0.9]
 GATE = None                   # wall removed at t = 0
-WALL_HALF_THICKNESS = 1.000048020279998e-12   # m
-Z_HALF = 0.0014998955718015447               # m, the boxes' half depth along z
-DT = 1.0074870911460776e-05      # s: run.dt_fraction 0.2 x the critical step 5.0374354557303875e-05 s
+WALL_HALF_THICKNESS = 1.0036568472686999e-12   # m
+Z_HALF = 0.0014992794453258522               # m, the boxes' half depth along z
+DT = 1.01294551617545e-05      # s: run.dt_fraction 0.2 x the critical step 5.064727580877249e-05 s
 DURATION = 4.0
-TOTAL_STEPS = 397028
-OUT_EVERY = 2481              # steps between frames
-SAMPLE = 248                 # steps between kinetic-energy samples and rest checks
+TOTAL_STEPS = 394888
+OUT_EVERY = 2468              # steps between frames
+SAMPLE = 246                 # steps between kinetic-energy samples and rest checks
 CHECK = 100                  # steps between NaN / overlap / leak checks
-DROP_STEP = 9926               # friction drop after this step (-1: none)
+DROP_STEP = 9872               # friction drop after this step (-1: none)
 DROP_FRICTION = None
 DROP_WALL_FRICTION = 0.3
 REST_FRACTION = 0.0001   # stop when KE < this x its peak since release
-REST_AFTER = 9926
+REST_AFTER = 9872
 MAX_OVERLAP = 0.5
 # ---- end of parameters ----
 

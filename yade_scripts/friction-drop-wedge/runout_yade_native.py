@@ -46,7 +46,7 @@ from yade import *  # noqa: F401,F403 (O, ViscElMat, sphere, box, ... as in any 
 from yade import utils
 
 # ---- scene parameters (written by runout; SI units) ----
-# scene_sha256 c1fbcbf38f9fa46b0f9e1e7cb40301b2f09a1feedf34e25b64854a6d54798eff, packing seed 1, runout 0.1.0
+# scene_sha256 5d1d02fba03684e31c7534a0e94a30e64375cb61f8fe27ef59f58ce6a47f8970, packing seed 1, runout 0.1.0
 NAME = 'friction-drop-wedge'
 SHAPE = 'sphere'                # mass and inertia per grain are in particles.txt
 DENSITY = 2650.0           # kg/m^3
@@ -57,31 +57,31 @@ ZETA = 0.2552756376486514   # damping ratio, cn = 2*ZETA*sqrt(m_eff*KN): head-on
 C0 = 51.055127529730285   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff) = 2*ZETA*sqrt(m_eff*KN)
 NO_TENSION = True        # clip Fn at zero
 FRICTION = 0.5          # grain-grain Coulomb coefficient
-MU_R = 0.1              # rolling resistance coefficient
+MU_R = 0.6              # rolling resistance coefficient
 LOCAL_DAMPING = 0.0     # Cundall's alpha (NewtonIntegrator.damping)
 GRAVITY = (0.0, -9.81)
 BOUNDS = (-0.02, -0.05, 1.85, 0.45)   # grains outside are deleted
 WALL_NAMES = ['slope']
 WALL_FRICTION = [0.9]
 GATE = None                   # wall removed at t = 0
-WALL_HALF_THICKNESS = 1.000048020279998e-12   # m
-Z_HALF = 0.0014998955718015447               # m, the boxes' half depth along z
-DT = 1.0074870911460776e-05      # s: run.dt_fraction 0.2 x the critical step 5.0374354557303875e-05 s
+WALL_HALF_THICKNESS = 1.0036568472686999e-12   # m
+Z_HALF = 0.0014992794453258522               # m, the boxes' half depth along z
+DT = 1.01294551617545e-05      # s: run.dt_fraction 0.2 x the critical step 5.064727580877249e-05 s
 DURATION = 4.0
-TOTAL_STEPS = 397028
-OUT_EVERY = 2481              # steps between frames
-SAMPLE = 248                 # steps between kinetic-energy samples and rest checks
-CHECK = 248                  # steps between NaN / overlap / leak checks
-DROP_STEP = 9926               # friction drop after this step (-1: none)
+TOTAL_STEPS = 394888
+OUT_EVERY = 2468              # steps between frames
+SAMPLE = 246                 # steps between kinetic-energy samples and rest checks
+CHECK = 246                  # steps between NaN / overlap / leak checks
+DROP_STEP = 9872               # friction drop after this step (-1: none)
 DROP_FRICTION = None
 DROP_WALL_FRICTION = 0.3
 REST_FRACTION = 0.0001   # stop when KE < this x its peak since release
-REST_AFTER = 9926
+REST_AFTER = 9872
 MAX_OVERLAP = 0.5
 # the native model (YADE's own engines)
 EN = 0.499567766720139   # ViscElMat.en: YADE's solve of cn from it gives ZETA (relative error -6.2e-14)
-WALL_CLASSES = [(0.0010000480202799979, 0.0010402734322876792), (0.0010410767114921442, 0.001081870827226584), (0.001085461184579308, 0.0011277420731343676), (0.001131091299263361, 0.0011759663731551438), (0.001177283830340231, 0.0012241571509495953), (0.0012255194430856957, 0.001272109756265931), (0.0012765524335051955, 0.001328038592843328), (0.0013288359401213772, 0.0013817929612053679), (0.0013840958503846118, 0.0014405543972235031), (0.0014427016901276974, 0.0014998955718015447)]   # m, radius classes of the wall boxes (grain-wall kn within 1 %)
-OMEGA_C = 72.36895246610725   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
+WALL_CLASSES = [(0.0010036568472686998, 0.0010413830008148563), (0.0010449593833186859, 0.0010831025827964856), (0.0010878043818914058, 0.0011303623609118583), (0.0011327277157593889, 0.0011780764288743494), (0.001181665695722637, 0.0012290397802430597), (0.00123162001814369, 0.0012812450332610587), (0.0012852822989762491, 0.0013373446977173887), (0.0013441881128622457, 0.0013956718441748782), (0.0013995678455029391, 0.0014566256533387583), (0.0014655892386777614, 0.0014992794453258522)]   # m, radius classes of the wall boxes (grain-wall kn within 1 %)
+OMEGA_C = 594.7029250995307   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
 # ---- end of parameters ----
 
 HERE = os.path.dirname(os.path.abspath(sys.argv[0]))
