@@ -49,7 +49,8 @@ def machine() -> str:
 
     return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores ({jit.free_cores()} free to this "
             f"process), {platform.processor() or platform.platform()}, python {platform.python_version()}, "
-            f"numba {numba.__version__} (threading layer {numba.config.THREADING_LAYER})")
+            f"numba {numba.__version__} (threading layer {numba.config.THREADING_LAYER}, OpenMP wait policy "
+            f"{jit.WAIT_POLICY or 'chosen when the pool starts'})")
 
 
 def load() -> str:

@@ -10,12 +10,14 @@ launch against 1.9-2.3 us under OpenMP (measured here, numba 0.68, 2 threads, an
 prange); the step loop opens three regions per step, and a step of 10^4 grains takes ~100 us.
 ``NUMBA_THREADING_LAYER`` in the environment still wins, for a machine without libgomp.
 
-Wait policy: OpenMP's threads sleep between parallel regions (``OMP_WAIT_POLICY=passive`` for the
-reference's thread pool only, unless the environment says otherwise). By default libgomp spins them,
-and on cores shared with other work a spinning thread takes the core its partner needs: measured
-here at load average ~5.6 on the 2 cores, N = 1.1e4, 2 threads did 4.8e6 particle-steps/s spinning,
-1.3e7 with a short spin (GOMP_SPINCOUNT=1e4) and 2.5e7 sleeping (1 thread: 2.1-3.1e7). On idle
-cores a sleeping thread wakes a few microseconds later per region; set OMP_WAIT_POLICY=active there.
+Wait policy, chosen once when the thread pool starts (libgomp reads ``OMP_WAIT_POLICY`` once; the
+environment's value wins): threads spin between parallel regions (``active``) when the machine has idle
+cores for them (1-minute load average below the free cores - 0.5), and sleep (``passive``) otherwise.
+Measured here on the 2 cores, 2 threads, flowing column: idle machine, N = 1.1e4 / 9.7e4: 1.45x / 1.90x
+the 1-thread speed spinning, 0.57x / 1.62x sleeping (waking a sleeping thread three times a step costs
+more than a 10^4-grain step saves); at load average ~5.6, N = 1.1e4: 4.8e6 particle-steps/s spinning,
+1.3e7 with a short spin (GOMP_SPINCOUNT=1e4) and 2.5e7 sleeping (1 thread: 2.1-3.1e7), since a
+spinning thread takes the core its partner needs. ``WAIT_POLICY`` says which one this process took.
 """
 from __future__ import annotations
 
@@ -108,6 +110,17 @@ def resolve_threads(threads, n_particles: int | None = None) -> int:
 
 
 _pool_started = False
+WAIT_POLICY = None    # the OpenMP wait policy the thread pool started with (see the module docstring)
+
+
+def idle_cores() -> bool:
+    """Whether the machine has cores to spare for spinning threads: the 1-minute load average (this
+    process included) below the free cores - 0.5."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return False
+    return load < free_cores() - 0.5
 
 
 def _start_pool() -> None:
@@ -116,9 +129,11 @@ def _start_pool() -> None:
     global _pool_started
     if _pool_started:
         return
+    global WAIT_POLICY
     set_here = "OMP_WAIT_POLICY" not in os.environ
     if set_here:
-        os.environ["OMP_WAIT_POLICY"] = "passive"
+        os.environ["OMP_WAIT_POLICY"] = "active" if idle_cores() else "passive"
+    WAIT_POLICY = os.environ["OMP_WAIT_POLICY"] + ("" if set_here else " (from the environment)")
     try:
         numba.get_num_threads()  # launches the threading layer
     finally:
