@@ -400,6 +400,10 @@ def main(argv=None):
                     help="the reference's threads and LIGGGHTS' and LAMMPS' MPI ranks (default 2)")
     ap.add_argument("--no-mpi", action="store_true", help="skip LIGGGHTS and LAMMPS under mpirun")
     ap.add_argument("--out", default=None, help="keep the runs here (default: a temporary folder)")
+    ap.add_argument("--particle-steps", type=float, default=TARGET_PARTICLE_STEPS,
+                    help=f"particle-steps per run (default {TARGET_PARTICLE_STEPS:g}, which YADE's exact model "
+                         "takes about a minute for; without YADE, 1e8 times long windows, where the frames "
+                         "written at the start and end weigh less)")
     args = ap.parse_args(argv)
     repeats = args.repeats or (1 if args.quick else 3)
     names = args.engines.split(",") if args.engines else engines.installed()
@@ -427,7 +431,7 @@ def main(argv=None):
     walls = []
     for k in ks:
         scene_path, n, steps, dt = write_case(base / f"k{k}", k,
-                                              lambda n: int(max(200, min(20000, TARGET_PARTICLE_STEPS / n))))
+                                              lambda n: int(max(200, min(20000, args.particle_steps / n))))
         print(f"\nN = {n} (k = {k}), {steps} steps of dt = {dt:.4g} s", flush=True)
         got = {v.label: [] for v in variants}
         for rep in range(repeats):

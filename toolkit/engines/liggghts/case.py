@@ -394,8 +394,10 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("")
     a("# ---- 4. walls")
     for o in owners:
+        # curvature_tolerant: a long straight segment is two needle-thin triangles, which LIGGGHTS' mesh
+        # quality check refuses; the check only warns then, the contact handling is unchanged
         a(f"fix              mesh_{pl.ids[o]} all mesh/surface file meshes/{pl.ids[o]}.stl "
-          f"type {pl.types.wall_type[o]}")
+          f"type {pl.types.wall_type[o]} curvature_tolerant yes")
     if fixed:
         a(f"fix              walls all wall/gran {model} mesh n_meshes {len(fixed)} meshes "
           + " ".join(f"mesh_{pl.ids[o]}" for o in fixed) + f" {settings}")
