@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 from toolkit.cli import main as cli
+from toolkit.dem.jit import cores_per_job, max_threads
 from conftest import small_column
 
 
@@ -27,19 +28,18 @@ def test_threads_option_reaches_the_reference(tmp_path):
     sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.01"))
     assert cli(["run", str(sc.path), "--threads", "2", "--no-progress", "-o", str(tmp_path / "t2")]) == 0
     info = json.loads((tmp_path / "t2" / "result.json").read_text())
-    assert info["threads"] == 2
+    assert info["threads"] == min(2, max_threads())   # numba's pool is at most NUMBA_NUM_THREADS
 
 
 def test_parallel_runs_share_the_free_cores(tmp_path, capsys):
-    # J runs at once get the free cores / J threads each: more would oversubscribe the cores
-    from toolkit.dem.jit import cores_per_job
+    # J runs at once get at most the free cores / J threads each: more would oversubscribe the cores
 
     sc = small_column(tmp_path / "scene", 1)
     sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.01"))
     assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--no-progress", "-o", str(tmp_path / "p")]) == 0
     for s in (1, 2):
         info = json.loads((tmp_path / "p" / f"seed-{s}" / "result.json").read_text())
-        assert info["threads"] == cores_per_job(2)
+        assert info["threads"] <= cores_per_job(2)
     assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--threads", "64", "--no-progress",
                 "-o", str(tmp_path / "q")]) == 0
     assert "oversubscribe" in capsys.readouterr().err

@@ -210,3 +210,16 @@ def test_scene_without_walls_is_valid_and_sized_by_its_bounds(tmp_path):
         write_scene(tmp_path / "c", WALL_LESS.format(g=-9.81, packing=region, domain=""))
     no_g = write_scene(tmp_path / "d", WALL_LESS.format(g=0.0, packing=region, domain=""))  # sized by its region
     assert no_g.domain.bounds[0][0] < 0.0 and no_g.domain.bounds[1][0] > 0.01
+
+
+def test_a_scene_error_comes_back_whole_from_a_worker_process():
+    # sweeps and --jobs settle packings in worker processes: a refusal there must reach the user as its
+    # message, not as a BrokenProcessPool traceback
+    import pickle
+
+    from toolkit.errors import _NOVALUE, SceneError
+
+    for value in (_NOVALUE, [[0.1, 0.2]], "x"):
+        err = SceneError("s.toml", "packing", value, "the settled packing is not stable")
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is SceneError and str(back) == str(err) and back.key == "packing"

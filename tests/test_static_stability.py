@@ -102,7 +102,7 @@ def test_settling_refuses_a_layer_that_rolls_down_its_slope(tmp_path):
         settle(sc, packing.generate(sc), max_time=1.0)
     msg = str(err.value)
     assert msg.startswith("layer.toml: packing")
-    assert "not stable under the scene's own physics" in msg and "still moving" in msg
+    assert "not stable" in msg and "still moving" in msg
     assert "rolling_friction = 0.1 is below the tangent" in msg
 
 

@@ -18,6 +18,11 @@ class SceneError(RunoutError):
         value_text = "" if value is _NOVALUE else f" = {_short(value)}"
         super().__init__(f"{where}{value_text}: {problem}")
 
+    def __reduce__(self):
+        # rebuilt from its parts when it comes back from a worker process (the default pickles only the
+        # message, which __init__ cannot take)
+        return (SceneError, (self.file, self.key, self.value, self.problem))
+
 
 class EngineError(RunoutError):
     """An external engine is missing or failed; the message names the command and its log."""
@@ -26,6 +31,9 @@ class EngineError(RunoutError):
 class _NoValue:
     def __repr__(self):
         return "<no value>"
+
+    def __reduce__(self):
+        return "_NOVALUE"   # the one instance, also after pickling (``value is _NOVALUE``)
 
 
 _NOVALUE = _NoValue()

@@ -118,15 +118,14 @@ def main(args):
 
 
 def _share_cores(options: dict, jobs: int):
-    """One budget for the cores: ``jobs`` runs at once, each with the free cores / jobs as threads
-    (the reference's, YADE's -j) unless told; MPI ranks asked for beyond that budget are said to
+    """One budget for the cores: ``jobs`` runs at once, each with at most the free cores / jobs as the
+    reference's threads unless told; threads or MPI ranks asked for beyond that budget are said to
     oversubscribe (a parallel region or an MPI rank waiting for a descheduled peer costs far more
     than an idle core)."""
-    from ..dem.jit import cores_per_job, free_cores
+    from ..dem.jit import free_cores
 
-    share = cores_per_job(jobs)
-    if options.get("threads") is None:
-        options["threads"] = share
+    # the share reaches the reference as $RUNOUT_THREADS in each worker (_child_init), a cap that keeps
+    # its one-thread rule for small scenes; YADE's -j is 1 unless told
     for key in ("threads", "np"):
         if options.get(key) is not None and options[key] * jobs > free_cores():
             print(f"note: --jobs {jobs} x --{key} {options[key]} = {options[key] * jobs} on {free_cores()} free "
@@ -155,13 +154,17 @@ def _show(name, folder, info, print_folder=False):
         print(f"[{name}] difference: {d}")
 
 
-def _child_init():
+def _child_init(jobs: int = 1):
     """A worker takes SIGTERM as a plain stop (the parent's handler it inherited would report a stop of
     its own): the parent terminates its workers when it is stopped, and an engine a worker started is
-    killed by its own watchdog when the worker goes."""
+    killed by its own watchdog when the worker goes. Its reference runs (and settling) get the free
+    cores / ``jobs`` threads at most."""
     import signal
 
+    from ..sweep.executors import share_cores
+
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    share_cores(jobs)
 
 
 def _parallel(sc, todo, options, args):
@@ -179,7 +182,8 @@ def _parallel(sc, todo, options, args):
     seeds = sorted({seed for _, seed, _ in todo})
     print(f"{len(todo)} runs ({len(seeds)} packings) in {args.jobs} processes")
     done = []
-    with _Signals(), ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_child_init) as pool:
+    with _Signals(), ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_child_init,
+                                            initargs=(args.jobs,)) as pool:
         try:
             for f in as_completed([pool.submit(packing.initial, sc, s, True, False) for s in seeds]):
                 f.result()

@@ -54,6 +54,7 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
         t_min = 10.0 * physics.contact_time(scene.material.kn, float(physics.mass(scene, p.r.min())),
                                             scene.material.restitution)
         quiet = 0
+        speed = np.zeros(0)
         while sim.t < max_time:
             try:
                 sim.step(chunk)
@@ -82,7 +83,7 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
                   file=sys.stderr, flush=True)
         elif not at_rest or (check and moved > MAX_DRIFT * d_mean):
             raise not_stable(scene, alpha, sim.t, moved, d_mean, float(speed.max()) if len(speed) else 0.0,
-                             vstop, at_rest, check, len(particles) - len(q))
+                             vstop, at_rest, check, len(particles) - len(q), own=alpha == own)
         p = Particles.at_rest(q.x, q.y, q.r)
     return p
 
@@ -99,7 +100,7 @@ def _moved(scene, sim, start) -> float:
     return float(np.hypot(*(_centre(scene, q) - start))) if len(q) else 0.0
 
 
-def not_stable(scene, alpha, t, moved, d_mean, vmax, vstop, at_rest, check, lost) -> SceneError:
+def not_stable(scene, alpha, t, moved, d_mean, vmax, vstop, at_rest, check, lost, own=True) -> SceneError:
     """The error of a packing that does not come to (or stay at) rest under its own physics, with how far it
     went and, where it applies, the usual cause: grains rolling on a flat wall steeper than the rolling
     friction. ``check``: the phase started from a packing at rest (its drift is then held to MAX_DRIFT)."""
@@ -120,7 +121,11 @@ def not_stable(scene, alpha, t, moved, d_mean, vmax, vstop, at_rest, check, lost
             why = (f"; material.rolling_friction = {scene.material.rolling_friction:g} is below the tangent of "
                    f"the steepest slope segment ({steep:.3g}, {math.degrees(math.atan(steep)):.1f} deg): on a "
                    "flat wall the grains touching it roll like bearings unless mu_r exceeds tan(slope)")
-    phase = "without local damping" if alpha == 0.0 else f"with local damping {alpha:g}"
+    if own:
+        phase = ("under the scene's own physics (" + ("without local damping" if alpha == 0.0 else
+                                                      f"with local damping {alpha:g}") + ")")
+    else:
+        phase = f"even under settling's extra local damping {alpha:g}"
     return SceneError(scene.label, "packing", scene.raw.get("packing", {}).get("region", "settle"),
-                      f"the settled packing is not stable under the scene's own physics ({phase}): {how}; "
+                      f"the settled packing is not stable {phase}: {how}; "
                       f"the run would start from a mass already flowing, not at rest{why}")

@@ -10,6 +10,8 @@ run again, so running a slice twice, or after a kill, redoes only what did not f
 """
 from __future__ import annotations
 
+import sys
+
 import contextlib
 import hashlib
 import json
@@ -88,8 +90,15 @@ def settle_task(task: Task) -> str:
     """Make (or find) the settled packing of a task in the cache."""
     from .. import packing
 
-    with _cache(task):
-        packing.initial(_scene_of(task), task.seed, progress=False)
+    from ..errors import RunoutError
+
+    try:
+        with _cache(task):
+            packing.initial(_scene_of(task), task.seed, progress=False)
+    except RunoutError as exc:
+        # one point's packing that cannot settle (e.g. it flows away) must not sink the sweep: its run
+        # meets the same error and records it as that point's failed row
+        print(f"note: {task.label} seed {task.seed}: no settled packing: {exc}", file=sys.stderr, flush=True)
     return task.label
 
 

@@ -181,25 +181,39 @@ def verdicts(plan, row_of) -> list:
                 got.append(rm)
         return got, missing, excluded
 
+    def nothing(v, note):
+        v.update(rows=[], descriptive=[], paired=False, paired_seeds=None, dropped=[], holm_m=0,
+                 alpha=compare.ALPHA, note=note)
+
     out = []
     for g in plan.groups:
         ref = g.reference or g.labels[0]
-        a, miss_a, exc_a = side(plan.point_tasks[(g.name, ref)])
+        try:
+            a, miss_a, exc_a = side(plan.point_tasks[(g.name, ref)])
+            ref_error = None
+        except Exception as exc:  # one unreadable run must not stop the tables being written; say so
+            a, miss_a, exc_a, ref_error = [], [], [], f"{type(exc).__name__}: {exc}"
         for label in g.labels:
             if label == ref:
                 continue
-            b, miss_b, exc_b = side(plan.point_tasks[(g.name, label)])
-            v = {"table": g.name, "reference": ref, "group": label,
-                 "missing": {"reference": miss_a, "group": miss_b},
-                 "excluded": {"reference": exc_a, "group": exc_b}}
-            if a and b:
-                ca, cb = common_binned(a, b)
-                keys = compare.metric_keys({ref: ca, label: cb})
-                v.update(compare.judge_pair(ca, cb, keys, tolerances))
-            else:
-                empty = ref if not a else label
-                v.update(rows=[], descriptive=[], paired=False, paired_seeds=None, dropped=[], holm_m=0,
-                         alpha=compare.ALPHA, note=f"no run of {empty} finished and ended ok: nothing to judge")
+            v = {"table": g.name, "reference": ref, "group": label}
+            try:
+                b, miss_b, exc_b = side(plan.point_tasks[(g.name, label)])
+                v.update(missing={"reference": miss_a, "group": miss_b},
+                         excluded={"reference": exc_a, "group": exc_b})
+                if ref_error is not None:
+                    nothing(v, f"the reference point's runs could not be read ({ref_error}): nothing to judge")
+                elif a and b:
+                    ca, cb = common_binned(a, b)
+                    keys = compare.metric_keys({ref: ca, label: cb})
+                    v.update(compare.judge_pair(ca, cb, keys, tolerances))
+                else:
+                    empty = ref if not a else label
+                    nothing(v, f"no run of {empty} finished and ended ok: nothing to judge")
+            except Exception as exc:
+                v.setdefault("missing", {"reference": miss_a, "group": []})
+                v.setdefault("excluded", {"reference": exc_a, "group": []})
+                nothing(v, f"could not be judged ({type(exc).__name__}: {exc})")
             out.append(v)
     return out
 
