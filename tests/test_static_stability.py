@@ -137,3 +137,27 @@ def test_friction_drop_templates_hold_by_rolling_and_slide_after_the_drop(name):
     tan = max(abs(np.diff(pts[:, 1]) / np.diff(pts[:, 0])))
     assert sc.material.rolling_friction > tan and sc.material.wall_friction > tan
     assert 0.0 < sc.release.wall_friction < tan
+
+
+def test_a_sweep_point_whose_packing_flows_away_is_a_failed_row_not_the_end_of_the_sweep(tmp_path):
+    # a sweep over rolling friction crosses tan(slope): below it the layer flows away while settling; that
+    # point is reported failed with the reason, the others still run
+    import os
+    import re
+
+    from toolkit import sweep
+
+    text = (TEMPLATES / "friction-drop" / "scene.toml").read_text()
+    text = re.sub(r"region = \[\[.*\]\]", "region = [[0.10, 0.3276], [0.14, 0.31304], [0.14, 0.32804], "
+                  "[0.10, 0.3426]]", text)
+    text = re.sub(r"duration = [0-9.]+", "duration = 0.12", text)
+    path = tmp_path / "layer.toml"
+    path.write_text(text)
+    with open(os.devnull, "w") as quiet:
+        made = sweep.sweep(str(path), [("material.rolling_friction", [0.1, 0.6])], out_dir=tmp_path / "sw",
+                           seeds=1, jobs=1, stream=quiet)
+    rows = sorted(made["rows"], key=lambda r: r["label"])
+    assert len(rows) == 2
+    low, high = (rows if "0.1" in rows[0]["label"] else rows[::-1])
+    assert low["status"] == "failed" and "not stable" in low["message"], low
+    assert high["status"] == "ok", high

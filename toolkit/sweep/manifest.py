@@ -134,11 +134,15 @@ def kept(task: Task):
     before the structured stop reason: that run is redone)."""
     run_dir = Path(task.run_dir)
     record = run_dir / "sweep-run.json"
-    if not record.is_file() or not (run_dir / "result.json").is_file():
+    if not record.is_file():
         return None
     try:
         row = json.loads(record.read_text())
     except (json.JSONDecodeError, OSError):
+        return None
+    # a run that failed before it started (a packing that cannot settle, a refused option) left no
+    # result.json: its record is its end, and rerunning the same task would fail the same way
+    if not (run_dir / "result.json").is_file() and not row.get("failed_before_run"):
         return None
     return row if row.get("identity") == task.identity and "stop" in row else None
 
@@ -172,6 +176,7 @@ def run_task(task: Task) -> dict:
             row["message"] = f"{row['message']}; {note}"
     except RunoutError as exc:
         row["message"] = str(exc)
+        row["failed_before_run"] = not (run_dir / "result.json").is_file()
     row["elapsed"] = time.perf_counter() - t0
     fileio.write_json(record, row)     # last: the record is what says the run finished
     row["kept"] = False
