@@ -81,7 +81,7 @@ def main(args):
     out = Path(args.out)
     options = engine_options(args)
     if args.jobs > 1:
-        _share_cores(options, args.jobs)
+        _note_oversubscription(options, args.jobs)
     for name in names:       # a bad option is refused before any work starts
         engines.check_options(name, options)
     common.preflight(sc, [out] + [f for _, _, f in run_dirs(sc, out, names, args.seeds, args.seed)], args.seed,
@@ -117,15 +117,15 @@ def main(args):
     return worst
 
 
-def _share_cores(options: dict, jobs: int):
+def _note_oversubscription(options: dict, jobs: int):
     """One budget for the cores: ``jobs`` runs at once, each with at most the free cores / jobs as the
-    reference's threads unless told; threads or MPI ranks asked for beyond that budget are said to
-    oversubscribe (a parallel region or an MPI rank waiting for a descheduled peer costs far more
+    reference's threads unless told (set in each worker by _child_init); threads or MPI ranks asked for
+    beyond that budget are said to oversubscribe (a parallel region or an MPI rank waiting for a descheduled peer costs far more
     than an idle core)."""
     from ..dem.jit import free_cores
 
-    # the share reaches the reference as $RUNOUT_THREADS in each worker (_child_init), a cap that keeps
-    # its one-thread rule for small scenes; YADE's -j is 1 unless told
+    # the share is a cap ($RUNOUT_THREADS), not a count: the reference keeps its one-thread rule for
+    # small scenes; YADE's -j is 1 unless told
     for key in ("threads", "np"):
         if options.get(key) is not None and options[key] * jobs > free_cores():
             print(f"note: --jobs {jobs} x --{key} {options[key]} = {options[key] * jobs} on {free_cores()} free "
@@ -161,7 +161,7 @@ def _child_init(jobs: int = 1):
     cores / ``jobs`` threads at most."""
     import signal
 
-    from ..sweep.executors import share_cores
+    from ..dem.jit import share_cores
 
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     share_cores(jobs)

@@ -72,6 +72,19 @@ def cores_per_job(jobs: int) -> int:
     return max(free_cores() // max(int(jobs), 1), 1)
 
 
+def share_cores(jobs: int) -> None:
+    """In one of ``jobs`` worker processes: cap the reference's threads at the free cores / jobs
+    ($RUNOUT_THREADS; a lower cap already set stays, a run told its threads keeps them)."""
+    from ..errors import RunoutError
+
+    try:
+        cap = threads_cap()
+    except RunoutError:  # not a number: the share replaces it (an initializer must not fail the pool)
+        cap = None
+    share = cores_per_job(jobs)
+    os.environ[THREADS_ENV] = str(share if cap is None else min(share, cap))
+
+
 def max_threads() -> int:
     """The most threads numba can start in this process (NUMBA_NUM_THREADS, fixed at import)."""
     return max(int(numba.config.NUMBA_NUM_THREADS), 1)
@@ -88,14 +101,22 @@ def default_threads(n_particles: int | None = None) -> int:
     if n_particles is not None and n_particles < PARALLEL_MIN_PARTICLES:
         return 1
     n = free_cores()
-    cap = os.environ.get(THREADS_ENV, "").strip()
-    if cap:
-        try:
-            n = min(n, max(int(cap), 1))
-        except ValueError:
-            from ..errors import RunoutError
-            raise RunoutError(f"${THREADS_ENV} = {cap!r}: must be a whole number of threads (>= 1)") from None
+    cap = threads_cap()
+    if cap is not None:
+        n = min(n, cap)
     return min(n, max_threads())
+
+
+def threads_cap() -> int | None:
+    """$RUNOUT_THREADS as a number of threads (>= 1), or None where it is not set."""
+    cap = os.environ.get(THREADS_ENV, "").strip()
+    if not cap:
+        return None
+    try:
+        return max(int(cap), 1)
+    except ValueError:
+        from ..errors import RunoutError
+        raise RunoutError(f"${THREADS_ENV} = {cap!r}: must be a whole number of threads (>= 1)") from None
 
 
 def resolve_threads(threads, n_particles: int | None = None) -> int:

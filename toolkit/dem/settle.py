@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from .. import physics
+from ..metrics import centre_of_mass
 from ..particles import Particles
 from ..errors import SceneError
 from ..geometry import build as build_geometry
@@ -68,10 +69,10 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
             quiet = quiet + 1 if len(speed) == 0 or speed.max() < vstop else 0
             if sim.t > t_min and quiet >= QUIET_CHECKS:
                 break
-            if check and _moved(scene, sim, start) > MAX_DRIFT * d_mean:
+            if check and _moved(scene, q, start) > MAX_DRIFT * d_mean:
                 break                  # flowing away: no need to watch it reach the foot of the slope
-        q, _ = sim.particles(only_alive=True)
-        moved = _moved(scene, sim, start)
+        q, _ = sim.particles()
+        moved = _moved(scene, q, start)
         at_rest = quiet >= QUIET_CHECKS
         if check and not at_rest and moved <= MAX_DRIFT * d_mean:
             # creeping, not flowing: the constant rolling torque has no static regime, so grains held by
@@ -90,13 +91,11 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
 
 def _centre(scene, p) -> np.ndarray:
     """Centre of mass (m) of the particles."""
-    m = physics.mass(scene, p.r)
-    return np.array([np.dot(m, p.x), np.dot(m, p.y)]) / m.sum()
+    return np.array(centre_of_mass(p.x, p.y, physics.mass(scene, p.r)))
 
 
-def _moved(scene, sim, start) -> float:
-    """How far (m) the mass centre of the grains still in the domain is from ``start``."""
-    q, _ = sim.particles(only_alive=True)
+def _moved(scene, q, start) -> float:
+    """How far (m) the mass centre of the grains ``q`` (those still in the domain) is from ``start``."""
     return float(np.hypot(*(_centre(scene, q) - start))) if len(q) else 0.0
 
 

@@ -42,25 +42,12 @@ def worker_context():
     return multiprocessing.get_context("forkserver")
 
 
-def share_cores(jobs: int):
-    """In a worker of ``jobs``: the reference's threads capped at the free cores / jobs (one budget for
-    the cores; a run told its threads keeps them)."""
-    import os
-
-    from ..dem.jit import THREADS_ENV, cores_per_job
-
-    share = cores_per_job(jobs)
-    try:
-        share = min(share, max(int(os.environ.get(THREADS_ENV, "")), 1))
-    except ValueError:
-        pass
-    os.environ[THREADS_ENV] = str(share)
-
-
 def local(tasks, jobs: int, stream) -> list:
     """The tasks in ``jobs`` processes (in this process for jobs = 1); one progress line per run."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from ..dem.jit import share_cores
 
     if jobs > 1 and multiprocessing.current_process().daemon:
         # a daemonic process (a Dask worker, a pool's child) may not start processes of its own

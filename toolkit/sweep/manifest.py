@@ -10,12 +10,11 @@ run again, so running a slice twice, or after a kill, redoes only what did not f
 """
 from __future__ import annotations
 
-import sys
-
 import contextlib
 import hashlib
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,8 +88,6 @@ def packing_file(task: Task) -> str | None:
 def settle_task(task: Task) -> str:
     """Make (or find) the settled packing of a task in the cache."""
     from .. import packing
-
-    from ..errors import RunoutError
 
     try:
         with _cache(task):
