@@ -51,10 +51,10 @@ from .layout import (BAD_ENERGY, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, CHUNK, CNT_P,
                      C_ELOST, C_KE, C_KEROT, C_LOST, C_PE, C_REBUILD, D_ELASTIC, D_ELOST, D_KE, D_KEROT, D_LOST,
                      D_MAXOV, D_NEED, D_NPAIRS, D_NWALL, D_PE, D_REBUILDS, D_SORTS, D_STEPS, D_WHAT, D_WHO, FX,
                      FY, GROW_PAIRS, GROW_WALLS, ID, INVI, INVM, I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG,
-                     I_NSTRIP, I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK,
+                     I_NSTRIP, I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, NSACC_CLEAR, OK, OLD_RANK,
                      ORDER, PREV, P_ALPHA, P_C0, P_CELL, P_DT, P_EREF, P_ETOL, P_GX, P_GY, P_KN, P_KT, P_MAXOV,
                      P_MU, P_MUR, P_NOTENSION, P_ROTATION, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMAX, P_XMIN,
-                     P_YMAX, P_YMIN, R, RANK, S_ELASTIC, S_MAXOV, S_STATUS, S_WHAT, S_WHO, S_WORST, TQ, VX, VY, W,
+                     P_YMAX, P_YMIN, R, RANK, S_ELASTIC, S_MAXOV, S_STATUS, S_TOUCH, S_WHAT, S_WHO, S_WORST, TQ, VX, VY, W,
                      X, X0, Y, Y0)
 
 
@@ -133,6 +133,7 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
         sn = 2 * t + colour
         elastic = 0.0
         worst = 0.0
+        touch = 0
         for q in range(U(strip_start[sn]), U(strip_start[sn + 1])):
             i = U(order[q])
             if not alive[i]:
@@ -185,9 +186,11 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                         tq[j] -= m
                 ncontact[i] += 1
                 ncontact[j] += 1
+                touch += 1
                 elastic += 0.5 * kn * delta * delta
                 if kt > 0.0:
                     elastic += 0.5 * kt * s * s
+        sacc[sn, S_TOUCH] = touch
         sacc[sn, S_ELASTIC] += elastic
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
     return OK
@@ -312,19 +315,59 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     return OK
 
 
+@inline_kernel
+def cut(cum, lo, hi, task, ntask):
+    """Where task (of ntask) starts in lo..hi so that the tasks get about equal shares of the work
+    whose running total is cum (non-decreasing, cum[k] = work before item k): the first k >= lo with
+    cum[k] - cum[lo] >= share * task, found by bisection."""
+    if task <= 0:
+        return lo
+    if task >= ntask:
+        return hi
+    goal = cum[lo] + (cum[hi] - cum[lo]) * task // ntask
+    a, b = lo, hi
+    while a < b:
+        m = (a + b) // 2
+        if cum[m] < goal:
+            a = m + 1
+        else:
+            b = m
+    return a
+
+
+@kernel
+def strip_work(colour, strip_start, pp_start, pw_start, sacc, ncol, cum):
+    """Running total of the work of the strips 2t + colour, t < ncol, into cum[0..ncol], in passes
+    of ~1.2 ns: two for each particle (once in the pair loop, once in the wall loop) and for each
+    listed pair or wall feature, 24 for each pair that was in contact at the strip's last pass (a
+    least-squares fit of the strips' pair-loop times measured here, N = 1.1e4, a collapse: 1.0 ns per
+    particle, 2.5 per listed pair, 28 per contact; the wall loop ~1 ns per particle). Strips hold about equal numbers of particles, not of
+    contacts: cut by listed pairs alone, the dense half of a pass took 44 us against the loose half's
+    18 us. (After a list build the counts are one build old.)"""
+    cum[0] = 0
+    for t in range(ncol):
+        sn = 2 * t + colour
+        a, b = strip_start[sn], strip_start[sn + 1]
+        cum[t + 1] = (cum[t] + 2 * (pp_start[b] - pp_start[a]) + 2 * (pw_start[b] - pw_start[a]) + 2 * (b - a)
+                      + 24 * int(sacc[sn, S_TOUCH]))
+
+
 @parallel_kernel
 def contact_pass(colour, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side,
                  seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
     """Pair and wall forces of the strips of one colour (0: even strips, 1: odd), a run of them per
-    thread. A strip's pairs reach at most into the next strip, which has the other colour; each
-    strip is summed on its own, so how the strips are shared out does not change the result."""
+    thread, the runs cut for equal work. A strip's pairs reach at most into the next strip, which has
+    the other colour; each strip is summed on its own, so how the strips are shared out does not
+    change the result."""
     ncol = (iprm[I_NSTRIP] - colour + 1) // 2
     ntask = max(min(ncol, iprm[I_THREADS]), 1)
+    cum = np.empty(ncol + 1, np.int64)
+    strip_work(colour, strip_start, pp_start, pw_start, sacc, ncol, cum)
     for task in prange(ntask):
-        t0 = task * ncol // ntask
-        t1 = (task + 1) * ncol // ntask
+        t0 = cut(cum, 0, ncol, task, ntask)
+        t1 = cut(cum, 0, ncol, task + 1, ntask)
         for t in range(t0, t1):
-            for c in range(sacc.shape[1]):
+            for c in range(NSACC_CLEAR):
                 sacc[2 * t + colour, c] = 0.0
         # the walls are done even after a failed pair: the failure reported, the first strip's, is
         # then the same however the strips are shared out
@@ -530,21 +573,23 @@ def line_cross(x, y, prm, iprm, axis):
 
 
 @parallel_kernel
-def sort_lines(iw, line_start, nline):
-    """Insertion sort of each line's ranks by cell along the line (stable: they arrive nearly sorted)."""
+def sort_lines(iw, line_start, nline, ntask):
+    """Insertion sort of each line's ranks by cell along the line (stable: they arrive nearly sorted);
+    ntask runs of lines holding about equal numbers of particles."""
     order, cross = iw[ORDER], iw[CROSS]
-    for ln in prange(nline):
-        lo = line_start[ln]
-        for p in range(lo + 1, line_start[ln + 1]):
-            c = cross[p]
-            o = order[p]
-            q = p - 1
-            while q >= lo and cross[q] > c:
-                cross[q + 1] = cross[q]
-                order[q + 1] = order[q]
-                q -= 1
-            cross[q + 1] = c
-            order[q + 1] = o
+    for task in prange(ntask):
+        for ln in range(cut(line_start, 0, nline, task, ntask), cut(line_start, 0, nline, task + 1, ntask)):
+            lo = line_start[ln]
+            for p in range(lo + 1, line_start[ln + 1]):
+                c = cross[p]
+                o = order[p]
+                q = p - 1
+                while q >= lo and cross[q] > c:
+                    cross[q + 1] = cross[q]
+                    order[q + 1] = order[q]
+                    q -= 1
+                cross[q + 1] = c
+                order[q + 1] = o
 
 
 @kernel
@@ -587,7 +632,7 @@ def sort_cells(state, alive, iw, prm, iprm, line_start, strip_start):
             cross[p] = c
             line_start[ln + 1] = p + 1
     nrank = line_start[nline]
-    sort_lines(iw, line_start, nline)
+    sort_lines(iw, line_start, nline, max(iprm[I_THREADS], 1))
     # strips: whole lines, about nrank / nstrip particles each
     nstrip = min(MAX_STRIPS, nline)
     s = 0
@@ -611,7 +656,13 @@ def sort_cells(state, alive, iw, prm, iprm, line_start, strip_start):
 def scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt, start, out_j, write):
     """Partners closer than r_i + r_j + skin of every rank q of line ln, among the later ranks of
     its own and next cell of the line and three cells of the next line: counted into cnt[q], or
-    (write) their indices written from out_j[start[q]]. Both walks along the lines only go forward."""
+    (write) their indices written into out_j[start[q]:start[q + 1]], the row the count made. Both walks
+    along the lines only go forward.
+
+    The write pass is branch-free: every candidate is written at the row's next free place, which a
+    partner then keeps, and the scan of a rank stops once its row is full (so it never writes past
+    it). A conditional store mispredicts on about every other candidate: 575 against 330 us for the
+    count at N = 1.1e4; branch-free and stopping early, the write pass takes less than the count."""
     end = line_start[ln + 1]
     nlo = end
     nend = line_start[ln + 2] if ln + 1 < nline else end
@@ -619,7 +670,13 @@ def scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt, start, ou
         i = order[q]
         c = cross[q]
         xi, yi, ri = x[i], y[i], r[i]
-        base = start[q] if write else 0
+        base = 0
+        need = 1 << 62
+        if write:
+            base = start[q]
+            need = start[q + 1] - base
+            if need == 0:
+                continue
         m = 0
         k = q + 1
         while k < end and cross[k] <= c + 1:
@@ -627,23 +684,23 @@ def scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt, start, ou
             dx = x[j] - xi
             dy = y[j] - yi
             cut = ri + r[j] + skin
-            if dx * dx + dy * dy < cut * cut:
-                if write:
-                    out_j[base + m] = j
-                m += 1
+            if write:
+                out_j[base + m] = j
+            m += dx * dx + dy * dy < cut * cut
             k += 1
+            if m == need:
+                break
         while nlo < nend and cross[nlo] < c - 1:  # cross only grows along the line: so does nlo
             nlo += 1
         k = nlo
-        while k < nend and cross[k] <= c + 1:
+        while m < need and k < nend and cross[k] <= c + 1:
             j = order[k]
             dx = x[j] - xi
             dy = y[j] - yi
             cut = ri + r[j] + skin
-            if dx * dx + dy * dy < cut * cut:
-                if write:
-                    out_j[base + m] = j
-                m += 1
+            if write:
+                out_j[base + m] = j
+            m += dx * dx + dy * dy < cut * cut
             k += 1
         if not write:
             cnt[q] = m
@@ -690,8 +747,12 @@ def count_contacts(state, iw, prm, iprm, line_start, wg_start, wg_feat, seg, ver
     x, y, r = state[X], state[Y], state[R]
     order, cross, cnt_p, cnt_w = iw[ORDER], iw[CROSS], iw[CNT_P], iw[CNT_W]
     skin = prm[P_SKIN]
-    for ln in prange(nline):
-        scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt_p, pp_start, pp_j, False)
+    # runs of lines of about equal particle counts: prange would cut the lines evenly, and those
+    # above a collapsing column or beyond its front are empty
+    ntask = max(iprm[I_THREADS], 1)
+    for task in prange(ntask):
+        for ln in range(cut(line_start, 0, nline, task, ntask), cut(line_start, 0, nline, task + 1, ntask)):
+            scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt_p, pp_start, pp_j, False)
     for c in prange((nrank + CHUNK - 1) // CHUNK):
         for q in range(c * CHUNK, min(nrank, (c + 1) * CHUNK)):
             cnt_w[q] = scan_walls(order[q], x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, -1)
@@ -721,8 +782,10 @@ def fill_pairs(state, iw, prm, iprm, line_start, pp_start, pp_j):
     x, y, r = state[X], state[Y], state[R]
     order, cross = iw[ORDER], iw[CROSS]
     skin = prm[P_SKIN]
-    for ln in prange(nline):
-        scan_line(ln, x, y, r, order, cross, line_start, nline, skin, pp_start, pp_start, pp_j, True)
+    ntask = max(iprm[I_THREADS], 1)
+    for task in prange(ntask):  # runs of lines as in count_contacts
+        for ln in range(cut(line_start, 0, nline, task, ntask), cut(line_start, 0, nline, task + 1, ntask)):
+            scan_line(ln, x, y, r, order, cross, line_start, nline, skin, pp_start, pp_start, pp_j, True)
 
 
 @parallel_kernel

@@ -38,9 +38,12 @@ NIPRM = 12
  D_NEED, D_MAXOV, D_KEROT, D_SORTS) = range(15)
 NDIAG = 15
 
-# columns of the per-strip results of a contact pass (float64, shape (MAX_STRIPS, NSACC))
-S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV = range(6)
-NSACC = 6
+# columns of the per-strip results of a contact pass (float64, shape (MAX_STRIPS, NSACC)); a pass
+# clears the first NSACC_CLEAR; S_TOUCH (the strip's pairs in contact at its last pass) is kept, to
+# share the next pass out by work
+S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_TOUCH = range(7)
+NSACC_CLEAR = 6
+NSACC = 7
 
 # columns of the per-chunk results of the integration (float64, shape (chunks, NCACC))
 C_KE, C_KEROT, C_PE, C_LOST, C_ELOST, C_REBUILD, C_BAD = range(7)
@@ -48,7 +51,7 @@ NCACC = 7
 
 # work split, fixed so that the result never depends on the number of threads
 MAX_STRIPS = 128   # strips of cell lines per contact pass: 64 of each colour
-CHUNK = 1024       # particles per chunk of the integration and the per-particle passes
+CHUNK = 256        # particles per chunk of the integration and the per-particle passes
 
 # status codes of a chunk
 OK, GROW_PAIRS, GROW_WALLS, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, BAD_ENERGY = 0, 1, 2, 10, 11, 12, 13
