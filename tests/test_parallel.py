@@ -141,7 +141,7 @@ def _argument(name, sim):
     g, n = sim.geometry, sim.n
     special = {"colour": 0, "seg": g.seg, "seg_vert": g.seg_vert, "vert": g.vert, "nline": sim.iprm[L.I_NLINE],
                "src": sim.state[L.X].copy(), "dst": np.zeros(n), "perm": np.arange(n, dtype=np.int32),
-               "inv": np.zeros(n, np.int32), "value": -1, "ntask": 2}
+               "inv": np.zeros(n, np.int32), "value": -1, "ntask": 2, "stepping": True}
     return special[name] if name in special else getattr(sim, name)
 
 

@@ -7,12 +7,12 @@ with the NumPy oracle to round-off. ``NUMBA_DISABLE_JIT=1`` turns every kernel b
 Threading layer: OpenMP, pinned here before any parallel region starts. Numba would otherwise pick
 TBB on this machine (YADE's libraries pull libtbb in), and a parallel region then costs 12-290 us to
 launch against 1.9-2.3 us under OpenMP (measured here, numba 0.68, 2 threads, an empty 64-element
-prange); the step loop opens three regions per step, and a step of 10^4 grains takes ~100 us.
+prange); the step loop opens two regions per step, and a step of 10^4 grains takes ~150 us.
 ``NUMBA_THREADING_LAYER`` in the environment still wins, for a machine without libgomp.
 
 Wait policy, chosen once when the thread pool starts (libgomp reads ``OMP_WAIT_POLICY`` once; the
 environment's value wins): threads spin between parallel regions (``active``) when the machine has idle
-cores for them (1-minute load average below the free cores - 0.5), and sleep (``passive``) otherwise.
+cores for them (under half a core busy in a 0.1 s look at /proc/stat), and sleep (``passive``) otherwise.
 Measured here on the 2 cores, 2 threads, flowing column: idle machine, N = 1.1e4 / 9.7e4: 1.45x / 1.90x
 the 1-thread speed spinning, 0.57x / 1.62x sleeping (waking a sleeping thread three times a step costs
 more than a 10^4-grain step saves); at load average ~5.6, N = 1.1e4: 4.8e6 particle-steps/s spinning,
@@ -96,7 +96,7 @@ PARALLEL_MIN_PARTICLES = 4000    # below this, by default, one thread (see defau
 def default_threads(n_particles: int | None = None) -> int:
     """Threads a simulation uses when not told: the free cores, capped by $RUNOUT_THREADS; one for
     fewer than PARALLEL_MIN_PARTICLES grains, where a step (< 100 us) is too short to pay for
-    waking the other threads three times -- and on a loaded machine a woken thread may wait
+    waking the other threads twice -- and on a loaded machine a woken thread may wait
     for its core for hundreds of microseconds."""
     if n_particles is not None and n_particles < PARALLEL_MIN_PARTICLES:
         return 1
@@ -134,9 +134,36 @@ _pool_started = False
 WAIT_POLICY = None    # the OpenMP wait policy the thread pool started with (see the module docstring)
 
 
+def _cpu_times():
+    """(busy, all) jiffies of the whole machine from /proc/stat (steal counts as busy), or None."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = v[3] + (v[4] if len(v) > 4 else 0)  # idle + iowait
+    total = sum(v[:8])  # guest time is already in user
+    return total - idle, total
+
+
+IDLE_SAMPLE_S = 0.1   # how long idle_cores watches the machine
+
+
 def idle_cores() -> bool:
-    """Whether the machine has cores to spare for spinning threads: the 1-minute load average (this
-    process included) below the free cores - 0.5."""
+    """Whether the machine has cores to spare for spinning threads: busy cores, watched for
+    IDLE_SAMPLE_S, fewer than 0.5 (this process is not running anything while it watches). The
+    1-minute load average, used before, still counts work that ended a minute ago: a run started
+    right after another one slept its threads and ran 2 threads at 0.2-0.6x one (N = 1.2e3 / 1.1e4,
+    idle machine); the load average is the fallback where /proc/stat cannot be read."""
+    import time
+
+    a = _cpu_times()
+    if a is not None:
+        time.sleep(IDLE_SAMPLE_S)
+        b = _cpu_times()
+        if b is not None and b[1] > a[1]:
+            busy = (b[0] - a[0]) / (b[1] - a[1]) * (os.cpu_count() or 1)
+            return busy < 0.5
     try:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):

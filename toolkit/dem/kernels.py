@@ -19,7 +19,11 @@ Threads without races, and without any dependence of the result on their number:
 cut into up to MAX_STRIPS strips of about equal particle count, at least one line wide, so a pair
 joins a strip to itself or to the next one. The contact pass runs the even strips in parallel, then
 the odd ones: no two threads ever add to the same particle, each particle's forces are summed in
-the same order whatever the thread count, and the pair list needs no extra per-pair storage.
+the same order whatever the thread count, and the pair list needs no extra per-pair storage. The
+odd pass also takes the leapfrog step of the grains whose forces are then complete, so a step is
+two parallel regions, and each thread steps grains it has just summed (:func:`contact_pass`). The
+runs of strips are cut by measured work, not by count (:func:`strip_work`), and the line passes of
+a list build by particle count: the lines above a collapsing column and beyond its front are empty.
 Measured against the alternatives on one thread (CPU time of the pair pass, column collapse, this
 2-core machine): 95 / 827 us at N = 1.1e4 / 9.7e4 with strips; per-thread force buffers 106 / 1020
 us (+11 / +23 %: zeroing and reducing 24 B per particle and thread, which grows with the threads
@@ -28,7 +32,8 @@ and each spring stored twice). Each strip is summed on its own, so the contact p
 thread a run of strips of one colour: one call per thread, not per strip (a call costs ~0.3 us in
 reference counts). Every sum over particles (energies, counters) is taken per strip or per fixed
 chunk of CHUNK particles and then added up in order, and each failure is recorded where it happens
-and reported after the loop: 1 thread and N threads give bit-identical states. A prange body has
+(ending its strip's pass, not the others') and reported after the loop: 1 thread and N threads give
+bit-identical states. A prange body has
 one exit (numba would run it serially otherwise).
 
 Spatial ordering: every ``I_SORT_EVERY`` builds the particle arrays themselves are permuted into
@@ -48,14 +53,14 @@ from numba import prange
 
 from .jit import inline_kernel, kernel, parallel_kernel
 from .layout import (BAD_ENERGY, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, C_BAD,
-                     C_ELOST, C_KE, C_KEROT, C_LOST, C_PE, C_REBUILD, D_ELASTIC, D_ELOST, D_KE, D_KEROT, D_LOST,
-                     D_MAXOV, D_NEED, D_NPAIRS, D_NWALL, D_PE, D_REBUILDS, D_SORTS, D_STEPS, D_WHAT, D_WHO, FX,
-                     FY, GROW_PAIRS, GROW_WALLS, ID, INVI, INVM, I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG,
-                     I_NSTRIP, I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, NSACC_CLEAR, OK, OLD_RANK,
-                     ORDER, PREV, P_ALPHA, P_C0, P_CELL, P_DT, P_EREF, P_ETOL, P_GX, P_GY, P_KN, P_KT, P_MAXOV,
-                     P_MU, P_MUR, P_NOTENSION, P_ROTATION, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMAX, P_XMIN,
-                     P_YMAX, P_YMIN, R, RANK, S_ELASTIC, S_MAXOV, S_STATUS, S_TOUCH, S_WHAT, S_WHO, S_WORST, TQ, VX, VY, W,
-                     X, X0, Y, Y0)
+                     C_FACE, D_ELASTIC, D_ELOST, D_KE, D_KEROT, D_LOST, D_MAXOV, D_NEED, D_NPAIRS, D_NWALL, D_PE,
+                     D_REBUILDS, D_SORTS, D_STEPS, D_WHAT, D_WHO, FX, FY, GROW_PAIRS, GROW_WALLS, ID, INVI, INVM,
+                     I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG, I_NSTRIP, I_SORT_EVERY, I_THREADS, I_WNCX,
+                     I_WNCY, MAX_STRIPS, NC_ACC, NROWS, NSACC_CLEAR, OK, OLD_RANK, ORDER, PREV, P_ALPHA, P_C0,
+                     P_CELL, P_DT, P_EREF, P_ETOL, P_GX, P_GY, P_KN, P_KT, P_MAXOV, P_MU, P_MUR, P_NOTENSION,
+                     P_ROTATION, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMAX, P_XMIN, P_YMAX, P_YMIN, R, RANK, S_BAD,
+                     S_ELASTIC, S_ELOST, S_KE, S_KEROT, S_LOST, S_MAXOV, S_PE, S_REBUILD, S_STATUS, S_TOUCH, S_WHAT,
+                     S_WHO, S_WORST, TQ, VX, VY, W, X, X0, Y, Y0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -117,7 +122,9 @@ def fail(sacc, sn, status, who, what, maxov):
 @kernel
 def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, prm, sacc):
     """Add the forces and torques of the listed pairs owned by the strips 2t + colour, t0 <= t < t1,
-    strip by strip; returns the status, stopping at the first strip that fails.
+    strip by strip; returns the status of the first strip that failed. A failure ends its strip's
+    pass, not the others': what was summed then depends on the strip alone, not on how the strips
+    were shared out.
 
     Sums each strip's elastic energy (J) into its row of sacc and records its largest overlap ratio
     (and who, if too large)."""
@@ -129,12 +136,16 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
     no_tension = prm[P_NOTENSION] > 0.0
     rotation = prm[P_ROTATION] > 0.0
     maxov = prm[P_MAXOV]
+    status = OK
     for t in range(t0, t1):
         sn = 2 * t + colour
         elastic = 0.0
         worst = 0.0
         touch = 0
+        bad = False
         for q in range(U(strip_start[sn]), U(strip_start[sn + 1])):
+            if bad:
+                break
             i = U(order[q])
             if not alive[i]:
                 continue
@@ -157,7 +168,9 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                 if ratio > worst:
                     worst = ratio
                     if ratio > maxov:
-                        return fail(sacc, sn, BAD_OVERLAP, i, j, ratio)
+                        status = fail(sacc, sn, BAD_OVERLAP, i, j, ratio)
+                        bad = True
+                        break
                 dvx = vx[i] - vx[j]
                 dvy = vy[i] - vy[j]
                 vn = dvx * nx + dvy * ny
@@ -193,7 +206,7 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
         sacc[sn, S_TOUCH] = touch
         sacc[sn, S_ELASTIC] += elastic
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
-    return OK
+    return status
 
 
 @kernel
@@ -225,11 +238,15 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     no_tension = prm[P_NOTENSION] > 0.0
     rotation = prm[P_ROTATION] > 0.0
     maxov = prm[P_MAXOV]
+    status = OK
     for t in range(t0, t1):
         sn = 2 * t + colour
         elastic = 0.0
         worst = 0.0
+        bad = False
         for q in range(U(strip_start[sn]), U(strip_start[sn + 1])):
+            if bad:
+                break
             i = U(order[q])
             if not alive[i]:
                 continue
@@ -246,7 +263,9 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                         pw_s[k] = 0.0
                         continue
                     if pw_side[k] != 0 and side != 0 and side != pw_side[k]:
-                        return fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
+                        status = fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
+                        bad = True
+                        break
                     if side != 0:
                         pw_side[k] = side
                     cx = seg[f, 0] + u * (seg[f, 2] - seg[f, 0])
@@ -283,7 +302,9 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                     continue
                 d = math.sqrt(d2)
                 if d == 0.0:
-                    return fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
+                    status = fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
+                    bad = True
+                    break
                 nx = dx / d
                 ny = dy / d
                 delta = r[i] - d
@@ -291,7 +312,9 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 if ratio > worst:
                     worst = ratio
                     if ratio > maxov:
-                        return fail(sacc, sn, BAD_OVERLAP, i, -1 - f, ratio)
+                        status = fail(sacc, sn, BAD_OVERLAP, i, -1 - f, ratio)
+                        bad = True
+                        break
                 vn = vx[i] * nx + vy[i] * ny
                 vt = -vx[i] * ny + vy[i] * nx
                 if rotation:
@@ -312,7 +335,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                     elastic += 0.5 * kt * s * s
         sacc[sn, S_ELASTIC] += elastic
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
-    return OK
+    return status
 
 
 @inline_kernel
@@ -336,25 +359,30 @@ def cut(cum, lo, hi, task, ntask):
 
 
 @kernel
-def strip_work(colour, strip_start, pp_start, pw_start, sacc, ncol, cum):
-    """Running total of the work of the strips 2t + colour, t < ncol, into cum[0..ncol], in passes
-    of ~1.2 ns: two for each particle (once in the pair loop, once in the wall loop) and for each
-    listed pair or wall feature, 24 for each pair that was in contact at the strip's last pass (a
-    least-squares fit of the strips' pair-loop times measured here, N = 1.1e4, a collapse: 1.0 ns per
-    particle, 2.5 per listed pair, 28 per contact; the wall loop ~1 ns per particle). Strips hold about equal numbers of particles, not of
-    contacts: cut by listed pairs alone, the dense half of a pass took 44 us against the loose half's
-    18 us. (After a list build the counts are one build old.)"""
+def strip_work(colour, stepping, nstrip, strip_start, pp_start, pw_start, sacc, cum):
+    """Running total of the work of the strips 2t + colour into cum[0..ncol] (ncol: the strips of
+    that colour), in units of ~1.2 ns: two for each particle (once in the pair loop, once in the
+    wall loop) and for each listed pair or wall feature, 24 for each pair that was in contact at the
+    strip's last pass, and when the pass also steps the grains (colour 1), 7 for each grain it steps
+    (its own and the next strip's). From a least-squares fit of the strips' times measured here
+    (N = 1.1e4, a collapse): 1.0 ns per particle, 2.5 per listed pair, 28 per contact, ~1 per
+    particle in the wall loop, 8.3 per grain stepped. Strips hold about equal numbers of particles,
+    not of contacts: cut by listed pairs alone, the dense half of a pass took 44 us against the
+    loose half's 18 us. (After a list build the contact counts are one build old.)"""
+    ncol = (nstrip - colour + 1) // 2
     cum[0] = 0
     for t in range(ncol):
         sn = 2 * t + colour
         a, b = strip_start[sn], strip_start[sn + 1]
         cum[t + 1] = (cum[t] + 2 * (pp_start[b] - pp_start[a]) + 2 * (pw_start[b] - pw_start[a]) + 2 * (b - a)
                       + 24 * int(sacc[sn, S_TOUCH]))
+        if stepping and colour == 1:
+            cum[t + 1] += 7 * (strip_start[min(sn + 2, nstrip)] - a)
 
 
 @parallel_kernel
-def contact_pass(colour, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side,
-                 seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
+def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s,
+                 pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
     """Pair and wall forces of the strips of one colour (0: even strips, 1: odd), a run of them per
     thread, the runs cut for equal work. A strip's pairs reach at most into the next strip, which has
     the other colour; each strip is summed on its own, so how the strips are shared out does not
@@ -362,7 +390,7 @@ def contact_pass(colour, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw
     ncol = (iprm[I_NSTRIP] - colour + 1) // 2
     ntask = max(min(ncol, iprm[I_THREADS]), 1)
     cum = np.empty(ncol + 1, np.int64)
-    strip_work(colour, strip_start, pp_start, pw_start, sacc, ncol, cum)
+    strip_work(colour, stepping, iprm[I_NSTRIP], strip_start, pp_start, pw_start, sacc, cum)
     for task in prange(ntask):
         t0 = cut(cum, 0, ncol, task, ntask)
         t1 = cut(cum, 0, ncol, task + 1, ntask)
@@ -374,16 +402,30 @@ def contact_pass(colour, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw
         strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, prm, sacc)
         strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_side, seg, seg_vert,
                     seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
+        if stepping and colour == 1:
+            # the strips 2*t0 + 1 .. 2*t1 (the first run from strip 0, the last to the end) now have
+            # all their forces -- a strip's come from itself and the strip before -- and no other
+            # thread reads their grains in this pass (its pairs reach from 2t + 1 into 2t + 2 only):
+            # step them here, while they are in this core's cache. Stepped in a pass of their own,
+            # the first thread took 55 us for half the grains against 41 us alone (N = 1.1e4, 2
+            # threads): the forces it had not summed itself came from the other core.
+            s0 = 0 if task == 0 else 2 * t0 + 1
+            s1 = iprm[I_NSTRIP] if task == ntask - 1 else 2 * t1 + 1
+            integrate_strips(s0, s1, strip_start, state, alive, iw, prm, sacc)
 
 
 @kernel
-def forces(state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg, seg_vert,
-           seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag):
-    """Add every contact force (the forces must start at zero); returns the status of the first
-    strip that failed, in strip order. diag gets the elastic energy (J) and the largest overlap."""
+def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg,
+           seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag):
+    """Add every contact force (the forces must start at zero) and, if ``stepping``, take the
+    leapfrog step with them (its sums gathered by :func:`integrate`); returns the status of the first
+    strip that failed, in strip order. diag gets the elastic energy (J) and the largest overlap.
+
+    A step is taken even when a strip failed: which forces a failed strip summed depends on that
+    strip alone, so the state it leaves is the same on any number of threads."""
     for colour in range(2):
-        contact_pass(colour, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side,
-                     seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
+        contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s,
+                     pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
     elastic = 0.0
     worst = 0.0
     status = OK
@@ -419,9 +461,10 @@ def clear_forces(state, iw):
 
 
 @kernel
-def integrate_chunk(lo, hi, state, alive, iw, prm, out):
-    """Leapfrog step of particles lo..hi-1 (see :func:`integrate`); sums into out, returns the
-    first particle whose state became NaN/inf, or -1."""
+def integrate_ranks(lo, hi, state, alive, iw, prm, out):
+    """Leapfrog step of the particles of ranks lo..hi-1 (see :func:`integrate`); sums into out (a
+    row of sacc), and sets out[S_BAD] to the first particle whose state became NaN/inf, or -1."""
+    order = iw[ORDER]
     x, y, vx, vy, w = state[X], state[Y], state[VX], state[VY], state[W]
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
@@ -437,7 +480,9 @@ def integrate_chunk(lo, hi, state, alive, iw, prm, out):
     lost = 0.0
     elost = 0.0
     rebuild = 0.0
-    for i in range(U(lo), U(hi)):
+    out[S_BAD] = -1.0
+    for q in range(U(lo), U(hi)):
+        i = U(order[q])
         # the counts and forces are used: give them to the observers, clear them for the next step
         contacts[i] = nc[i]
         nc[i] = 0
@@ -485,7 +530,8 @@ def integrate_chunk(lo, hi, state, alive, iw, prm, out):
             w[i] += dt * aw
         if not (math.isfinite(x[i]) and math.isfinite(y[i]) and math.isfinite(vx[i]) and math.isfinite(vy[i])
                 and math.isfinite(w[i])):
-            return np.int64(i)
+            out[S_BAD] = i
+            break
         if x[i] < xmin or x[i] > xmax or y[i] < ymin or y[i] > ymax:
             alive[i] = 0
             lost += 1.0
@@ -500,49 +546,47 @@ def integrate_chunk(lo, hi, state, alive, iw, prm, out):
         ddy = y[i] - y0[i]
         if ddx * ddx + ddy * ddy > half_skin2:
             rebuild = 1.0
-    out[C_KE] = ke
-    out[C_KEROT] = kerot
-    out[C_PE] = pe
-    out[C_LOST] = lost
-    out[C_ELOST] = elost
-    out[C_REBUILD] = rebuild
-    return -1
-
-
-@parallel_kernel
-def integrate_pass(state, alive, iw, prm, cacc):
-    n = state.shape[1]
-    for c in prange((n + CHUNK - 1) // CHUNK):
-        bad = integrate_chunk(c * CHUNK, min(n, (c + 1) * CHUNK), state, alive, iw, prm, cacc[c])
-        cacc[c, C_BAD] = bad
+    out[S_KE] = ke
+    out[S_KEROT] = kerot
+    out[S_PE] = pe
+    out[S_LOST] = lost
+    out[S_ELOST] = elost
+    out[S_REBUILD] = rebuild
 
 
 @kernel
-def integrate(state, alive, iw, prm, cacc, diag):
-    """Leapfrog step: gravity, Cundall's local damping, then v(t+dt/2) and x(t+dt); the forces and
-    contact counts are then cleared for the next step (the counts kept in iw[CONTACTS]).
+def integrate_strips(s0, s1, strip_start, state, alive, iw, prm, sacc):
+    """Leapfrog step of the particles of the strips s0..s1-1, each strip's sums into its row of sacc."""
+    for sn in range(s0, s1):
+        integrate_ranks(strip_start[sn], strip_start[sn + 1], state, alive, iw, prm, sacc[sn])
+
+
+@kernel
+def integrate(iprm, sacc, diag):
+    """Gather the leapfrog step the contact pass took (gravity, Cundall's local damping, then
+    v(t+dt/2) and x(t+dt); forces and contact counts then cleared for the next step, the counts kept
+    in iw[CONTACTS]), strip by strip in order; returns (status, need_rebuild).
 
     Kinetic energy is taken at the full step, v(t) = v(t-dt/2) + a*dt/2, so that together with the
     elastic energy at x(t) it is the energy velocity Verlet conserves. Particles that leave the
-    domain are removed (alive = 0) and counted. Returns (status, need_rebuild)."""
-    n = state.shape[1]
-    integrate_pass(state, alive, iw, prm, cacc)
+    domain are removed (alive = 0) and counted."""
     ke = 0.0
     kerot = 0.0
     pe = 0.0
     rebuild = False
-    for c in range((n + CHUNK - 1) // CHUNK):
-        if cacc[c, C_BAD] >= 0:
-            diag[D_WHO] = cacc[c, C_BAD]
+    nstrip = iprm[I_NSTRIP]
+    for sn in range(nstrip):
+        if sacc[sn, S_BAD] >= 0:
+            diag[D_WHO] = sacc[sn, S_BAD]
             diag[D_WHAT] = -1
             return BAD_NAN, rebuild
-    for c in range((n + CHUNK - 1) // CHUNK):
-        ke += cacc[c, C_KE]
-        kerot += cacc[c, C_KEROT]
-        pe += cacc[c, C_PE]
-        diag[D_LOST] += cacc[c, C_LOST]
-        diag[D_ELOST] += cacc[c, C_ELOST]
-        if cacc[c, C_REBUILD] > 0.0:
+    for sn in range(nstrip):
+        ke += sacc[sn, S_KE]
+        kerot += sacc[sn, S_KEROT]
+        pe += sacc[sn, S_PE]
+        diag[D_LOST] += sacc[sn, S_LOST]
+        diag[D_ELOST] += sacc[sn, S_ELOST]
+        if sacc[sn, S_REBUILD] > 0.0:
             rebuild = True
     diag[D_KE] = ke + kerot
     diag[D_KEROT] = kerot
@@ -1014,7 +1058,7 @@ def crossed_pass(state, alive, seg, seg_active, wg_start, wg_feat, prm, iprm, ca
         i, f = crossed_in(c * CHUNK, min(n, (c + 1) * CHUNK), state, alive, seg, seg_active, wg_start, wg_feat,
                           prm, iprm)
         cacc[c, C_BAD] = i
-        cacc[c, C_REBUILD] = f
+        cacc[c, C_FACE] = f
 
 
 @kernel
@@ -1025,7 +1069,7 @@ def crossed_face(state, alive, seg, seg_active, wg_start, wg_feat, prm, iprm, ca
     crossed_pass(state, alive, seg, seg_active, wg_start, wg_feat, prm, iprm, cacc)
     for c in range((n + CHUNK - 1) // CHUNK):
         if cacc[c, C_BAD] >= 0:
-            return int(cacc[c, C_BAD]), int(cacc[c, C_REBUILD])
+            return int(cacc[c, C_BAD]), int(cacc[c, C_FACE])
     return -1, -1
 
 
@@ -1066,16 +1110,16 @@ def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, 
             if st != OK:
                 diag[D_STEPS] = steps
                 return st
-        st = forces(state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg,
+        st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg,
                     seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag)
+        steps += 1  # taken, even if a strip failed
         if st != OK:
             diag[D_STEPS] = steps
             return st
-        st, rebuild = integrate(state, alive, iw, prm, cacc, diag)
+        st, rebuild = integrate(iprm, sacc, diag)
         if st != OK:
             diag[D_STEPS] = steps
             return st
-        steps += 1
         if rebuild:
             diag[D_NEED] = 1.0
         total = diag[D_KE] + diag[D_PE] + diag[D_ELASTIC]

@@ -38,16 +38,17 @@ NIPRM = 12
  D_NEED, D_MAXOV, D_KEROT, D_SORTS) = range(15)
 NDIAG = 15
 
-# columns of the per-strip results of a contact pass (float64, shape (MAX_STRIPS, NSACC)); a pass
+# columns of the per-strip results of a step (float64, shape (MAX_STRIPS, NSACC)): the contact pass
 # clears the first NSACC_CLEAR; S_TOUCH (the strip's pairs in contact at its last pass) is kept, to
-# share the next pass out by work
-S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_TOUCH = range(7)
+# share the next pass out by work; the integration of the strip's particles sets S_KE .. S_BAD
+(S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_TOUCH, S_KE, S_KEROT, S_PE, S_LOST, S_ELOST, S_REBUILD,
+ S_BAD) = range(14)
 NSACC_CLEAR = 6
-NSACC = 7
+NSACC = 14
 
-# columns of the per-chunk results of the integration (float64, shape (chunks, NCACC))
-C_KE, C_KEROT, C_PE, C_LOST, C_ELOST, C_REBUILD, C_BAD = range(7)
-NCACC = 7
+# columns of the per-chunk results of the path test at a list build (float64, shape (chunks, NCACC))
+C_BAD, C_FACE = range(2)
+NCACC = 2
 
 # work split, fixed so that the result never depends on the number of threads
 MAX_STRIPS = 128   # strips of cell lines per contact pass: 64 of each colour

@@ -291,7 +291,7 @@ class Simulation:
             self.build_lists()
         self._use_threads()
         K.clear_forces(self.state, self.iw)
-        st = K.forces(self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s,
+        st = K.forces(False, self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s,
                       self.pw_start, self.pw_f, self.pw_s, self.pw_side, self.geometry.seg, self.geometry.seg_vert,
                       self.seg_mu, self.seg_active, self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx,
                       self.prm, self.iprm, self.sacc, self.diag)
