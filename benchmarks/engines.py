@@ -30,7 +30,8 @@ and its extra options:
   same deck with the wall fixes emptied, and with every grain tested against every wall region instead
   of only the near ones);
 * YADE runs both its models (``yade`` exact, ``yade native``) and, on the same case, a pure-C++ YADE
-  script of the scene (``yade pure-C++``, benchmarks/yade_pure.py: one material, no Python in the loop).
+  script of the scene (``yade pure-C++``, benchmarks/yade_pure.py: one material, no Python in the loop),
+  on ``-j1`` and again on ``-j`` --threads (YADE's OpenMP threads, the cores the threaded reference has).
 
 --no-mpi drops the LIGGGHTS and LAMMPS runs under mpirun. The ratios with a target (threaded reference
 against its serial self and LIGGGHTS, YADE native against exact and pure-C++) and LAMMPS' balanced
@@ -75,6 +76,7 @@ class Variant:
     ranks: int = 1                  # MPI processes (--np)
     threads: int = 1                # the reference's threads ($RUNOUT_THREADS; the other engines ignore it)
     flags: tuple = ()               # extra `runout run` options, e.g. ("--yade-model", "native")
+    yade_j: int = 1                 # YADE's -j (its OpenMP threads): --threads of `runout run --engine yade`
     api: dict = field(default_factory=dict)   # run options with no CLI flag (e.g. balance=False): run via the API
 
     def folder(self) -> str:
@@ -162,7 +164,7 @@ def one_run(scene_path: Path, v: Variant, out: Path, timeout: float = 3600):
     """One run of variant ``v``: a `runout run` command, the Python API for options with no CLI flag,
     or benchmarks/yade_pure.py for ``yade-pure``."""
     if v.engine == "yade-pure":
-        return pure_yade_run(scene_path, out, timeout)
+        return pure_yade_run(scene_path, out, timeout, v.yade_j)
     if v.api:   # not a CLI option: the same run through the Python API
         options = dict(v.api, **({"np": v.ranks} if v.ranks > 1 else {}))
         cmd = [sys.executable, "-c", "import sys; from toolkit import engines, scene; engines.simulate("
@@ -173,6 +175,8 @@ def one_run(scene_path: Path, v: Variant, out: Path, timeout: float = 3600):
                "--no-progress", *v.flags]
         if v.ranks > 1:
             cmd += ["--np", str(v.ranks)]
+        if v.engine == "yade":
+            cmd += ["--threads", str(v.yade_j)]
     env = dict(os.environ, RUNOUT_THREADS=str(v.threads))  # the reference's threads; the others ignore it
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
@@ -188,8 +192,9 @@ def one_run(scene_path: Path, v: Variant, out: Path, timeout: float = 3600):
             "psps": (info["steps"] * info["n_particles"] / stepping) if stepping and info.get("steps") else None}
 
 
-def pure_yade_run(scene_path: Path, out: Path, timeout: float):
-    """benchmarks/yade_pure.py on the scene's native YADE case, for the steps of the scene's run."""
+def pure_yade_run(scene_path: Path, out: Path, timeout: float, threads: int = 1):
+    """benchmarks/yade_pure.py on the scene's native YADE case, for the steps of the scene's run, on
+    YADE's -j ``threads``."""
     from toolkit import packing, scene as scene_mod
     from toolkit.engines import yade
 
@@ -197,7 +202,7 @@ def pure_yade_run(scene_path: Path, out: Path, timeout: float):
     parts = packing.initial(sc, progress=False)
     yade.write(sc, parts, out, sc.packing.seed, "native")
     steps = physics.schedule(sc, float(parts.r.min())).total
-    cmd = [yade.PROGRAM.path(), "-n", "-x", "-j", "1", str(ROOT / "benchmarks" / "yade_pure.py"), str(out), str(steps)]
+    cmd = [yade.PROGRAM.path(), "-n", "-x", "-j", str(threads), str(ROOT / "benchmarks" / "yade_pure.py"), str(out), str(steps)]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=out)
     whole = time.perf_counter() - t0
@@ -342,6 +347,10 @@ def make_variants(names: list[str], par: int, mpi: bool) -> list[Variant]:
     if "yade" in names:
         out += [Variant("yade", "yade native", flags=("--yade-model", "native")),
                 Variant("yade-pure", "yade pure-C++")]
+        if par > 1:  # the three again on YADE's -jN: the same cores as the threaded reference
+            out += [Variant("yade", f"yade j{par}", yade_j=par),
+                    Variant("yade", f"yade native j{par}", flags=("--yade-model", "native"), yade_j=par),
+                    Variant("yade-pure", f"yade pure-C++ j{par}", yade_j=par)]
     return out
 
 
@@ -352,6 +361,8 @@ def make_ratios(par: int) -> list[Ratio]:
             Ratio("thr/ligNP", first, f"liggghts np={par}", 1.5, threaded=True),
             Ratio("nat/exact", "yade native", "yade", 5.0),
             Ratio("nat/pure", "yade native", "yade pure-C++", 0.5),
+            Ratio(f"nat/ex j{par}", f"yade native j{par}", f"yade j{par}", 5.0),
+            Ratio(f"nat/pu j{par}", f"yade native j{par}", f"yade pure-C++ j{par}", 0.5),
             Ratio("bal/static", f"lammps np={par}", f"lammps np={par} static")]
 
 

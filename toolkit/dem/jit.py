@@ -12,7 +12,7 @@ prange); the step loop opens two regions per step, and a step of 10^4 grains tak
 
 Wait policy, chosen once when the thread pool starts (libgomp reads ``OMP_WAIT_POLICY`` once; the
 environment's value wins): threads spin between parallel regions (``active``) when the machine has idle
-cores for them (under half a core busy in a 0.1 s look at /proc/stat), and sleep (``passive``) otherwise.
+cores for them (a 0.1 s look at /proc/stat, :func:`idle_cores`), and sleep (``passive``) otherwise.
 Measured here on the 2 cores, 2 threads, flowing column: idle machine, N = 1.1e4 / 9.7e4: 1.45x / 1.90x
 the 1-thread speed spinning, 0.57x / 1.62x sleeping (waking a sleeping thread three times a step costs
 more than a 10^4-grain step saves); at load average ~5.6, N = 1.1e4: 4.8e6 particle-steps/s spinning,
@@ -134,36 +134,21 @@ _pool_started = False
 WAIT_POLICY = None    # the OpenMP wait policy the thread pool started with (see the module docstring)
 
 
-def _cpu_times():
-    """(busy, all) jiffies of the whole machine from /proc/stat (steal counts as busy), or None."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    idle = v[3] + (v[4] if len(v) > 4 else 0)  # idle + iowait
-    total = sum(v[:8])  # guest time is already in user
-    return total - idle, total
-
-
 IDLE_SAMPLE_S = 0.1   # how long idle_cores watches the machine
 
 
 def idle_cores() -> bool:
-    """Whether the machine has cores to spare for spinning threads: busy cores, watched for
-    IDLE_SAMPLE_S, fewer than 0.5 (this process is not running anything while it watches). The
-    1-minute load average, used before, still counts work that ended a minute ago: a run started
-    right after another one slept its threads and ran 2 threads at 0.2-0.6x one (N = 1.2e3 / 1.1e4,
-    idle machine); the load average is the fallback where /proc/stat cannot be read."""
-    import time
+    """Whether the machine has cores to spare for spinning threads: the cores busy while it watches
+    for IDLE_SAMPLE_S (this process runs nothing meanwhile) below the free cores - 1.5, i.e. all
+    but this process's own core nearly idle on 2 cores. The 1-minute load average, used before (and
+    still the fallback where /proc/stat cannot be read), counts work that ended a minute ago: a run
+    started right after another one slept its threads and ran 2 threads at 0.2-0.6x one (N = 1.2e3 /
+    1.1e4, idle machine)."""
+    from ..machine import busy_cores
 
-    a = _cpu_times()
-    if a is not None:
-        time.sleep(IDLE_SAMPLE_S)
-        b = _cpu_times()
-        if b is not None and b[1] > a[1]:
-            busy = (b[0] - a[0]) / (b[1] - a[1]) * (os.cpu_count() or 1)
-            return busy < 0.5
+    busy = busy_cores(IDLE_SAMPLE_S)
+    if busy is not None:
+        return busy < free_cores() - 1.5
     try:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):
