@@ -142,5 +142,7 @@ def write_particles_vtu(path, p, extra: dict | None = None):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
-        # meshio's binary reader refuses a grid of zero points: a frame after every grain has left is ASCII
-        meshio.write(tmp, mesh, file_format="vtu", binary=n > 0)
+        # meshio's binary reader refuses a grid of zero points: a frame after every grain has left is ASCII.
+        # Uncompressed: meshio's zlib took 0.27 s a frame of 10^5 grains against 0.015 s (files 1.4x the
+        # size, ~123 B a grain, within budget.FRAME_DISK_BYTES), and frames are written inside the run
+        meshio.write(tmp, mesh, file_format="vtu", binary=n > 0, compression=None)
