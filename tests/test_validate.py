@@ -176,3 +176,14 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     log = io.StringIO()
     V.run_collapse(out, stream=log, **kw)
     assert log.getvalue().count("kept") == 6
+
+
+def test_the_effects_report_names_the_variant_runs_left_out_for_an_unsettled_baseline_packing():
+    # a material variant runs from the baseline's settled packing: where there is none it is not run,
+    # and the report must say so rather than show fewer runs without a word
+    data = {"quick": True, "aspects": [1.0, 4.0], "seeds": [0, 1], "jobs": 2, "cpu_count": 2, "wall_seconds": 1.0,
+            "grains_across": 12, "variants": [], "points": [], "figures": {},
+            "frozen_left_out": [{"aspect": 4.0, "seed": 1}]}
+    text = V.effects_markdown(data)
+    assert "a = 4 seed 1" in text and "did not settle" in text
+    assert "did not settle" not in V.effects_markdown(dict(data, frozen_left_out=[]))
