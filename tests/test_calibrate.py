@@ -218,3 +218,17 @@ def test_a_planted_rolling_resistance_is_recovered_within_its_uncertainty(tmp_pa
         shutil.rmtree(run["run_dir"])
     again = C.calibrate(str(path), [target], vary, out, seeds=3, jobs=1, stream=quiet)
     assert again["values"]["material.rolling_friction"]["value"] == pytest.approx(v["value"], rel=1e-9)
+
+
+def test_a_key_beyond_its_range_is_named_even_when_another_target_is_flat():
+    # key a alone sets m1 and its target lies past a's range; m2 does not depend on a or b at all
+    # (flat): the flat target must not hide that a is pinned at the end of its range
+    def evaluate(evals):
+        for e in evals:
+            e.values = {"m1": [3.0 * e.x["a"] + 0.1 * e.x["b"] + d for d in (-0.01, 0.0, 0.01)],
+                        "m2": [1.0 + d for d in (-0.05, 0.0, 0.05)]}
+    r = C.calibrate_core(evaluate, [C.Vary("a", 0.0, 1.0), C.Vary("b", 0.0, 1.0)],
+                         [C.Target("m1", 6.0), C.Target("m2", 1.0, 0.05)], 3)
+    assert "m2" in r["flat"]
+    assert "a" in r["beyond_range"]
+    assert any("a" in n and "beyond the range" in n for n in r["notes"])

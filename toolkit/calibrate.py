@@ -460,15 +460,18 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
     dof = min(p["dof"] for p in final["parts"])
     tq = float(stats.t.ppf(0.975, dof)) if math.isfinite(dof) else 1.959963984540054
     vals = {}
-    at_bound = []
+    beyond = []
     for j, v in enumerate(keys):
         xv = v.x(float(final["u"][j]))
         sd = float(math.sqrt(cov_x[j, j])) if cov_x is not None else None
         vals[v.key] = {"value": xv, "uncertainty": sd, "dof": dof,
                        "interval_95": [xv - tq * sd, xv + tq * sd] if sd is not None else None}
-        if (final["raw_u"][j] < -1e-9 or final["raw_u"][j] > 1 + 1e-9) and not final.get("flat"):
-            at_bound.append(v.key)
+        if final["raw_u"][j] < -1e-9 or final["raw_u"][j] > 1 + 1e-9:
+            beyond.append(v.key)
+    # with a flat target the fit's solution is not a position to trust: "widen --vary" would mislead
+    at_bound = beyond if not final.get("flat") else []
     out["values"] = vals
+    out["beyond_range"] = beyond
     out["covariance"] = cov_x.tolist() if cov_x is not None else None
     out["determined"] = final["determined"]
     out["at_bound"] = at_bound
@@ -509,6 +512,11 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
     if at_bound:
         notes.append(f"the solution lies beyond the range of {', '.join(at_bound)}: the value is the range's end; "
                      "widen --vary")
+    elif beyond:
+        flat = final["flat"]
+        notes.append(f"the fit puts {', '.join(beyond)} beyond the range searched, but {', '.join(flat)} "
+                     f"{'is' if len(flat) == 1 else 'are'} flat near the answer, so that place is not determined: "
+                     "the value is the range's end; widening --vary helps only if another target moves with it")
     wide = [v.key for v in keys if vals[v.key]["interval_95"] and v.key not in at_bound
             and (vals[v.key]["interval_95"][0] < v.lo or vals[v.key]["interval_95"][1] > v.hi)]
     if wide:
