@@ -240,3 +240,23 @@ def test_lists_that_outgrow_their_arrays_are_grown_and_found_whole(tmp_path):
     assert tight.pp_start[-1] == roomy.pp_start[-1] > 8 and tight.pw_start[-1] == roomy.pw_start[-1] > 2
     assert np.array_equal(tight.pw_f[: tight.pw_start[-1]], roomy.pw_f[: roomy.pw_start[-1]])
     assert np.array_equal(tight.pp_j[: tight.pp_start[-1]], roomy.pp_j[: roomy.pp_start[-1]])
+
+
+@needs_two_threads
+def test_the_state_a_failed_step_leaves_is_the_same_on_one_and_two_threads(tmp_path):
+    # a failure ends its own strip's pass only and the step is still taken, so what a failed step
+    # leaves (and what the message names) cannot depend on how the strips were shared out
+    parts = random_box_particles(overlap=1.6, seed=5, speed=0.0)
+    sc = box_scene(tmp_path, parts)
+    out = []
+    for threads in (1, 2):
+        sim = Simulation(sc, packing.initial(sc), threads=threads, sort_every=1)
+        with pytest.raises(Unstable) as exc:
+            sim.step(3)
+        p, ids = sim.particles()
+        out.append((str(exc.value), sim.steps, p, ids, sim.iprm[L.I_NSTRIP]))
+    (m1, s1, p1, i1, n1), (m2, s2, p2, i2, n2) = out
+    assert n1 >= 4 and np.count_nonzero(sim.sacc[:n2, L.S_STATUS]) >= 2   # several strips failed
+    assert m1 == m2 and s1 == s2 and np.array_equal(i1, i2)
+    for a, b in zip((p1.x, p1.y, p1.vx, p1.vy, p1.omega), (p2.x, p2.y, p2.vx, p2.vy, p2.omega)):
+        assert np.array_equal(a, b, equal_nan=True)
