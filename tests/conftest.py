@@ -1,13 +1,16 @@
 """Shared helpers: tiny scenes written to a temporary folder, and the engine parametrization."""
 from __future__ import annotations
 
+import os
+import shutil
 import textwrap
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pytest
 
-from toolkit import engines, results
+from toolkit import engines, packing, results
 from toolkit import scene as scene_mod
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
@@ -102,6 +105,58 @@ output_interval = 0.05
 """
 
 
-def small_column(folder: Path, seed: int = 1):
-    """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release."""
-    return write_scene(folder, SMALL_COLUMN.format(seed=seed))
+# settled small-column packings, one file per seed, shared by the whole session (see small_column)
+_SHARED_PACKINGS: Path | None = None
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_packings(tmp_path_factory):
+    global _SHARED_PACKINGS
+    _SHARED_PACKINGS = tmp_path_factory.mktemp("small-column-packings")
+    yield
+    _SHARED_PACKINGS = None
+
+
+def _share_settled_packing(sc, seed: int):
+    """Put the settled packing of ``seed`` in the scene's own cache (.runout-cache beside it), settled
+    once a session: settling is deterministic and keyed by what it depends on, so the copy is the very
+    file the test would have settled itself (about 2 s each, in some 40 tests)."""
+    if _SHARED_PACKINGS is None or "RUNOUT_CACHE" in os.environ:   # a test's own cache stays its own
+        return
+    key = packing.packing_key(sc, seed)
+    found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+    if not found:
+        os.environ["RUNOUT_CACHE"] = str(_SHARED_PACKINGS)
+        try:
+            packing.initial(sc, seed, progress=False)
+        finally:
+            del os.environ["RUNOUT_CACHE"]
+        found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+    own = packing.cache_dir(sc)
+    own.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(found[0], own / found[0].name)
+
+
+def small_column(folder: Path, seed: int = 1, settled: bool = True):
+    """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release. ``settled``: its
+    packing already settled in its cache (from the session's shared one); False for tests of settling."""
+    sc = write_scene(folder, SMALL_COLUMN.format(seed=seed))
+    if settled:
+        _share_settled_packing(sc, seed)
+    return sc
+
+
+COLUMN_REFERENCE_SEEDS = (1, 2, 3, 4)
+
+
+@pytest.fixture(scope="session")
+def column_reference(tmp_path_factory):
+    """The reference DEM's small-column runs of packings 1-4, run once a session for the engine tests
+    that judge an engine against their seed-to-seed spread: seed -> run folder (read it, never write)."""
+    root = tmp_path_factory.mktemp("column-reference")
+    out = {}
+    for s in COLUMN_REFERENCE_SEEDS:
+        info = engines.simulate("ref", small_column(root / f"scene-{s}", s), root / f"ref-{s}", progress=False)
+        assert info["status"] == "ok", info["message"]
+        out[s] = root / f"ref-{s}"
+    return MappingProxyType(out)

@@ -32,10 +32,10 @@ def _engine_pids(folder: Path) -> list[int]:
 
 def _start(tmp_path, engine, extra=()):
     """runout running a long column collapse in ``engine``, once the engine is running."""
-    from conftest import SMALL_COLUMN
+    from conftest import SMALL_COLUMN, small_column
 
     folder = tmp_path / "scene"
-    folder.mkdir()
+    small_column(folder, 1)   # the packing long.toml shares (run settings aside), settled in the cache beside it
     scene = folder / "long.toml"
     scene.write_text(SMALL_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
                      .replace("stop_when_kinetic_below = 1e-4", "stop_when_kinetic_below = 0.0"))
@@ -105,10 +105,10 @@ def test_sigkill_of_runout_leaves_no_engine_running(tmp_path, engine, extra):
 
 def test_sigterm_during_a_reference_run_records_the_interruption(tmp_path):
     # the in-process engine also stops at the user's signal and says so, rather than vanishing
-    from conftest import SMALL_COLUMN
+    from conftest import SMALL_COLUMN, small_column
 
     folder = tmp_path / "scene"
-    folder.mkdir()
+    small_column(folder, 1)   # the packing long.toml shares (run settings aside), settled in the cache beside it
     scene = folder / "long.toml"
     scene.write_text(SMALL_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
                      .replace("stop_when_kinetic_below = 1e-4", "stop_when_kinetic_below = 0.0"))

@@ -486,17 +486,16 @@ def _front(folder):
 
 
 @needs_lammps
-def test_small_column_serial_and_reference_spread(tmp_path):
+def test_small_column_serial_and_reference_spread(tmp_path, column_reference):
     """About 300 grains collapse to rest in LAMMPS; compared with the reference DEM over the same three
     packings on the mass front front_q90: means within three standard errors and 15 %."""
     seeds = (1, 2, 3)
     r, g = [], []
     for s in seeds:
         sc = small_column(tmp_path / f"seed-{s}", s)
-        engines.simulate("ref", sc, tmp_path / f"seed-{s}" / "ref", progress=False)
         info = run("lammps", sc, tmp_path / f"seed-{s}" / "lammps").info
         assert info["status"] == "ok" and info["at_rest"], info["message"]
-        r.append(_front(tmp_path / f"seed-{s}" / "ref"))
+        r.append(_front(column_reference[s]))
         g.append(_front(tmp_path / f"seed-{s}" / "lammps"))
     r, g = np.array(r), np.array(g)
     se = math.sqrt(r.var(ddof=1) / len(r) + g.var(ddof=1) / len(g))

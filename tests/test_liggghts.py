@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import TEMPLATES, run, small_column, trajectories, write_scene
-from toolkit import engines, packing, physics
+from toolkit import engines, packing, physics, results
 from toolkit import scene as scene_mod
 
 lg = engines.get("liggghts")
@@ -130,7 +130,7 @@ def _deposit(info):
 
 
 @needs_liggghts
-def test_small_column_serial_mpi_and_reference_spread(tmp_path):
+def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference):
     """About 300 grains collapse to rest in LIGGGHTS serially and with np = 2 (read back from the common
     layout); compared with the reference DEM over the same three packings.
 
@@ -144,7 +144,7 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path):
     ref, lig = {}, {}
     for s in seeds:
         sc = small_column(tmp_path / f"seed-{s}", s)
-        ref[s] = engines.simulate("ref", sc, tmp_path / f"seed-{s}" / "ref", progress=False)
+        ref[s] = results.read(column_reference[s]).info
         lig[s] = run("liggghts", sc, tmp_path / f"seed-{s}" / "lig").info
         assert lig[s]["status"] == "ok", lig[s]["message"]
         assert lig[s]["message"].startswith("at rest"), lig[s]["message"]

@@ -90,7 +90,7 @@ def test_files_round_trip(tmp_path, column):
 
 def test_settled_packing_is_denser_at_rest_and_cached(tmp_path):
     # sedimentation under gravity: the mass compacts behind the gate, then is reused from the cache
-    sc = small_column(tmp_path)
+    sc = small_column(tmp_path, settled=False)
     loose = packing.generate(sc)
     settled = packing.initial(sc)
     assert settled.y.max() < loose.y.max()

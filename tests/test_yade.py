@@ -104,13 +104,8 @@ def test_contact_parameters_read_back_from_yade(tmp_path):
 
 
 @needs_yade
-def test_small_column_runs_to_rest_within_reference_spread(tmp_path):
-    ref = []
-    for seed in (1, 2, 3, 4):
-        info = engines.simulate("ref", small_column(tmp_path / f"scene-{seed}", seed), tmp_path / f"ref-{seed}",
-                                progress=False)
-        assert info["status"] == "ok"
-        ref.append(info["runout"]["front_x_deposit"])
+def test_small_column_runs_to_rest_within_reference_spread(tmp_path, column_reference):
+    ref = [results.read(column_reference[seed]).info["runout"]["front_x_deposit"] for seed in (1, 2, 3, 4)]
     sc = small_column(tmp_path / "scene-1", 1)
     out = tmp_path / "yade"
     info = engines.simulate("yade", sc, out, progress=False)
