@@ -160,3 +160,45 @@ def column_reference(tmp_path_factory):
         assert info["status"] == "ok", info["message"]
         out[s] = root / f"ref-{s}"
     return MappingProxyType(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# independent runs on every core: the reference runs a scene of under 4000 grains on one thread
+# (toolkit.dem.jit.default_threads), so a fixture that makes many such runs one after the other
+# leaves the other cores idle. Each run is deterministic from its scene and packing, so where it
+# runs changes no number.
+
+
+def in_processes(fn, jobs) -> list:
+    """``fn(*args)`` for each args tuple in ``jobs``, one spawned process per core this process may
+    use (in this process where that is one); the results in the order of ``jobs``. ``fn`` must be a
+    module-level function of this file (spawned processes import it by name)."""
+    import concurrent.futures
+    import multiprocessing
+
+    jobs = list(jobs)
+    workers = min(len(jobs), len(os.sched_getaffinity(0)))
+    if workers <= 1:
+        return [fn(*args) for args in jobs]
+    # spawn, not fork: a forked child inherits numba's OpenMP threads in whatever state they are
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        return list(pool.map(fn, *zip(*jobs)))
+
+
+def settle_packing(scene_path: str, seed: int) -> None:
+    """Settle a scene's packing of ``seed`` into its cache (a job for in_processes)."""
+    packing.initial(scene_mod.load(scene_path), seed, progress=False)
+
+
+def simulate_ref(scene_path: str, out: str, seed: int, changes: dict | None = None) -> dict:
+    """The reference run of a scene file from its packing of ``seed``, with ``changes`` (scene keys)
+    applied to the run only (the packing is the unchanged scene's); result.json's dict."""
+    sc = scene_mod.load(scene_path)
+    if not changes:
+        return engines.simulate("ref", sc, Path(out), seed=seed, progress=False)
+    from toolkit.engines import ref as ref_engine
+
+    engine = getattr(ref_engine, "ENGINE", ref_engine)   # the engine object, or the module of old
+    return engine.run(sc.with_changes(changes), packing.initial(sc, seed, progress=False), Path(out), seed,
+                      progress=False)

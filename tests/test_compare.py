@@ -15,11 +15,10 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import SMALL_COLUMN, write_scene
-from toolkit import compare, engines, fileio, metrics, packing, results
+from conftest import SMALL_COLUMN, in_processes, settle_packing, simulate_ref, write_scene
+from toolkit import compare, engines, fileio, metrics, results
 from toolkit import stats as S
 from toolkit.cli import main as cli
-from toolkit.engines import ref as ref_engine
 from toolkit.errors import RunoutError
 from toolkit.particles import Particles, write_csv
 
@@ -58,19 +57,17 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("verdicts")
     sc = write_scene(root / "scene", COLUMN.format(seed=1))
     out = {"base": [], "slick": [], "ice": [], "root": root, "scene": sc}
-    for s in range(1, 21):
-        d = root / "base" / f"seed-{s}"
-        engines.simulate("ref", sc, d, seed=s, progress=False)
-        ensure_stop(d, sc)
-        out["base"].append(d)
-        for name, change, seeds in (("slick", SLICK, range(1, 21)), ("ice", ICE, range(11, 16))):
-            if s in seeds:  # the planted change, from the same settled packing
-                d = root / name / f"seed-{s}"
-                ch = sc.with_changes(change)
-                engine = getattr(ref_engine, "ENGINE", ref_engine)   # the engine object, or the module of old
-                engine.run(ch, packing.initial(sc, s, progress=False), d, s, progress=False)
-                ensure_stop(d, ch)
-                out[name].append(d)
+    seeds = range(1, 21)
+    in_processes(settle_packing, [(str(sc.path), s) for s in seeds])   # then every run finds its packing
+    jobs = [("base", None, s) for s in seeds]
+    for name, change, changed in (("slick", SLICK, seeds), ("ice", ICE, range(11, 16))):
+        jobs += [(name, change, s) for s in changed]   # the planted change, from the same settled packing
+    in_processes(simulate_ref, [(str(sc.path), str(root / name / f"seed-{s}"), s, change)
+                                for name, change, s in jobs])
+    for name, change, s in jobs:
+        d = root / name / f"seed-{s}"
+        ensure_stop(d, sc.with_changes(change) if change else sc)
+        out[name].append(d)
     return out
 
 
