@@ -10,7 +10,7 @@ from types import MappingProxyType
 import numpy as np
 import pytest
 
-from toolkit import engines, packing, results
+from toolkit import engines, packing, results, templates
 from toolkit import scene as scene_mod
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
@@ -202,3 +202,17 @@ def simulate_ref(scene_path: str, out: str, seed: int, changes: dict | None = No
     engine = getattr(ref_engine, "ENGINE", ref_engine)   # the engine object, or the module of old
     return engine.run(sc.with_changes(changes), packing.initial(sc, seed, progress=False), Path(out), seed,
                       progress=False)
+
+
+@pytest.fixture(scope="session")
+def settled_templates():
+    """Every shipped template's packing settled in its cache beside the template (where the committed
+    inputs, `runout run` and the tests find it): those not cached yet, on every core at once, the
+    largest first. Returns the template names."""
+    todo = []
+    for name in templates.names():
+        sc = scene_mod.load(templates.path(name))
+        if packing.needs_settling(sc) and packing.cached(sc, sc.packing.seed, look_only=True) is None:
+            todo.append((len(packing.generate(sc)), str(sc.path), sc.packing.seed))
+    in_processes(settle_packing, [(path, seed) for _, path, seed in sorted(todo, reverse=True)])
+    return tuple(templates.names())

@@ -16,7 +16,7 @@ def tree(folder: Path) -> dict:
 
 
 @pytest.mark.parametrize("engine", engines.with_inputs())
-def test_committed_engine_inputs_are_current(tmp_path, engine):
+def test_committed_engine_inputs_are_current(tmp_path, engine, settled_templates):
     # people run these without our package: a stale copy would model something else than the scene says
     folder = engines.get(engine).inputs_folder
     fresh = tmp_path / folder

@@ -3,11 +3,12 @@ really is one release mass on two surfaces. Set RUNOUT_TEMPLATES_TO_REST=1 to ru
 rest (a few minutes on 2 cores; each takes 5-40 s alone); by default they run 0.04 s past their release."""
 from __future__ import annotations
 
+from types import MappingProxyType
 
 import pytest
 
-from conftest import TEMPLATES
-from toolkit import engines, packing, templates
+from conftest import TEMPLATES, in_processes, simulate_ref
+from toolkit import engines, packing, results, templates
 from toolkit import scene as scene_mod
 from toolkit.cli import main as cli_main
 from toolkit.cli.check import summary
@@ -46,13 +47,22 @@ def test_template_runs_in_ref(name, tmp_path, monkeypatch):
     assert info["lost"] == 0
 
 
+@pytest.fixture(scope="module")
+def runs_to_rest(settled_templates, tmp_path_factory):
+    """Every template run in the reference from its shared settled packing (cached beside the
+    template, as the committed inputs use), on every core at once, the largest first: name -> folder."""
+    root = tmp_path_factory.mktemp("templates-to-rest")
+    order = sorted(NAMES, key=lambda n: -len(packing.generate(load(n))))
+    in_processes(simulate_ref, [(str(TEMPLATES / n / "scene.toml"), str(root / n), load(n).packing.seed)
+                                for n in order])
+    return MappingProxyType({n: root / n for n in NAMES})
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_template_runs_to_rest(name, tmp_path):
+def test_template_runs_to_rest(name, runs_to_rest):
     # every shipped scene is a finished study: its mass must come to rest well before run.duration
-    # (the settled packing is the shared one, cached beside the template, as the committed inputs use)
-    sc = load(name)
-    info = engines.simulate("ref", sc, tmp_path / "run", progress=False)
+    info = results.read(runs_to_rest[name]).info
     assert info["status"] == "ok" and info["message"].startswith("at rest"), info["message"]
     assert info["lost"] <= 0.02 * info["n_particles"]
     if name.startswith("friction-drop"):
