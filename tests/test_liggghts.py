@@ -175,8 +175,8 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference
 
 
 @needs_liggghts
-def test_spline_slope_loses_no_particle_through_the_mesh(tmp_path, monkeypatch):
-    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))  # the packing is settled here
+def test_spline_slope_loses_no_particle_through_the_mesh(tmp_path, settled_templates):
+    # the template's own settled packing (cached beside it; run settings are not part of its key)
     sc = scene_mod.load(TEMPLATES / "spline-slope" / "scene.toml").with_changes({"run.duration": 0.6})
     res = run("liggghts", sc, tmp_path / "out")
     assert res.status == "ok", res.info["message"]
