@@ -50,7 +50,8 @@ def local(tmp_path_factory):
     old = os.environ.get("RUNOUT_CACHE")
     os.environ["RUNOUT_CACHE"] = str(root / "local-cache")
     try:
-        assert cli_main(["sweep", scene, *VARY, "--jobs", "1", "-o", str(root / "local")]) == 0
+        # on every core: each run is deterministic from its packing, so the tables are those of --jobs 1
+        assert cli_main(["sweep", scene, *VARY, "--jobs", "2", "-o", str(root / "local")]) == 0
     finally:
         os.environ.pop("RUNOUT_CACHE") if old is None else os.environ.__setitem__("RUNOUT_CACHE", old)
     return {"root": root, "scene": scene, "tables": _tables(root / "local")}
