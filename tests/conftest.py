@@ -177,7 +177,8 @@ def in_processes(fn, jobs) -> list:
     import multiprocessing
 
     jobs = list(jobs)
-    workers = min(len(jobs), len(os.sched_getaffinity(0)))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = min(len(jobs), cores)
     if workers <= 1:
         return [fn(*args) for args in jobs]
     # spawn, not fork: a forked child inherits numba's OpenMP threads in whatever state they are
