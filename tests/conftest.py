@@ -1,13 +1,16 @@
 """Shared helpers: tiny scenes written to a temporary folder, and the engine parametrization."""
 from __future__ import annotations
 
+import os
+import shutil
 import textwrap
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pytest
 
-from toolkit import engines, results
+from toolkit import engines, packing, results, templates
 from toolkit import scene as scene_mod
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
@@ -102,6 +105,115 @@ output_interval = 0.05
 """
 
 
-def small_column(folder: Path, seed: int = 1):
-    """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release."""
-    return write_scene(folder, SMALL_COLUMN.format(seed=seed))
+# settled small-column packings, one file per seed, shared by the whole session (see small_column)
+_SHARED_PACKINGS: Path | None = None
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_packings(tmp_path_factory):
+    global _SHARED_PACKINGS
+    _SHARED_PACKINGS = tmp_path_factory.mktemp("small-column-packings")
+    yield
+    _SHARED_PACKINGS = None
+
+
+def _share_settled_packing(sc, seed: int):
+    """Put the settled packing of ``seed`` in the scene's own cache (.runout-cache beside it), settled
+    once a session: settling is deterministic and keyed by what it depends on, so the copy is the very
+    file the test would have settled itself (about 2 s each, in some 40 tests)."""
+    if _SHARED_PACKINGS is None or "RUNOUT_CACHE" in os.environ:   # a test's own cache stays its own
+        return
+    key = packing.packing_key(sc, seed)
+    found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+    if not found:
+        os.environ["RUNOUT_CACHE"] = str(_SHARED_PACKINGS)
+        try:
+            packing.initial(sc, seed, progress=False)
+        finally:
+            del os.environ["RUNOUT_CACHE"]
+        found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+    own = packing.cache_dir(sc)
+    own.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(found[0], own / found[0].name)
+
+
+def small_column(folder: Path, seed: int = 1, settled: bool = True):
+    """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release. ``settled``: its
+    packing already settled in its cache (from the session's shared one); False for tests of settling."""
+    sc = write_scene(folder, SMALL_COLUMN.format(seed=seed))
+    if settled:
+        _share_settled_packing(sc, seed)
+    return sc
+
+
+COLUMN_REFERENCE_SEEDS = (1, 2, 3, 4)
+
+
+@pytest.fixture(scope="session")
+def column_reference(tmp_path_factory):
+    """The reference DEM's small-column runs of packings 1-4, run once a session for the engine tests
+    that judge an engine against their seed-to-seed spread: seed -> run folder (read it, never write)."""
+    root = tmp_path_factory.mktemp("column-reference")
+    out = {}
+    for s in COLUMN_REFERENCE_SEEDS:
+        info = engines.simulate("ref", small_column(root / f"scene-{s}", s), root / f"ref-{s}", progress=False)
+        assert info["status"] == "ok", info["message"]
+        out[s] = root / f"ref-{s}"
+    return MappingProxyType(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# independent runs on every core: the reference runs a scene of under 4000 grains on one thread
+# (toolkit.dem.jit.default_threads), so a fixture that makes many such runs one after the other
+# leaves the other cores idle. Each run is deterministic from its scene and packing, so where it
+# runs changes no number.
+
+
+def in_processes(fn, jobs) -> list:
+    """``fn(*args)`` for each args tuple in ``jobs``, one spawned process per core this process may
+    use (in this process where that is one); the results in the order of ``jobs``. ``fn`` must be a
+    module-level function of this file (spawned processes import it by name)."""
+    import concurrent.futures
+    import multiprocessing
+
+    jobs = list(jobs)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = min(len(jobs), cores)
+    if workers <= 1:
+        return [fn(*args) for args in jobs]
+    # spawn, not fork: a forked child inherits numba's OpenMP threads in whatever state they are
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        return list(pool.map(fn, *zip(*jobs)))
+
+
+def settle_packing(scene_path: str, seed: int) -> None:
+    """Settle a scene's packing of ``seed`` into its cache (a job for in_processes)."""
+    packing.initial(scene_mod.load(scene_path), seed, progress=False)
+
+
+def simulate_ref(scene_path: str, out: str, seed: int, changes: dict | None = None) -> dict:
+    """The reference run of a scene file from its packing of ``seed``, with ``changes`` (scene keys)
+    applied to the run only (the packing is the unchanged scene's); result.json's dict."""
+    sc = scene_mod.load(scene_path)
+    if not changes:
+        return engines.simulate("ref", sc, Path(out), seed=seed, progress=False)
+    from toolkit.engines import ref as ref_engine
+
+    engine = getattr(ref_engine, "ENGINE", ref_engine)   # the engine object, or the module of old
+    return engine.run(sc.with_changes(changes), packing.initial(sc, seed, progress=False), Path(out), seed,
+                      progress=False)
+
+
+@pytest.fixture(scope="session")
+def settled_templates():
+    """Every shipped template's packing settled in its cache beside the template (where the committed
+    inputs, `runout run` and the tests find it): those not cached yet, on every core at once, the
+    largest first. Returns the template names."""
+    todo = []
+    for name in templates.names():
+        sc = scene_mod.load(templates.path(name))
+        if packing.needs_settling(sc) and packing.cached(sc, sc.packing.seed, look_only=True) is None:
+            todo.append((len(packing.generate(sc)), str(sc.path), sc.packing.seed))
+    in_processes(settle_packing, [(path, seed) for _, path, seed in sorted(todo, reverse=True)])
+    return tuple(templates.names())

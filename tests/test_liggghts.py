@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import TEMPLATES, run, small_column, trajectories, write_scene
-from toolkit import engines, packing, physics
+from toolkit import engines, packing, physics, results
 from toolkit import scene as scene_mod
 
 lg = engines.get("liggghts")
@@ -130,7 +130,7 @@ def _deposit(info):
 
 
 @needs_liggghts
-def test_small_column_serial_mpi_and_reference_spread(tmp_path):
+def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference):
     """About 300 grains collapse to rest in LIGGGHTS serially and with np = 2 (read back from the common
     layout); compared with the reference DEM over the same three packings.
 
@@ -144,7 +144,7 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path):
     ref, lig = {}, {}
     for s in seeds:
         sc = small_column(tmp_path / f"seed-{s}", s)
-        ref[s] = engines.simulate("ref", sc, tmp_path / f"seed-{s}" / "ref", progress=False)
+        ref[s] = results.read(column_reference[s]).info
         lig[s] = run("liggghts", sc, tmp_path / f"seed-{s}" / "lig").info
         assert lig[s]["status"] == "ok", lig[s]["message"]
         assert lig[s]["message"].startswith("at rest"), lig[s]["message"]
@@ -175,8 +175,8 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path):
 
 
 @needs_liggghts
-def test_spline_slope_loses_no_particle_through_the_mesh(tmp_path, monkeypatch):
-    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))  # the packing is settled here
+def test_spline_slope_loses_no_particle_through_the_mesh(tmp_path, settled_templates):
+    # the template's own settled packing (cached beside it; run settings are not part of its key)
     sc = scene_mod.load(TEMPLATES / "spline-slope" / "scene.toml").with_changes({"run.duration": 0.6})
     res = run("liggghts", sc, tmp_path / "out")
     assert res.status == "ok", res.info["message"]
