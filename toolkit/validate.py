@@ -948,10 +948,11 @@ def run_effects(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
     base = [p for p in points if p.role == "main"]
     files = _freeze(base, out, seed_list, fixed)
     # a frozen variant runs only where the baseline settled its packing: say which runs that leaves out
-    unsettled = [{"aspect": pt.aspect, "seed": s} for pt in base for s in seed_list if (pt.aspect, s) not in files]
-    if unsettled and any(p.frozen for p in points):
-        print("validate: the material variants leave out " + ", ".join(f"a = {u['aspect']:g} seed {u['seed']}"
-              for u in unsettled) + ": the baseline's run did not settle that packing", file=stream, flush=True)
+    left_out = ([{"aspect": pt.aspect, "seed": s} for pt in base for s in seed_list if (pt.aspect, s) not in files]
+                if any(p.frozen for p in points) else [])
+    if left_out:
+        print(f"validate: the material variants leave out {_runs_text(left_out)}: the baseline's run did not "
+              "settle that packing", file=stream, flush=True)
     second = _tasks([p for p in points if p.frozen], out, seed_list, fixed, force, frozen_files=files)
     rows += execute(second, jobs, stream)
     table = point_table(points, rows)
@@ -962,7 +963,7 @@ def run_effects(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
             "fixed": fixed, "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "factors": [{"key": f[0], "what": f[1], "frozen_packings": f[3]} for f in FACTORS],
             "variants": variants, "points": table, "caveat": CAVEAT,
-            "frozen_left_out": unsettled if any(p.frozen for p in points) else [],
+            "frozen_left_out": left_out,
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = effects_figures(out / "figures", rows, variants)
     data["figures"] = {k_: str(Path(v).relative_to(out)) for k_, v in figs.items()}
@@ -972,6 +973,11 @@ def run_effects(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
     fileio.atomic_write_text(md, effects_markdown(data))
     data["report"] = str(md)
     return data
+
+
+def _runs_text(runs) -> str:
+    """[{aspect, seed}] as "a = 4 seed 1, ..." (the effects study's left-out runs)."""
+    return ", ".join(f"a = {u['aspect']:g} seed {u['seed']}" for u in runs)
 
 
 def effect_summary(points, rows) -> list:
@@ -1116,7 +1122,7 @@ def effects_markdown(data) -> str:
     gone = data.get("frozen_left_out") or []
     if gone:
         L += ["Material variants not run, at every value, because the baseline's run did not settle their "
-              "packing: " + ", ".join(f"a = {u['aspect']:g} seed {u['seed']}" for u in gone) + ".", ""]
+              f"packing: {_runs_text(gone)}.", ""]
     L += ["## Figures", ""] + [f"![{k}]({v})" for k, v in data.get("figures", {}).items()] + [""]
     L += ["## Caveat", "", CAVEAT, ""]
     return "\n".join(L)
