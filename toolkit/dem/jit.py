@@ -17,7 +17,8 @@ Measured here on the 2 cores, 2 threads, flowing column, idle machine: N = 1.1e4
 the 1-thread speed spinning; N = 1.2e3 / 1.1e4: 0.22x / 0.60x sleeping (waking a sleeping thread twice a
 step costs more than a 10^4-grain step saves; three-region steps, before: 0.57x at 1.1e4). At load
 average ~5.6, N = 1.1e4: 4.8e6 particle-steps/s spinning, 1.3e7 with a short spin (GOMP_SPINCOUNT=1e4)
-and 2.5e7 sleeping (1 thread: 2.1-3.1e7), since a spinning thread takes the core its partner needs. ``WAIT_POLICY`` says which one this process took.
+and 2.5e7 sleeping (1 thread: 2.1-3.1e7), since a spinning thread takes the core its partner needs.
+``WAIT_POLICY`` says which one this process took.
 """
 from __future__ import annotations
 

@@ -52,7 +52,7 @@ NCACC = 2
 
 # work split, fixed so that the result never depends on the number of threads
 MAX_STRIPS = 128   # strips of cell lines per contact pass: 64 of each colour
-CHUNK = 256        # particles per chunk of the per-particle passes (clearing, list builds, path test); a step goes by strips
+CHUNK = 256        # particles per chunk of the per-particle passes (clearing, list builds, path test)
 
 # status codes of a chunk
 OK, GROW_PAIRS, GROW_WALLS, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, BAD_ENERGY = 0, 1, 2, 10, 11, 12, 13
