@@ -265,3 +265,122 @@ def multi_contact_problem(scene, max_contacts: int) -> str | None:
                 f"{scene.run.dt_fraction:g} > {MULTI_CONTACT_BOUND:g} with a grain touching {max_contacts}; "
                 f"try run.dt_fraction = {MULTI_CONTACT_BOUND:g}")
     return None
+
+
+# ---------------------------------------------------------------------------------------------
+# the at-rest rule (every engine: the reference, both YADE models, LIGGGHTS and LAMMPS)
+
+REST_HOP = 0.01     # the highest hop, as a fraction of r_min, that a grain may be making at a stop called at rest
+REST_CHECKS = 3     # the window spans at least this many check intervals (four checks in a row)
+
+
+@dataclass(frozen=True)
+class RestRule:
+    """When a run is at rest: at every check (every ``sample`` steps, at the frames and at the friction
+    drop) over ``window`` seconds in a row, the kinetic energy is below ``fraction`` x its peak since the
+    release **and** no grain moves faster than ``speed``.
+
+    The kinetic energy alone, read at one instant, is fooled by the apex of a bounce or the turning point of
+    a rocking grain; and with many grains one bouncing grain is a small part of the peak. The speed bound
+    catches a grain in flight whatever its share: a grain off every contact accelerates at ``g_eff`` or
+    more (gravity, less Cundall's local damping), so its speed stays below ``speed`` for at most
+    ``2 speed / g_eff`` about its apex, and the window is twice that at least: a grain in flight through
+    the whole window is always caught, and one launched inside it left its contact slower than ``speed +
+    g_eff x`` the check interval. ``speed`` is the launch speed of a hop of REST_HOP x r_min. The window
+    also covers half a period of a grain rocking in the hollow of its neighbours (a pendulum of length
+    2 r_max), the slowest motion of a grain in contact, and REST_CHECKS check intervals; a whole pile
+    swaying more slowly than that with its kinetic energy below the fraction is not caught. ``fraction``
+    0: the rule is off (the run goes to run.duration). With no gravity (or local damping 1) there is no
+    flight to catch: the speed bound is off and the window is the check intervals alone."""
+    fraction: float          # kinetic energy below this x its peak since the release
+    speed: float             # m/s: and no grain faster (math.inf: no bound)
+    window: float            # s: both at every check for this long
+    window_steps: int        # the window in steps: the checks from the first quiet one span at least this
+    after_step: int          # the peak and the rule count from the checks after this step (the release)
+    g_eff: float             # m/s^2: the least acceleration of a grain in flight
+
+    @property
+    def on(self) -> bool:
+        return self.fraction > 0
+
+    def words(self) -> str:
+        """The rule in one line (check, the result's message)."""
+        if not self.on:
+            return "no rest rule (run.stop_when_kinetic_below = 0): the run goes to run.duration"
+        speed = f" and no grain faster than {self.speed:.3g} m/s" if math.isfinite(self.speed) else ""
+        return (f"kinetic energy below {self.fraction:g} x its peak{speed} at every check for "
+                f"{self.window:.3g} s")
+
+    def as_dict(self) -> dict:
+        return {"kinetic_fraction": self.fraction, "speed": self.speed if math.isfinite(self.speed) else None,
+                "window": self.window, "window_steps": self.window_steps}
+
+
+def rest_rule(scene, rmin: float, rmax: float, plan: "Schedule | None" = None) -> RestRule:
+    """The scene's at-rest rule for grains of radii rmin..rmax (m); see :class:`RestRule`."""
+    plan = schedule(scene, rmin) if plan is None else plan
+    g = math.hypot(*scene.gravity)
+    mat = scene.material
+    g_eff = g * (1.0 - (mat.local_damping if mat.local else 0.0))
+    checks = REST_CHECKS * plan.sample * plan.dt
+    if g_eff > 0:
+        speed = math.sqrt(2.0 * g * REST_HOP * rmin)
+        window = max(4.0 * speed / g_eff, math.pi * math.sqrt(2.0 * rmax / g_eff), checks)
+    else:
+        speed, window = math.inf, checks
+    return RestRule(fraction=scene.run.stop_when_kinetic_below, speed=speed, window=window,
+                    window_steps=max(int(math.ceil(window / plan.dt)), 1), after_step=max(plan.drop_step, 0),
+                    g_eff=g_eff)
+
+
+class RestWatch:
+    """The rule applied check by check (the reference and, replayed from their series, the other engines'
+    result records). :meth:`check` returns True at the check that ends the run."""
+
+    def __init__(self, rule: RestRule):
+        self.rule = rule
+        self.peak = 0.0
+        self.quiet_since = None   # step of the first check of the present run of quiet checks
+        self.held_by = None       # what was not yet met at the last check: kinetic | speed | window
+        self.last = None          # (step, kinetic / peak, max speed) at the last check
+
+    def check(self, step: int, kinetic: float, max_speed: float) -> bool:
+        """One check after ``step`` steps: kinetic energy (J) and the fastest grain's speed (m/s)."""
+        rule = self.rule
+        if step <= rule.after_step:
+            return False
+        self.peak = max(self.peak, kinetic)
+        ratio = kinetic / self.peak if self.peak > 0 else math.inf
+        self.last = (step, ratio, max_speed)
+        if not rule.on:
+            return False
+        if not (self.peak > 0 and kinetic < rule.fraction * self.peak):
+            self.held_by, self.quiet_since = "kinetic", None
+            return False
+        if not max_speed < rule.speed:
+            self.held_by, self.quiet_since = "speed", None
+            return False
+        if self.quiet_since is None:
+            self.quiet_since = step
+        if step - self.quiet_since >= rule.window_steps:
+            self.held_by = None
+            return True
+        self.held_by = "window"
+        return False
+
+    def record(self, dt: float, stop: str) -> dict:
+        """result.json's ``rest``: the rule, and which part of it ended the run (at_rest) or held it."""
+        rec = self.rule.as_dict()
+        rec["quiet_since"] = None if self.quiet_since is None else self.quiet_since * dt
+        if self.last is not None:
+            step, ratio, speed = self.last
+            rec["last_check"] = {"t": step * dt, "kinetic_over_peak": ratio if math.isfinite(ratio) else None,
+                                 "max_speed": speed if math.isfinite(speed) else None}
+        if stop == "at_rest":
+            rec["ended_by"] = "rest: " + self.rule.words()
+        elif self.rule.on:
+            rec["held_by"] = {"kinetic": "kinetic energy above the threshold",
+                              "speed": "a grain faster than the speed bound",
+                              "window": "quiet, but for less than the window",
+                              None: "no check after the release"}[self.held_by]
+        return rec

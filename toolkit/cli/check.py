@@ -88,8 +88,14 @@ def main(args):
     print(f"contact: kn {sc.material.kn:g} N/m, kt {sc.material.kt:g} N/m, damping ratio "
           f"{physics.damping_ratio(sc.material):.4g} ({physics.restitution_words(sc.material)})")
     print(f"run: up to {sc.run.duration:g} s = {s['steps']} steps ({s['steps'] * len(parts):.3g} particle-steps), "
-          f"a frame every {sc.run.output_interval:g} s, stop at rest below {sc.run.stop_when_kinetic_below:g} x peak "
-          "kinetic energy")
+          f"a frame every {sc.run.output_interval:g} s")
+    rest = physics.rest_rule(sc, float(parts.r.min()), float(parts.r.max()))
+    plan = physics.schedule(sc, float(parts.r.min()))
+    print(f"at rest: {rest.words()}" + (
+        f" (checks every {plan.sample * plan.dt:.3g} s; the window is {rest.window_steps} steps: twice the "
+        f"{2 * rest.speed / rest.g_eff:.3g} s a grain in flight stays below the speed, half a rocking period "
+        f"pi sqrt(2 r_max / g) = {math.pi * math.sqrt(2 * float(parts.r.max()) / rest.g_eff):.3g} s, or "
+        f"{physics.REST_CHECKS} checks, the longest)" if rest.on and math.isfinite(rest.speed) else ""))
     for line in s["estimate"].lines():
         print(line)
     for w in s["warnings"][len(sc.warnings):] + overshoots:

@@ -348,6 +348,13 @@ class Simulation:
         """Kinetic energy (J, translation + rotation) at the last step's full time level."""
         return float(self.diag[L.D_KE])
 
+    def max_speed(self) -> float:
+        """The fastest grain's speed (m/s, half-step velocities) among those in the domain; 0 if none."""
+        s, live = self.state, self.alive > 0
+        if not live.any():
+            return 0.0
+        return float(np.sqrt(np.max(s[L.VX][live] ** 2 + s[L.VY][live] ** 2)))
+
     def total_energy(self) -> float:
         """Kinetic + gravitational + elastic energy (J) at the last step."""
         return float(self.diag[L.D_KE] + self.diag[L.D_PE] + self.diag[L.D_ELASTIC])

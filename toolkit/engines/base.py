@@ -309,10 +309,13 @@ class RunWriter:
         return info
 
 
-def stop_message(scene, stop: str) -> str:
-    """The words of a stop that is not a failure (every engine says the same)."""
+def stop_message(scene, stop: str, rule: "physics.RestRule | None" = None) -> str:
+    """The words of a stop that is not a failure (every engine says the same); ``rule``: the run's
+    rest rule (:func:`toolkit.physics.rest_rule`)."""
     if stop == "at_rest":
-        return f"at rest: kinetic energy below {scene.run.stop_when_kinetic_below:g} x its peak"
+        if rule is None:
+            return f"at rest: kinetic energy below {scene.run.stop_when_kinetic_below:g} x its peak"
+        return "at rest: " + rule.words()
     if stop == "all_lost":
         return "every particle left the domain"
     if stop == "duration":
@@ -423,7 +426,8 @@ class ExternalEngine(Engine):
                 (case / rel).mkdir(parents=True, exist_ok=True)
         argv = self.command(exe, script, options)
         writer.info["command"] = shlex.join(argv)
-        state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0}
+        state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
+                 "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
         bar = Progress(scene.run.duration, self.name, enabled=progress)
 
         def on_line(line):
@@ -458,7 +462,23 @@ class ExternalEngine(Engine):
                 outcome.message = (f"{why}; dt = {writer.info.get('dt') or 0:.4g} s = {scene.run.dt_fraction:g} "
                                    f"x dt_crit: try run.dt_fraction = {min(scene.run.dt_fraction / 2, 0.2):g} "
                                    f"(found in the frames after the run: {self.name} was not stopped)")
+        if outcome.status == "ok" and state["rest"] is not None:
+            outcome.fields["rest"] = rest_record(state["rest"], plan.dt, outcome.stop,
+                                                 outcome.fields.get("energy", writer.info.get("energy")))
         return writer.finish(outcome.status, outcome.stop, outcome.message, outcome.final, **outcome.fields)
+
+
+def rest_record(rule, dt: float, stop: str, energy: dict | None) -> dict:
+    """result.json's ``rest`` of an external run: the rule replayed over the checks the engine printed
+    (kinetic energy and fastest grain at each), saying which part held the run or that it ended it.
+    The engine's own decision (its at-rest marker) is the ``stop``; the replay reads printed numbers."""
+    watch = physics.RestWatch(rule)
+    energy = energy or {}
+    t, ke = energy.get("t") or [], energy.get("kinetic") or []
+    vmax = energy.get("max_speed") or [math.nan] * len(t)
+    for ti, k, v in zip(t, ke, vmax):
+        watch.check(int(round(ti / dt)), float(k), math.nan if v is None else float(v))
+    return watch.record(dt, stop)
 
 
 @dataclass

@@ -100,10 +100,9 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
     from ..dem import layout as L
     from ..dem.solver import Unstable
 
-    spec = scene.run
     total, out_every, sample, drop_step = plan.total, plan.out_every, plan.sample, plan.drop_step
-    rest_after = max(drop_step, 0)
-    peak = 0.0
+    watch = physics.RestWatch(physics.rest_rule(scene, float(sim.state[L.R].min()), float(sim.state[L.R].max()),
+                                                plan))
     stop = "duration"
     problem = physics.step_problem(scene, float(sim.state[L.R].min()))
     if problem:
@@ -139,17 +138,16 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
             next_out += out_every
         rate = sim.steps / max(time.perf_counter() - t0, 1e-9)
         bar.update(sim.t, rate, unit=f"steps/s ({rate * sim.n:.3g} particle-steps/s)")
-        if sim.steps > rest_after:
-            peak = max(peak, ke)
-            if sim.alive.sum() == 0:
-                stop = "all_lost"
-                break
-            if spec.stop_when_kinetic_below > 0 and peak > 0 and ke < spec.stop_when_kinetic_below * peak:
-                stop = "at_rest"
-                break
+        if sim.steps > watch.rule.after_step and sim.alive.sum() == 0:
+            stop = "all_lost"
+            break
+        if watch.check(sim.steps, ke, sim.max_speed()):
+            stop = "at_rest"
+            break
     if writer.last_frame_time != sim.t:
         frame()
-    return "ok", stop, stop_message(scene, stop)
+    writer.info["rest"] = watch.record(sim.dt, stop)
+    return "ok", stop, stop_message(scene, stop, watch.rule)
 
 
 ENGINE = Reference()

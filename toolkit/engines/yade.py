@@ -175,6 +175,8 @@ def parameters(scene, particles, seed, check_every: int = CHECK_EVERY) -> str:
     plan = physics.schedule(scene, float(r.min()))
     dt, dt_crit = plan.dt, plan.dt_crit
     total, out_every, sample, drop = plan.total, plan.out_every, plan.sample, plan.drop_step
+    rest = physics.rest_rule(scene, float(r.min()), float(r.max()), plan)
+    rest_speed = _f(rest.speed) if math.isfinite(rest.speed) else 'float("inf")'
     wall_mu = []
     for k, owner in enumerate(g.owners):
         segs = np.flatnonzero(g.seg_owner == k)
@@ -212,8 +214,10 @@ def parameters(scene, particles, seed, check_every: int = CHECK_EVERY) -> str:
         f"DROP_STEP = {drop}               # friction drop after this step (-1: none)",
         f"DROP_FRICTION = {py_literal(scene.release.friction if drop >= 0 else None)}",
         f"DROP_WALL_FRICTION = {py_literal(scene.release.wall_friction if drop >= 0 else None)}",
-        f"REST_FRACTION = {_f(spec.stop_when_kinetic_below)}   # stop when KE < this x its peak since release",
-        f"REST_AFTER = {max(drop, 0)}",
+        f"REST_FRACTION = {_f(rest.fraction)}   # at rest: KE < this x its peak since release,",
+        f"REST_SPEED = {rest_speed}   # m/s: and no grain faster,",
+        f"REST_WINDOW = {rest.window_steps}            # steps: at every check for this long ({rest.window:.6g} s)",
+        f"REST_AFTER = {rest.after_step}",
         f"MAX_OVERLAP = {_f(MAX_OVERLAP)}",
     ]
     return "\n".join(rows) + "\n"
@@ -398,12 +402,13 @@ class Yade(ExternalEngine):
         n = int(summary["n_particles"])
         stepping = float(summary["wall_seconds"])
         if status == "ok":
-            message = stop_message(scene, stop)
+            message = stop_message(scene, stop, state.get("rest"))
         fields = dict(steps=steps, simulated_time=float(summary["simulated_time"]), n_particles=n,
                       lost=int(summary["lost"]), yade_wall_seconds=stepping,
                       particle_steps_per_second=steps * n / max(stepping, 1e-12),
                       energy={"t": energy[:, 1].tolist() if energy.size else [],
-                              "kinetic": energy[:, 2].tolist() if energy.size else []})
+                              "kinetic": energy[:, 2].tolist() if energy.size else [],
+                              "max_speed": energy[:, 3].tolist() if energy.size else []})
         return Outcome(status, stop if status == "ok" else "unstable" if status == "unstable" else "failed",
                        message, final=last if status == "ok" else None, fields=fields)
 

@@ -75,13 +75,15 @@ CHECK = 246                  # steps between NaN / overlap / leak checks
 DROP_STEP = 9872               # friction drop after this step (-1: none)
 DROP_FRICTION = None
 DROP_WALL_FRICTION = 0.3
-REST_FRACTION = 0.0001   # stop when KE < this x its peak since release
+REST_FRACTION = 0.0001   # at rest: KE < this x its peak since release,
+REST_SPEED = 0.014032728652479492   # m/s: and no grain faster,
+REST_WINDOW = 5423            # steps: at every check for this long (0.0549252 s)
 REST_AFTER = 9872
 MAX_OVERLAP = 0.5
 # the native model (YADE's own engines)
 EN = 0.499567766720139   # ViscElMat.en: YADE's solve of cn from it gives ZETA (relative error -6.2e-14)
 WALL_CLASSES = [(0.0010036568472686998, 0.0010413830008148563), (0.0010449593833186859, 0.0010831025827964856), (0.0010878043818914058, 0.0011303623609118583), (0.0011327277157593889, 0.0011780764288743494), (0.001181665695722637, 0.0012290397802430597), (0.00123162001814369, 0.0012812450332610587), (0.0012852822989762491, 0.0013373446977173887), (0.0013441881128622457, 0.0013956718441748782), (0.0013995678455029391, 0.0014566256533387583), (0.0014655892386777614, 0.0014992794453258522)]   # m, radius classes of the wall boxes (grain-wall kn within 1 %)
-OMEGA_C = 594.7029250995307   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
+OMEGA_C = 594.7591091021477   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
 # ---- end of parameters ----
 
 HERE = os.path.dirname(os.path.abspath(sys.argv[0]))
@@ -184,8 +186,8 @@ WALL_OF = {bid: k for k, ids in enumerate(WALL_BODIES) for bid in ids}
 # outputs, guards and the rest criterion (every step, after the motion; cheap unless something is due)
 
 STEP_RATE = {"t0": None}
-STATE = {"peak": 0.0, "frames": [], "energy": [], "status": "ok", "stop": "duration", "message": "",
-         "next_out": OUT_EVERY,
+STATE = {"peak": 0.0, "quiet_since": None, "frames": [], "energy": [], "status": "ok", "stop": "duration",
+         "message": "", "next_out": OUT_EVERY,
          "alive": list(range(N)), "last_pos": None, "deleted": 0, "stopped": False, "last_k": -1}
 ACTIVE_SEGMENTS = np.array([s[1:] for s in SEGMENTS if WALL_NAMES[int(s[0])] != GATE], dtype=float).reshape(-1, 4)
 SEGMENT_WALL = [WALL_NAMES[int(s[0])] for s in SEGMENTS if WALL_NAMES[int(s[0])] != GATE]
@@ -261,6 +263,15 @@ def kinetic_energy():
     return ke
 
 
+def max_speed():
+    """The fastest grain's speed (m/s, half-step velocity) in the domain; 0 if none."""
+    v2 = 0.0
+    for i in STATE["alive"]:
+        v = STATES[i].vel
+        v2 = max(v2, v[0] * v[0] + v[1] * v[1])
+    return math.sqrt(v2)
+
+
 def stop(status, message, reason=None):
     """End the run: status ok | unstable; reason (runout's stop field) at_rest | all_lost | unstable."""
     STATE["status"], STATE["message"], STATE["stopped"] = status, message, True
@@ -311,7 +322,13 @@ def monitor(k=None):
     if not due_sample:
         return
     ke = kinetic_energy()
-    STATE["energy"].append([k, k * DT, ke])
+    if k > REST_AFTER:
+        STATE["peak"] = max(STATE["peak"], ke)
+    # runout's rest rule (toolkit.physics.RestRule): quiet at every check for REST_WINDOW steps; the
+    # fastest grain is looked for (a Python loop) only where the kinetic energy is low enough
+    low = k > REST_AFTER and REST_FRACTION > 0 and STATE["peak"] > 0 and ke < REST_FRACTION * STATE["peak"]
+    vmax = max_speed() if low else float("nan")
+    STATE["energy"].append([k, k * DT, ke, vmax])
     if due_out:
         write_frame(k)
         STATE["next_out"] += OUT_EVERY
@@ -320,11 +337,16 @@ def monitor(k=None):
     print("RUNOUT-PROGRESS t=%.6g steps=%d rate=%.4g" % (k * DT, k, rate))
     sys.stdout.flush()
     if k > REST_AFTER:
-        STATE["peak"] = max(STATE["peak"], ke)
         if not STATE["alive"]:
             return stop("ok", "every particle left the domain", "all_lost")
-        if REST_FRACTION > 0 and STATE["peak"] > 0 and ke < REST_FRACTION * STATE["peak"]:
-            return stop("ok", "at rest: kinetic energy below %g x its peak" % REST_FRACTION, "at_rest")
+        if low and vmax < REST_SPEED:
+            if STATE["quiet_since"] is None:
+                STATE["quiet_since"] = k
+            if k - STATE["quiet_since"] >= REST_WINDOW:
+                return stop("ok", "at rest: kinetic energy below %g x its peak and no grain faster than %.3g m/s "
+                            "for %d steps" % (REST_FRACTION, REST_SPEED, REST_WINDOW), "at_rest")
+        else:
+            STATE["quiet_since"] = None
 
 
 def kinetic_energy():
@@ -415,8 +437,9 @@ if not STATE["stopped"]:
 if not STATE["frames"] or STATE["frames"][-1][0] != steps:
     write_frame(steps)
 if not STATE["energy"] or STATE["energy"][-1][0] != steps:
-    STATE["energy"].append([steps, steps * DT, kinetic_energy()])
-atomic_write("energy.txt", "# step t kinetic\n" + "".join("%d %r %r\n" % tuple(e) for e in STATE["energy"]))
+    STATE["energy"].append([steps, steps * DT, kinetic_energy(), float("nan")])
+atomic_write("energy.txt", "# step t kinetic max_speed (nan: not looked for)\n"
+             + "".join("%d %r %r %r\n" % tuple(e) for e in STATE["energy"]))
 summary = {"status": STATE["status"], "stop": STATE["stop"], "message": STATE["message"], "steps": steps,
            "simulated_time": steps * DT,
            "n_particles": N, "lost": N - len(STATE["alive"]), "wall_seconds": wall_seconds,

@@ -60,7 +60,7 @@ WALL_FRICTION = [0.5, 0.5, 0.5, 0.5]
 GATE = 'gate'                   # wall removed at t = 0
 WALL_HALF_THICKNESS = 1.00102842153231e-12   # m
 Z_HALF = 0.0014995129411619688               # m, the boxes' half depth along z
-DT = 1.0089689954603066e-05      # s: run.dt_fraction 0.2 x the critical step 5.044844977301533e-05 s
+DT = 1.0089689954603068e-05      # s: run.dt_fraction 0.2 x the critical step 5.0448449773015336e-05 s
 DURATION = 3.0
 TOTAL_STEPS = 297334
 OUT_EVERY = 2478              # steps between frames
@@ -69,7 +69,9 @@ CHECK = 100                  # steps between NaN / overlap / leak checks
 DROP_STEP = -1               # friction drop after this step (-1: none)
 DROP_FRICTION = None
 DROP_WALL_FRICTION = None
-REST_FRACTION = 0.0001   # stop when KE < this x its peak since release
+REST_FRACTION = 0.0001   # at rest: KE < this x its peak since release,
+REST_SPEED = 0.014014341807756767   # m/s: and no grain faster,
+REST_WINDOW = 5445            # steps: at every check for this long (0.0549295 s)
 REST_AFTER = 0
 MAX_OVERLAP = 0.5
 # ---- end of parameters ----
@@ -241,8 +243,8 @@ def give_back_pull(I, a, b, fn):
 # outputs, guards and the rest criterion (every step, after the motion; cheap unless something is due)
 
 STEP_RATE = {"t0": None}
-STATE = {"peak": 0.0, "frames": [], "energy": [], "status": "ok", "stop": "duration", "message": "",
-         "next_out": OUT_EVERY,
+STATE = {"peak": 0.0, "quiet_since": None, "frames": [], "energy": [], "status": "ok", "stop": "duration",
+         "message": "", "next_out": OUT_EVERY,
          "alive": list(range(N)), "last_pos": None, "deleted": 0, "stopped": False, "last_k": -1}
 ACTIVE_SEGMENTS = np.array([s[1:] for s in SEGMENTS if WALL_NAMES[int(s[0])] != GATE], dtype=float).reshape(-1, 4)
 SEGMENT_WALL = [WALL_NAMES[int(s[0])] for s in SEGMENTS if WALL_NAMES[int(s[0])] != GATE]
@@ -318,6 +320,15 @@ def kinetic_energy():
     return ke
 
 
+def max_speed():
+    """The fastest grain's speed (m/s, half-step velocity) in the domain; 0 if none."""
+    v2 = 0.0
+    for i in STATE["alive"]:
+        v = STATES[i].vel
+        v2 = max(v2, v[0] * v[0] + v[1] * v[1])
+    return math.sqrt(v2)
+
+
 def stop(status, message, reason=None):
     """End the run: status ok | unstable; reason (runout's stop field) at_rest | all_lost | unstable."""
     STATE["status"], STATE["message"], STATE["stopped"] = status, message, True
@@ -368,7 +379,13 @@ def monitor(k=None):
     if not due_sample:
         return
     ke = kinetic_energy()
-    STATE["energy"].append([k, k * DT, ke])
+    if k > REST_AFTER:
+        STATE["peak"] = max(STATE["peak"], ke)
+    # runout's rest rule (toolkit.physics.RestRule): quiet at every check for REST_WINDOW steps; the
+    # fastest grain is looked for (a Python loop) only where the kinetic energy is low enough
+    low = k > REST_AFTER and REST_FRACTION > 0 and STATE["peak"] > 0 and ke < REST_FRACTION * STATE["peak"]
+    vmax = max_speed() if low else float("nan")
+    STATE["energy"].append([k, k * DT, ke, vmax])
     if due_out:
         write_frame(k)
         STATE["next_out"] += OUT_EVERY
@@ -377,11 +394,16 @@ def monitor(k=None):
     print("RUNOUT-PROGRESS t=%.6g steps=%d rate=%.4g" % (k * DT, k, rate))
     sys.stdout.flush()
     if k > REST_AFTER:
-        STATE["peak"] = max(STATE["peak"], ke)
         if not STATE["alive"]:
             return stop("ok", "every particle left the domain", "all_lost")
-        if REST_FRACTION > 0 and STATE["peak"] > 0 and ke < REST_FRACTION * STATE["peak"]:
-            return stop("ok", "at rest: kinetic energy below %g x its peak" % REST_FRACTION, "at_rest")
+        if low and vmax < REST_SPEED:
+            if STATE["quiet_since"] is None:
+                STATE["quiet_since"] = k
+            if k - STATE["quiet_since"] >= REST_WINDOW:
+                return stop("ok", "at rest: kinetic energy below %g x its peak and no grain faster than %.3g m/s "
+                            "for %d steps" % (REST_FRACTION, REST_SPEED, REST_WINDOW), "at_rest")
+        else:
+            STATE["quiet_since"] = None
 
 
 def friction_drop():
@@ -450,8 +472,9 @@ if not STATE["stopped"]:
 if not STATE["frames"] or STATE["frames"][-1][0] != steps:
     write_frame(steps)
 if not STATE["energy"] or STATE["energy"][-1][0] != steps:
-    STATE["energy"].append([steps, steps * DT, kinetic_energy()])
-atomic_write("energy.txt", "# step t kinetic\n" + "".join("%d %r %r\n" % tuple(e) for e in STATE["energy"]))
+    STATE["energy"].append([steps, steps * DT, kinetic_energy(), float("nan")])
+atomic_write("energy.txt", "# step t kinetic max_speed (nan: not looked for)\n"
+             + "".join("%d %r %r %r\n" % tuple(e) for e in STATE["energy"]))
 summary = {"status": STATE["status"], "stop": STATE["stop"], "message": STATE["message"], "steps": steps,
            "simulated_time": steps * DT,
            "n_particles": N, "lost": N - len(STATE["alive"]), "wall_seconds": wall_seconds,

@@ -73,7 +73,9 @@ class Lammps(ExternalEngine):
         dt = state["dt"]
         factor = _case.physics.erotate_sphere_factor(scene)
         writer.info["energy"] = {"t": [s * dt for s in steps],
-                                 "kinetic": [thermo.rows[s][0] + factor * thermo.rows[s][1] for s in steps]}
+                                 "kinetic": [thermo.rows[s][0] + factor * thermo.rows[s][1] for s in steps],
+                                 "max_speed": [thermo.rows[s][2] if len(thermo.rows[s]) > 2 else math.nan
+                                               for s in steps]}
         loop_s, rate = thermo.loop_rate()
         last = steps[-1] if steps else 0
         fields = dict(steps=last, simulated_time=last * dt, lammps_loop_seconds=loop_s,
@@ -131,7 +133,7 @@ class Lammps(ExternalEngine):
         stop = "at_rest" if thermo.marker("at rest") else "all_lost" if thermo.marker("left the domain") else "duration"
         n_final = len(p_final[1]) if p_final is not None else (thermo.atoms[last] if steps else writer.info["n_particles"])
         lost = int(writer.info["n_particles"] - n_final)
-        message = stop_message(scene, stop) + (f"; {lost} particles left the domain (lost)" if lost else "")
+        message = stop_message(scene, stop, state.get("rest")) + (f"; {lost} particles left the domain (lost)" if lost else "")
         return Outcome("ok", stop, message, final=p_final, fields=dict(fields, lost=lost))
 
 

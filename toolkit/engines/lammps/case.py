@@ -378,6 +378,7 @@ class Plan:
                         # first refresh (the deck recomputes both at every refresh, see move_limit)
     move_limit: float   # m, the first of the most a grain may move between two refreshes (fix halt)
     g: float            # m/s^2, gravity's magnitude
+    rest: physics.RestRule  # the at-rest rule
 
 
 def rolling_parameters(scene, particles) -> tuple:
@@ -414,7 +415,7 @@ def plan(scene, particles) -> Plan:
                 rot_factor=physics.erotate_sphere_factor(scene),
                 near=near_groups(geometry, pieces, margin,
                                  geometry.owners.index(scene.release.wall) if scene.release.kind == "gate" else -1),
-                margin=margin, move_limit=move, g=g)
+                margin=margin, move_limit=move, g=g, rest=physics.rest_rule(scene, rmin, rmax, sch))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -640,12 +641,10 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         if len(decks) > 1:
             a(f"region           b_{oid} union {len(decks)} {' '.join(decks)}")
         a(f"variable         n_{oid} equal count(all,{f'b_{oid}' if len(decks) > 1 else decks[0]})")
-    if pl.near:
-        a("variable         speed atom sqrt(vx*vx+vy*vy)")
-        a("compute          vmax all reduce max v_speed")
-        a("thermo_style     custom step atoms c_ket c_erot c_vmax")
-    else:
-        a("thermo_style     custom step atoms c_ket c_erot")
+    # the fastest grain: the near groups' margins and the rest rule
+    a("variable         speed atom sqrt(vx*vx+vy*vy)")
+    a("compute          vmax all reduce max v_speed")
+    a("thermo_style     custom step atoms c_ket c_erot c_vmax")
     a(f"thermo           {pl.sample}")
     a("thermo_modify    lost ignore norm no flush yes")
     a(f"dump             frames all custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
@@ -678,6 +677,15 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a(f"variable         stop equal {stop!r}")
     a("variable         peak equal 0.0")
     a("variable         thresh equal v_stop*v_peak")
+    rest = pl.rest
+    if stop > 0:
+        a("# at rest (runout's rule): kinetic energy below v_stop x its peak and no grain faster than")
+        a(f"# {rest.speed:.6g} m/s at every check for {rest.window_steps} steps ({rest.window:.6g} s)")
+        a(f"variable         vrest equal {num(rest.speed) if math.isfinite(rest.speed) else '1e300'}")
+        a(f"variable         window equal {rest.window_steps}")
+        a("variable         quiet0 equal -1   # step of the first check of the present quiet run (-1: none)")
+        a("variable         quietfor equal v_now-v_quiet0")
+        a("variable         vmaxnow equal c_vmax")
     a("run              0 post no")
     checks = []
     checks.append("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain at step ${now}'\" "
@@ -689,8 +697,14 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         checks.append(f"if \"${{n_{oid}}} > 0\" then \"print 'runout: tunnelling: ${{n_{oid}}} particles "
                       f"behind wall {oid} at step ${{now}}'\" \"jump SELF done\"")
     if stop > 0:
-        checks.append("if \"${kin} > ${peak}\" then \"variable peak equal ${kin}\"")
-        checks.append("if \"${kin} < ${thresh}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
+        # the checks run after every chunk (sample steps); the peak and the rule count after the release
+        after = f"${{now}} > {rest.after_step} && " if rest.after_step > 0 else ""
+        checks.append(f"if \"{after}${{kin}} > ${{peak}}\" then \"variable peak equal ${{kin}}\"")
+        checks.append(f"if \"{after}${{kin}} < ${{thresh}} && ${{vmaxnow}} < ${{vrest}}\" then "
+                      "\"variable quiet0 equal $((v_quiet0<0)*v_now+(v_quiet0>=0)*v_quiet0)\" "
+                      "else \"variable quiet0 equal -1\"")
+        checks.append("if \"${quiet0} >= 0 && ${quietfor} >= ${window}\" then "
+                      "\"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
 
     regroup = []
     if pl.near:

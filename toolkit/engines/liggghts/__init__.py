@@ -69,7 +69,9 @@ class Liggghts(ExternalEngine):
         # kinetic energy: translation + rotation (erotate/sphere assumes 0.4 m r^2; see the case)
         factor = physics.erotate_sphere_factor(scene)
         writer.info["energy"] = {"t": [s * dt for s in steps],
-                                 "kinetic": [thermo.rows[s][0] + factor * thermo.rows[s][1] for s in steps]}
+                                 "kinetic": [thermo.rows[s][0] + factor * thermo.rows[s][1] for s in steps],
+                                 "max_speed": [math.sqrt(max(thermo.rows[s][2], 0.0)) if len(thermo.rows[s]) > 2
+                                               else math.nan for s in steps]}
         loop_s, rate = thermo.loop_rate()
         last = steps[-1] if steps else 0
         fields = dict(steps=last, simulated_time=last * dt, liggghts_loop_seconds=loop_s,
@@ -111,7 +113,7 @@ class Liggghts(ExternalEngine):
         why = records.stopped(post, thermo) or records.left_through_a_wall(post)
         if why:
             return Outcome("unstable", "unstable", why, fields=fields)
-        message = stop_message(scene, stop) + (f"; {lost} particles left the domain (lost)" if lost else "")
+        message = stop_message(scene, stop, state.get("rest")) + (f"; {lost} particles left the domain (lost)" if lost else "")
         return Outcome("ok", stop, message, final=p_final, fields=fields)
 
 

@@ -235,6 +235,7 @@ class Plan:
     skin: float         # m, neighbour skin (the reference DEM's: (rmin + rmax) / 4)
     margin: float = 0.0   # m, how far the box reaches beyond domain.bounds (see the exit checks)
     rmin: float = 0.0     # m, smallest radius
+    rest: "physics.RestRule | None" = None   # the at-rest rule
 
     def __getattr__(self, name):   # dt, dt_crit, total, out_every, sample, drop_step
         return getattr(self.sched, name)
@@ -248,10 +249,12 @@ def plan(scene, particles) -> Plan:
         dim, z_half, z_box = 2, DISK_Z_HALF, DISK_Z_HALF
     else:
         dim, z_half, z_box = 3, 3.0 * rmax, 4.0 * rmax
-    return Plan(sched=physics.schedule(scene, float(r.min())), dim=dim, n=len(r),
+    sched = physics.schedule(scene, float(r.min()))
+    return Plan(sched=sched, dim=dim, n=len(r),
                 types=atom_types(scene, particles, geometry), ids=deck_ids(geometry.owners),
                 z_half=z_half, z_box=z_box, skin=physics.neighbour_skin(float(r.min()), rmax),
-                margin=exits.margin(scene, rmax), rmin=float(r.min()))
+                margin=exits.margin(scene, rmax), rmin=float(r.min()),
+                rest=physics.rest_rule(scene, float(r.min()), rmax, sched))
 
 
 def data_text(scene, particles, pl: Plan, seed: int) -> str:
@@ -368,8 +371,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("#     tells runout whether its path went through a wall).")
     a(f"#  9. Run: dt = {pl.dt:.6g} s = {scene.run.dt_fraction:g} x dt_crit ({pl.dt_crit:.6g} s); up to "
       f"{pl.total} steps (run.duration = {scene.run.duration:g} s)" +
-      (f", stopping at rest: kinetic energy below {scene.run.stop_when_kinetic_below:g} x its peak since release,"
-       f" checked every {pl.sample} steps and at the frames." if scene.run.stop_when_kinetic_below > 0 else "."))
+      (f", stopping at rest: {pl.rest.words()} since release,"
+       f" checked every {pl.sample} steps and at the frames." if pl.rest.on else "."))
     a("")
     a("# ---- 1. domain")
     a("atom_style       sphere")
@@ -454,10 +457,19 @@ def run_block(scene, pl: Plan) -> list[str]:
     a(f"variable         drop equal {drop}")
     a(f"variable         dropped equal {1 if drop < 0 else 0}")
     a(f"variable         event equal {drop if drop >= 0 else pl.total}   # a chunk never runs past it")
-    a(f"variable         restafter equal {max(drop, 0)}")
+    a(f"variable         restafter equal {pl.rest.after_step}")
     a(f"variable         stop equal {stop!r}")
     a("variable         peak equal 0.0")
     a("variable         thresh equal v_stop*v_peak")
+    if stop > 0:
+        rest = pl.rest
+        a("# at rest (runout's rule): kinetic energy below v_stop x its peak and no grain faster than")
+        a(f"# {rest.speed:.6g} m/s at every check for {rest.window_steps} steps ({rest.window:.6g} s)")
+        a(f"variable         vrest2 equal {num(rest.speed ** 2) if math.isfinite(rest.speed) else '1e300'}")
+        a(f"variable         window equal {rest.window_steps}")
+        a("variable         quiet0 equal -1   # step of the first check of the present quiet run (-1: none)")
+        a("variable         quietfor equal v_now-v_quiet0")
+        a("variable         vmax2 equal c_v2max")
     a("variable         wasfast equal 0")
     a("variable         pre string no")
     a("variable         nexts equal (floor(v_now/v_sample)+1)*v_sample")
@@ -506,8 +518,14 @@ def run_block(scene, pl: Plan) -> list[str]:
     a("if \"${kin} > ${peak}\" then \"variable peak equal ${kin}\"")
     a("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain'\" \"jump SELF done\"")
     if stop > 0:
-        a("if \"${kin} < ${thresh}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
+        a("if \"${kin} < ${thresh} && ${vmax2} < ${vrest2}\" then \"jump SELF quiet\"")
+        a("variable         quiet0 equal -1")
     a("jump             SELF next")
+    if stop > 0:
+        a("label            quiet")
+        a("if \"${quiet0} < 0\" then \"variable quiet0 equal ${now}\"")
+        a("if \"${quietfor} >= ${window}\" then \"print 'runout: at rest at step ${now}'\" \"jump SELF done\"")
+        a("jump             SELF next")
     a("")
     a("label            drop")
     a("print            \"runout: friction drop at step ${now}\"")
