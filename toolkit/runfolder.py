@@ -29,6 +29,8 @@ from .errors import RunoutError
 MANIFEST = ".runout-manifest.json"
 LOCK = ".runout.lock"
 _HIDDEN = {MANIFEST, LOCK}
+ENGINE_DIRS = "case"             # engine folders are case/NAME (toolkit.engines.base: case/post, case/out)
+MAX_MANIFEST_BYTES = 64 << 20
 
 _active: list["RunFolder"] = []      # open folders, innermost last (a sweep's runs sit inside the sweep)
 _guard = threading.Lock()
@@ -78,8 +80,9 @@ class RunFolder:
                         f"empty or new folder, or pass --use-nonempty to write beside those files (runout will "
                         f"neither overwrite nor delete them)")
                 manifest = {"files": [], "dirs": []}
-            self.previous = set(manifest.get("files", []))
-            self.dirs = set(manifest.get("dirs", []))
+            self.previous = set(manifest["files"])
+            for rel in manifest["dirs"]:     # an earlier run's engine folder: what it holds is that run's
+                self.previous |= self._engine_files(rel)
             self._clear_previous()
             self._save()
         except BaseException:
@@ -173,15 +176,40 @@ class RunFolder:
                     target.unlink()
         self.previous = set()
 
+    def _engine_files(self, rel: str) -> set[str]:
+        d = self.path / rel
+        if d.is_symlink() or not d.is_dir() or (self.path / ENGINE_DIRS).is_symlink():
+            return set()
+        return {f"{rel}/{c.name}" for c in d.iterdir() if c.is_symlink() or c.is_file()}
+
     def _read_manifest(self):
+        """The manifest's files and dirs, checked whole: every entry a plain relative path inside the
+        folder (no '..', no absolute path, no '.' part), engine dirs only of the form case/NAME. A manifest
+        is data anyone may have written (a downloaded or shared run folder): one that lists anything else is
+        refused and nothing is deleted."""
         f = self.path / MANIFEST
-        if not f.is_file():
+        if not (f.exists() or f.is_symlink()):
             return None
+        where = f"{f}: not a manifest runout wrote"
+        if f.is_symlink() or not f.is_file():
+            raise RunoutError(f"{where} (not a regular file); move it away to use this folder")
         try:
-            data = json.loads(f.read_text())
-        except (OSError, ValueError):
-            return {"files": [], "dirs": []}
-        return data if isinstance(data, dict) else {"files": [], "dirs": []}
+            if f.stat().st_size > MAX_MANIFEST_BYTES:
+                raise ValueError(f"larger than {MAX_MANIFEST_BYTES} bytes")
+            data = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError) as exc:
+            raise RunoutError(f"{where} ({exc}); move it away to use this folder") from None
+        if not isinstance(data, dict):
+            raise RunoutError(f"{where} (not a table); move it away to use this folder")
+        for key in ("files", "dirs"):
+            entries = data.get(key, [])
+            if not isinstance(entries, list) or not all(isinstance(e, str) for e in entries):
+                raise RunoutError(f"{where}: '{key}' must be a list of paths; nothing was deleted")
+            for e in entries:
+                why = _bad_entry(e, engine_dir=key == "dirs")
+                if why:
+                    raise RunoutError(f"{where}: '{key}' lists {e[:200]!r}, {why}; nothing was deleted")
+        return {"files": data.get("files", []), "dirs": data.get("dirs", [])}
 
     def _save(self):
         data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs)}
@@ -221,6 +249,22 @@ class RunFolder:
             with contextlib.suppress(OSError):
                 (self.path / LOCK).unlink()
             self._locked = False
+
+
+def _bad_entry(rel: str, engine_dir: bool = False) -> str | None:
+    """Why ``rel`` cannot be a path a runout folder's manifest lists, or None."""
+    if not rel or any(not ch.isprintable() for ch in rel) or "\\" in rel:
+        return "not a printable path"
+    if rel.startswith("/") or (len(rel) > 1 and rel[1] == ":"):
+        return "an absolute path"
+    parts = rel.split("/")
+    if any(part in ("", ".", "..") for part in parts):
+        return "not a plain relative path (an empty, '.' or '..' part)"
+    if parts[-1] in _HIDDEN or parts[0] in _HIDDEN:
+        return "runout's own bookkeeping file"
+    if engine_dir and (len(parts) != 2 or parts[0] != ENGINE_DIRS):
+        return f"not an engine folder ({ENGINE_DIRS}/NAME)"
+    return None
 
 
 def _read_lock(path: Path):

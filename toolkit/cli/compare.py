@@ -48,6 +48,18 @@ def parse_runs(items):
     return labelled or plain
 
 
+def refuse_report_among_inputs(out: Path, runs):
+    """The report folder is never one of the compared folders, inside one or around one: a rerun of the
+    report clears what the last one wrote there, and that would be a run's result."""
+    folders = [f for fs in runs.values() for f in fs] if isinstance(runs, dict) else list(runs)
+    o = out.resolve()
+    for f in folders:
+        r = Path(f).resolve()
+        if o == r or r in o.parents or o in r.parents:
+            raise RunoutError(f"-o {out}: the report folder would be {'one of' if o == r else 'inside' if r in o.parents else 'around'} "
+                              f"the compared run folders ({f}); write the report elsewhere")
+
+
 def main(args):
     from .. import compare
 
@@ -55,8 +67,10 @@ def main(args):
 
     tolerances = dict(compare.parse_tolerance(s) for s in args.tolerance)
     scenes = [load_scene(s) for s in args.scene]
+    runs = parse_runs(args.runs)
+    refuse_report_among_inputs(Path(args.out), runs)
     with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
-        report = compare.compare(parse_runs(args.runs), Path(args.out), across_scenes=args.across_scenes,
+        report = compare.compare(runs, Path(args.out), across_scenes=args.across_scenes,
                                  scenes=scenes, tolerances=tolerances)
     for line in compare.headline_lines(compare.read_metrics(report.parent)):
         print(line)

@@ -44,8 +44,8 @@ class Task:
 
     @property
     def identity(self) -> str:
-        return json.dumps({"raw": self.raw, "path": self.path, "seed": self.seed, "engine": self.engine},
-                          sort_keys=True, default=str)
+        return json.dumps({"raw": self.raw, "path": self.path, "seed": self.seed, "engine": self.engine,
+                           "options": self.options}, sort_keys=True, default=str)
 
     @property
     def id(self) -> str:
@@ -237,6 +237,49 @@ def save(plan: Plan) -> Path:
     return root / MANIFEST
 
 
+def _inside(root: Path, rel, what: str) -> str:
+    """``root / rel`` for a path a plan names (run_dir, cache): relative, no '..', inside the plan
+    folder even with its links followed; ValueError otherwise (a plan is data from anyone)."""
+    if not isinstance(rel, str) or not rel or "\x00" in rel:
+        raise ValueError(f"{what} {rel!r}: must be a relative path inside the plan folder")
+    p = Path(rel)
+    if p.is_absolute() or ".." in p.parts or "\\" in rel:
+        raise ValueError(f"{what} {rel!r}: must be a relative path inside the plan folder, without '..'")
+    full = root / p
+    try:
+        full.resolve().relative_to(root.resolve())
+    except ValueError:
+        raise ValueError(f"{what} {rel!r}: leads outside the plan folder (through a link)") from None
+    return str(full)
+
+
+def _plan_options(engine: str, options) -> dict:
+    """A plan's run options, checked as the command line checks them. A plan never carries an MPI launcher:
+    `runout sweep` has no --mpirun, so one in a plan was written by someone else, and it would run."""
+    from .. import engines
+
+    if engine not in engines.names():
+        raise ValueError(f"engine {engine!r}: not one of {', '.join(engines.names())}")
+    if not isinstance(options, dict):
+        raise ValueError(f"options {options!r}: must be a table")
+    if "mpirun" in options:
+        raise ValueError("options.mpirun: a plan cannot name an MPI launcher (runout would run it); "
+                         "plan again with `runout sweep ... --plan`")
+    eng = engines.get(engine)
+    allowed = set(eng.options) | set(eng.write_options) | {"timeout"}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ValueError(f"options.{unknown[0]}: not an option of engine {engine!r} "
+                         f"(it takes {', '.join(sorted(allowed))})")
+    if "model" in options and not isinstance(options["model"], str):
+        raise ValueError(f"options.model {options['model']!r}: must be a model name")
+    try:
+        engines.check_options(engine, options)
+    except RunoutError as exc:
+        raise ValueError(f"options: {exc}") from None
+    return dict(options)
+
+
 def load(root) -> Plan:
     """The plan in folder ``root`` (SweepError naming the file when there is none or it is damaged)."""
     from .grid import Group
@@ -250,10 +293,19 @@ def load(root) -> Plan:
         if doc.get("format") != FORMAT or doc.get("version") != VERSION:
             raise ValueError(f"format {doc.get('format')!r} version {doc.get('version')!r}, "
                              f"expected {FORMAT!r} version {VERSION}")
-        cache = str(root / doc["cache"]) if doc.get("cache") else None
-        tasks = [Task(label=r["label"], seed=int(r["seed"]), run_dir=str(root / r["run_dir"]), raw=r["raw"],
-                      path=r["scene"], engine=r["engine"], options=dict(r["options"]), cache=cache)
-                 for r in doc["runs"]]
+        if not isinstance(doc.get("runs"), list) or not isinstance(doc.get("groups"), list):
+            raise ValueError("'runs' and 'groups' must be lists")
+        if not isinstance(doc.get("meta"), dict):
+            raise ValueError("'meta' must be a table")
+        cache = _inside(root, doc["cache"], "cache") if doc.get("cache") is not None else None
+        tasks = []
+        for r in doc["runs"]:
+            if not isinstance(r, dict) or not isinstance(r.get("raw"), dict) or not isinstance(r.get("scene"), str) \
+                    or not isinstance(r.get("label"), str) or type(r.get("seed")) is not int or r["seed"] < 0:
+                raise ValueError(f"run {str(r)[:80]!r}: needs a label, a seed >= 0, a scene path and its raw table")
+            tasks.append(Task(label=r["label"], seed=r["seed"], run_dir=_inside(root, r["run_dir"], "run_dir"),
+                              raw=r["raw"], path=r["scene"], engine=r["engine"],
+                              options=_plan_options(r["engine"], r["options"]), cache=cache))
         for t, r in zip(tasks, doc["runs"]):
             if t.id != r["id"]:      # edited by hand: its runs would not be the ones planned
                 raise ValueError(f"run {t.label} seed {t.seed}: its scene does not match its id {r['id']}")
@@ -270,6 +322,6 @@ def load(root) -> Plan:
                     raise ValueError(f"grid point {lab} names runs not in 'runs'")
                 point_tasks[(grp.name, lab)] = list(runs)
             groups.append(grp)
-    except (ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+    except (ValueError, KeyError, TypeError, AttributeError, RecursionError, json.JSONDecodeError) as exc:
         raise SweepError(f"{path}: not a readable sweep manifest ({exc})") from None
     return Plan(root=root, tasks=tasks, groups=groups, point_tasks=point_tasks, meta=doc["meta"], cache=cache)

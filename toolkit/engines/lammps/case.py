@@ -553,14 +553,15 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("#  5. Motion: velocity Verlet (nve/sphere" + (" disc: I = 0.5 m r^2" if scene.shape == "disk" else
                                                     ": I = 0.4 m r^2") + "), gravity, enforce2d.")
     a(f"#  6. Output: post/frame.<step>.txt every {pl.out_every} steps; thermo (step, atoms, kinetic and")
-    a(f"#     rotational energy) every {pl.sample} steps, where the rest and exit checks are made.")
+    a(f"#     rotational energy, the fastest grain's speed) every {pl.sample} steps, where the rest and exit")
+    a("#     checks are made.")
     a("#  7. Release: " + ("the gate's wall fixes are removed at t = 0." if gate else
                            (f"friction drop at step {pl.drop_step}: new pair_coeff, wall fixes replaced."
                             if pl.drop_step >= 0 else "none.")))
     a(f"#  8. Run: dt = {pl.dt:.6g} s = {scene.run.dt_fraction:g} x dt_crit ({pl.dt_crit:.6g} s), up to {pl.total} "
       f"steps in chunks of {pl.sample};")
     a("#     it stops when a grain is found behind a wall (tunnelling)" +
-      (f", or at rest (kinetic energy below {stop:g} x its peak)." if stop > 0 else "."))
+      (f", or at rest ({pl.rest.words()})." if stop > 0 else "."))
     a("")
     a("# ---- 1. domain")
     a("units            si")
