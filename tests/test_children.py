@@ -123,3 +123,63 @@ def test_sigterm_during_a_reference_run_records_the_interruption(tmp_path):
     info = json.loads((out / "result.json").read_text())
     assert info["stop"] == "interrupted" and "SIGTERM" in info["message"]
     assert proc.returncode == 130 and not (out / ".runout.lock").exists()
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` (children, their children ...), from /proc."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_bytes().rsplit(b")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out.update(kids)
+        todo.extend(kids)
+    return out
+
+
+def _running(pids) -> list[int]:
+    from toolkit.workers import alive
+
+    return [p for p in pids if alive(p)]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, sig):
+    # `run --seeds 4 --jobs 2` killed: its workers kept running, and one started a new run after the parent
+    # had died; now each worker watches the runout that started it
+    from conftest import SMALL_COLUMN, small_column
+
+    folder = tmp_path / "scene"
+    for s in (1, 2, 3, 4):
+        small_column(folder, s)
+    scene = folder / "long.toml"
+    scene.write_text(SMALL_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
+                     .replace("stop_when_kinetic_below = 1e-4", "stop_when_kinetic_below = 0.0"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "toolkit", "run", str(scene), "--seeds", "4", "--jobs", "2",
+                             "-o", str(out), "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 180
+    while time.time() < deadline and len(list(out.glob("*/frames/frame_00001.vtu"))) < 2:
+        time.sleep(0.2)
+    started = {p.parent.parent for p in out.glob("*/frames/frame_00001.vtu")}
+    kids = _descendants(proc.pid)
+    assert len(started) == 2 and kids, "the two first runs did not start"
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    deadline = time.time() + 20
+    while time.time() < deadline and _running(kids):
+        time.sleep(0.2)
+    left = _running(kids)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"worker processes still running 20 s after runout ended: {left}"
+    time.sleep(1.0)
+    now = {p.parent.parent for p in out.glob("*/frames/frame_00001.vtu")}
+    assert now == started, f"a run started after runout ended: {sorted(now - started)}"

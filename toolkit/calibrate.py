@@ -593,9 +593,7 @@ class DemEvaluator:
 
     def _settle(self):
         """Settle the base scene's K packings in parallel (kept in its packing cache)."""
-        from concurrent.futures import ProcessPoolExecutor
-
-        from . import packing
+        from . import packing, workers
 
         todo = [s for s in self.seeds if packing.cached(self.base, s, look_only=True) is None]
         if not todo:
@@ -605,11 +603,7 @@ class DemEvaluator:
             for s in todo:
                 packing.initial(self.base, s, progress=False)
             return
-        # a fork server, not fork: a DEM run in this process starts the OpenMP runtime, and GNU
-        # OpenMP aborts the children of a later fork
-        from .sweep.executors import worker_context
-
-        with ProcessPoolExecutor(max_workers=min(self.jobs, len(todo)), mp_context=worker_context()) as pool:
+        with workers.pool(min(self.jobs, len(todo))) as pool:
             for f in [pool.submit(_settle_one, self.base.raw, str(self.base.path), s) for s in todo]:
                 f.result()
 

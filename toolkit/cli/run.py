@@ -170,20 +170,16 @@ def _child_init(jobs: int = 1):
 def _parallel(sc, todo, options, args):
     """The runs in ``args.jobs`` worker processes: the packings are settled first (once each), then every
     (engine, packing) run; each worker keeps to one core."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    from .. import packing
+    from .. import packing, workers
     from ..engines.base import Interrupted, _Signals
 
-    # not fork: this process may have started OpenMP's threads already (the reference's kernels), and
-    # libgomp does not survive a fork; a fork server starts the workers from a clean process
-    ctx = multiprocessing.get_context("forkserver")
+    # workers from a fork server (toolkit.workers): this process may have started OpenMP's threads already
     seeds = sorted({seed for _, seed, _ in todo})
     print(f"{len(todo)} runs ({len(seeds)} packings) in {args.jobs} processes")
     done = []
-    with _Signals(), ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, initializer=_child_init,
-                                            initargs=(args.jobs,)) as pool:
+    with _Signals(), workers.pool(args.jobs, _child_init, (args.jobs,)) as pool:
         try:
             for f in as_completed([pool.submit(packing.initial, sc, s, True, False) for s in seeds]):
                 f.result()

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from .. import fileio
+from .. import workers as workers_mod
 from .grid import SweepError
 from .manifest import kept, packing_file, run_in_worker, run_task, settle_in_worker, settle_task
 
@@ -34,18 +35,10 @@ def to_settle(tasks) -> list:
     return out
 
 
-def worker_context():
-    """Worker processes from a fork server: this process may have started OpenMP's threads already
-    (the reference's kernels), and libgomp does not survive a fork."""
-    import multiprocessing
-
-    return multiprocessing.get_context("forkserver")
-
-
 def local(tasks, jobs: int, stream) -> list:
     """The tasks in ``jobs`` processes (in this process for jobs = 1); one progress line per run."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
     from ..dem.jit import share_cores
 
@@ -66,8 +59,7 @@ def local(tasks, jobs: int, stream) -> list:
             progress(stream, i + 1, total, rows[i], t_start)
         return rows
     workers = min(jobs, max(len(tasks), 1))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=worker_context(), initializer=share_cores,
-                             initargs=(workers,)) as pool:
+    with workers_mod.pool(workers, share_cores, (workers,)) as pool:
         try:
             if settle:
                 print(f"settling {len(settle)} packings", file=stream, flush=True)

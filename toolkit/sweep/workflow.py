@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from .. import budget
+from .. import budget, workers
 from .. import scene as scene_mod
 from ..errors import SceneError
 from . import executors, manifest, report
@@ -150,8 +150,6 @@ def execute(p: Plan, executor: str = "local", jobs: int | None = None, shard=Non
 
 def settle(p: Plan, jobs: int | None = None, stream=None) -> int:
     """Settle every packing of the plan once, now (into its cache); returns how many were settled."""
-    from concurrent.futures import ProcessPoolExecutor
-
     todo = executors.to_settle(p.tasks)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     if todo:
@@ -160,7 +158,7 @@ def settle(p: Plan, jobs: int | None = None, stream=None) -> int:
         for t in todo:
             manifest.settle_task(t)
     else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=executors.worker_context()) as pool:
+        with workers.pool(min(jobs, len(todo))) as pool:
             list(pool.map(manifest.settle_task, todo))
     return len(todo)
 
