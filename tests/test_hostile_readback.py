@@ -178,3 +178,152 @@ def test_compare_never_writes_its_report_into_a_compared_run(tmp_path, scene, ca
     assert rc == 2
     assert "write the report elsewhere" in capsys.readouterr().err
     assert (run / "result.json").is_file()
+
+
+# ---------------------------------------------------------------------------------------------
+# FIFOs and numbers
+
+
+def test_a_fifo_as_the_scene_is_refused_not_waited_on(tmp_path, capsys):
+    import os
+
+    path = tmp_path / "scene.toml"
+    os.mkfifo(path)
+    assert cli_main(["check", str(path)]) == 2
+    assert "FIFO" in capsys.readouterr().err
+
+
+def test_a_fifo_as_a_listed_frame_is_refused_not_waited_on(tmp_path, scene):
+    import os
+
+    from toolkit import results
+
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    res = results.read(out)
+    victim = res.frames[0][1]
+    victim.unlink()
+    os.mkfifo(victim)
+    with pytest.raises(RunoutError, match="FIFO"):
+        results.read(out).frame(0)
+
+
+def test_a_frame_list_naming_a_file_outside_the_run_is_refused(tmp_path, scene):
+    from toolkit import results
+
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    (out / "frames.pvd").write_text('<DataSet timestep="0" file="../../etc/passwd"/>')
+    with pytest.raises(RunoutError, match="outside the run folder"):
+        results.read(out)
+
+
+def test_a_fifo_in_the_packing_cache_is_passed_over(tmp_path, monkeypatch):
+    import os
+
+    from toolkit import packing
+
+    sc = small_column(tmp_path / "col", settled=False)
+    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    os.mkfifo(tmp_path / "cache" / f"packing-{packing.packing_key(sc, 1)}-0000.csv")
+    assert packing.cached(sc, 1) is None
+
+
+@pytest.mark.parametrize("key,text,words", [
+    ("material.density", "5e-324", "between 1e-30 and 1e+30"),
+    ("material.restitution", "1e-300", "between 1e-30 and 1e+30"),
+    ("material.kn", "9" * 400, "too large"),
+    ("material.kn", "9" * 5000, "thousands of digits"),
+    ("scene.gravity", "[0.0, -1e300]", "between 1e-30 and 1e+30"),
+    ("scene.gravity", "[" * 20000 + "]" * 20000, "nest too deep"),
+])
+def test_numbers_past_what_the_engines_compute_get_a_named_error(tmp_path, capsys, key, text, words):
+    # each divided by zero or overflowed in every engine, or ended in a traceback from the parser
+    from conftest import SMALL_COLUMN
+
+    table, name = key.split(".")
+    base = SMALL_COLUMN.format(seed=1)
+    lines = [ln for ln in base.splitlines() if not ln.startswith(f"{name} =")]
+    at = lines.index(f"[{table}]") + 1
+    lines.insert(at, f"{name} = {text}")
+    path = tmp_path / "scene.toml"
+    path.write_text("\n".join(lines) + "\n")
+    assert cli_main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------------------------
+# a user's files beside runout's, no forgery at all
+
+
+def test_new_force_never_writes_through_a_symlinked_scene(tmp_path, capsys):
+    target = tmp_path / "precious.toml"
+    target.write_text("mine")
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "scene.toml").symlink_to(target)
+    assert cli_main(["new", "column-collapse", str(tmp_path / "s"), "--force"]) == 2
+    assert "symbolic link" in capsys.readouterr().err and target.read_text() == "mine"
+
+
+def test_validate_scene_does_not_overwrite_a_file_without_force(tmp_path, capsys):
+    out = tmp_path / "mine.toml"
+    out.write_text("mine")
+    assert cli_main(["validate", "scene", "--aspect", "2", "-o", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err and out.read_text() == "mine"
+    assert cli_main(["validate", "scene", "--aspect", "2", "-o", str(out), "--force"]) == 0
+    assert "[scene]" in out.read_text()
+
+
+def test_animate_does_not_overwrite_a_file_without_force(tmp_path, scene, capsys):
+    run = tmp_path / "run"
+    engines.simulate("ref", scene, run, progress=False)
+    gif = tmp_path / "flow.gif"
+    gif.write_text("mine")
+    assert cli_main(["animate", str(run), "-o", str(gif)]) == 2
+    assert "--force" in capsys.readouterr().err and gif.read_text() == "mine"
+
+
+@pytest.mark.parametrize("command", ["sweep", "calibrate", "validate"])
+def test_a_study_refuses_a_folder_of_someone_elses_files(tmp_path, command, capsys):
+    # sweep -o DIR overwrote a user's sweep.md, sweep.csv and manifest.json; calibrate and validate alike
+    from toolkit import calibrate, validate
+    from toolkit.sweep import workflow
+
+    out = tmp_path / "mine"
+    out.mkdir()
+    for name in ("sweep.md", "manifest.json", "calibration.json", "validation.md"):
+        (out / name).write_text("mine")
+    sc = small_column(tmp_path / "col")
+    with pytest.raises(RunoutError, match="not empty and not a runout"):
+        if command == "sweep":
+            workflow.plan(sc, [("material.friction", [0.3, 0.5])], out_dir=out)
+        elif command == "calibrate":
+            calibrate.calibrate(sc.path, [calibrate.parse_target("front_q90=0.1")],
+                                [calibrate.parse_vary("material.friction=0.2:0.6")], out)
+        else:
+            validate.run_collapse(out, quick=True)
+    assert all((out / n).read_text() == "mine" for n in ("sweep.md", "manifest.json", "calibration.json"))
+
+
+def test_a_sweep_resumes_in_its_own_folder_and_no_other_kind(tmp_path):
+    from toolkit.sweep import workflow
+
+    sc = small_column(tmp_path / "col")
+    workflow.plan(sc, [("material.friction", [0.3, 0.5])], out_dir=tmp_path / "sw")
+    workflow.plan(sc, [("material.friction", [0.3, 0.5])], out_dir=tmp_path / "sw")   # its own: fine
+    from toolkit import validate
+
+    with pytest.raises(RunoutError, match="holds a runout sweep"):
+        validate.run_collapse(tmp_path / "sw", quick=True)
+
+
+def test_a_multi_packing_run_refuses_a_users_report_folder_before_running(tmp_path, scene, capsys):
+    # run --seeds 2 -o DIR overwrote a user's DIR/report/report.md, after all the runs
+    out = tmp_path / "out"
+    (out / "report").mkdir(parents=True)
+    (out / "report" / "report.md").write_text("mine")
+    assert cli_main(["run", str(scene.path), "--seeds", "2", "-o", str(out), "--no-progress"]) == 2
+    assert "report folder" in capsys.readouterr().err
+    assert (out / "report" / "report.md").read_text() == "mine" and not (out / "seed-0").exists()

@@ -162,11 +162,24 @@ def test_a_kept_record_without_a_stop_reason_is_run_again(tmp_path):
     import json
 
     t = S.Task(label="p", seed=1, run_dir=str(tmp_path), raw={}, path="x", engine="ref", options={})
-    (tmp_path / "result.json").write_text("{}")
+    (tmp_path / "result.json").write_text(json.dumps({"status": "ok", "stop": "at_rest", "at_rest": True}))
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok"}))
     assert S._kept(t) is None
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest"}))
     assert S._kept(t)["stop"] == "at_rest"
+
+
+def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
+    # --collect trusted a sweep-run.json saying ok beside a result.json saying unstable
+    import json
+
+    t = S.Task(label="p", seed=1, run_dir=str(tmp_path), raw={}, path="x", engine="ref", options={})
+    (tmp_path / "result.json").write_text(json.dumps({"status": "unstable", "stop": "unstable", "at_rest": False,
+                                                      "message": "unstable at step 9"}))
+    (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest",
+                                                         "at_rest": True, "usable": True}))
+    row = S._kept(t)
+    assert row["status"] == "unstable" and row["stop"] == "unstable" and not row["at_rest"] and not row["usable"]
 
 
 def test_each_point_is_judged_against_the_base_scenes_point_else_the_first(tmp_path):

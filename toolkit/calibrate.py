@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fileio
+from . import fileio, runfolder
 from . import scene as scene_mod
 from .errors import RunoutError, SceneError
 
@@ -702,6 +702,9 @@ def calibrate(scene_path, targets, keys, out_dir, seeds: int = 3, first_seed=Non
 
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
+    runfolder.claim_study_folder(out, "calibration", ("scenes", "runs", "calibration.json", "calibration.png"),
+                                 also_ours=lambda p: runfolder.json_says(p / "calibration.json", "method",
+                                                                        "local linear response surface"))
     t0 = time.perf_counter()
     if not targets:
         raise CalibrationError("nothing to calibrate to: give --target METRIC=VALUE[±SIGMA]")

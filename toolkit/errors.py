@@ -40,7 +40,10 @@ _NOVALUE = _NoValue()
 
 
 def _short(value) -> str:
-    text = repr(value) if not isinstance(value, str) else f'"{shown(value)}"'
+    try:
+        text = repr(value) if not isinstance(value, str) else f'"{shown(value)}"'
+    except (ValueError, RecursionError):   # an int past Python's digit limit, a list nested thousands deep
+        text = f"<{type(value).__name__} too large to show>"
     return text if len(text) <= 80 else text[:77] + "..."
 
 

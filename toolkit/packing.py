@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import machine, physics
+from . import fileio, machine, physics
 from .errors import RunoutError, SceneError
 from .geometry.distance import distance_to_segment
 from .fileio import atomic_open
@@ -181,8 +181,10 @@ def cached(scene, seed: int, look_only: bool = False):
     key = packing_key(scene, seed)
     for f in sorted(folder.glob(f"packing-{key}-*.csv")):
         try:
-            data = f.read_bytes()
-        except OSError:
+            data = fileio.read_regular(f, fileio.LIMITS["csv"])
+        except (OSError, ValueError) as exc:   # a FIFO or a device put there would block the read
+            if isinstance(exc, ValueError):
+                _note(f"the cached packing {f} {exc}: not used")
             continue
         if _checksum(data) == f.stem.rsplit("-", 1)[-1]:
             return f if look_only else read_csv(f)

@@ -48,9 +48,14 @@ def read_csv(path, label: str | None = None) -> Particles:
     (a scene may name any file) is refused at its first line without showing it."""
     import re
 
+    from .fileio import not_regular
+
     path = Path(path)
     label = label or path.name
     name = path.name
+    odd = not_regular(path)
+    if odd:
+        raise SceneError(label, "packing.file", str(path), f"cannot read it: it {odd}")
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             rows = list(csv.reader(fh))
@@ -126,6 +131,11 @@ def _parse_whole(header, body) -> Particles | None:
 def count_rows(path) -> int:
     """Lines after the header (an upper bound of the particles), counted without parsing: the size of
     an explicit packing known before it is read."""
+    from .fileio import not_regular
+
+    odd = not_regular(path)
+    if odd:
+        raise SceneError(Path(path).name, "packing.file", str(path), f"cannot read it: it {odd}")
     n, last = 0, b"\n"
     with open(path, "rb") as fh:
         while chunk := fh.read(1 << 20):

@@ -50,13 +50,27 @@ def read_pvd(run_dir) -> list[tuple[float, Path]]:
     """(time, path) of every frame listed in ``frames.pvd``."""
     import re
 
+    from . import fileio
+    from .errors import RunoutError
+
     run_dir = Path(run_dir)
     pvd = run_dir / "frames.pvd"
-    if not pvd.is_file():
+    if not (pvd.exists() or pvd.is_symlink()):
         return []
+    try:
+        text = fileio.read_regular(pvd, fileio.LIMITS["json"]).decode("utf-8", errors="replace")
+    except (OSError, ValueError) as exc:
+        raise RunoutError(f"{pvd}: cannot be read as a frame list ({exc})") from None
     out = []
-    for m in re.finditer(r'timestep="([^"]+)"[^>]*file="([^"]+)"', pvd.read_text()):
-        out.append((float(m.group(1)), run_dir / m.group(2)))
+    for m in re.finditer(r'timestep="([^"]+)"[^>]*file="([^"]+)"', text):
+        rel = m.group(2)
+        if rel.startswith("/") or ".." in Path(rel).parts or "\\" in rel:
+            raise RunoutError(f"{pvd}: lists the frame {rel[:200]!r}, outside the run folder")
+        try:
+            t = float(m.group(1))
+        except ValueError:
+            raise RunoutError(f"{pvd}: a frame's timestep {m.group(1)[:40]!r} is not a number") from None
+        out.append((t, run_dir / rel))
     return out
 
 
@@ -65,7 +79,11 @@ def read_frame(path):
     import meshio
 
     from .errors import RunoutError
+    from .fileio import not_regular
 
+    odd = not_regular(path)
+    if odd:
+        raise RunoutError(f"{path}: not a readable particle frame (it {odd})")
     try:
         m = meshio.read(str(path))
     except (ValueError, KeyError, IndexError) as exc:
@@ -108,15 +126,20 @@ def read(run_dir) -> Result:
 
     run_dir = Path(run_dir)
     rj = run_dir / "result.json"
-    if not rj.is_file():
+    from . import fileio
+
+    if not (rj.exists() or rj.is_symlink()):
         raise RunoutError(f"{run_dir}: no result.json (not a run folder, or the run did not finish)")
     try:
-        info = json.loads(rj.read_text())
-    except json.JSONDecodeError as exc:
-        raise RunoutError(f"{rj}: not valid JSON ({exc})") from None
+        info = json.loads(fileio.read_regular(rj, fileio.LIMITS["json"]))
+    except (OSError, ValueError, RecursionError) as exc:   # JSONDecodeError is a ValueError
+        raise RunoutError(f"{rj}: not a readable result ({exc})") from None
     if not isinstance(info, dict):
         raise RunoutError(f"{rj}: not a result (a JSON object with engine, status, ... expected)")
     fc = run_dir / "final.csv"
+    odd = fileio.not_regular(fc)
+    if odd:
+        raise RunoutError(f"{fc}: not a readable particle file (it {odd})")
     if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost
         final = read_csv(fc)
         ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1).astype(int)

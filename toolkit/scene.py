@@ -194,17 +194,26 @@ class Scene:
 
 def load(path) -> Scene:
     """Read and validate a scene file; raise SceneError for any problem."""
+    from . import fileio
+
     path = Path(path)
     try:
-        text = path.read_bytes()
+        text = fileio.read_regular(path, fileio.LIMITS["scene"])
     except OSError as exc:
         raise SceneError(path.name, "", _NOVALUE, f"cannot read the file ({exc.strerror})") from None
+    except ValueError as exc:
+        raise SceneError(path.name, "", _NOVALUE, f"the file {exc}") from None
     try:
         raw = tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError:
         raise SceneError(path.name, "", _NOVALUE, "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(path.name, "", _NOVALUE, f"not valid TOML ({exc})") from None
+    except RecursionError:
+        raise SceneError(path.name, "", _NOVALUE, "not a scene: its tables or arrays nest too deep") from None
+    except ValueError as exc:   # an integer of thousands of digits (Python's int limit)
+        why = "it holds an integer of thousands of digits" if "digits" in str(exc) else str(exc)
+        raise SceneError(path.name, "", _NOVALUE, f"not a scene ({why})") from None
     return from_dict(raw, path)
 
 
@@ -495,6 +504,8 @@ def _keys(v: "_Validator", table: dict, where: str, allowed: set):
             raise SceneError(v.file, key, table[k], f"unknown key{hint}")
 
 
+MAGNITUDE = 1e30   # the largest magnitude of a scene number, and 1/that the smallest but 0
+
 class _Validator:
     """Typed getters that raise SceneError with the key path."""
 
@@ -612,9 +623,16 @@ class _Validator:
     def _as_float(self, key, val, what="a number"):
         if isinstance(val, bool) or not isinstance(val, (int, float)):
             raise SceneError(self.file, key, val, f"must be {what}")
-        val = float(val)
+        try:
+            val = float(val)
+        except OverflowError:
+            raise SceneError(self.file, key, _NOVALUE, f"an integer too large for a number (at most {MAGNITUDE:g})") from None
         if not math.isfinite(val):
             raise SceneError(self.file, key, val, "must be finite")
+        if val != 0.0 and not (1.0 / MAGNITUDE <= abs(val) <= MAGNITUDE):
+            # a denormal density or a 1e-300 restitution divides by zero in every engine; 1e300 overflows
+            raise SceneError(self.file, key, val, f"must be 0 or between {1 / MAGNITUDE:g} and {MAGNITUDE:g} in "
+                             "magnitude (SI units: no scene needs more, and the engines' arithmetic breaks beyond)")
         return val
 
     def number(self, table, key, required=False, default=None, positive=False, minimum=None,

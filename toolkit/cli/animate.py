@@ -25,6 +25,7 @@ def add(sub):
     p.add_argument("--fps", type=common.positive_number(100.0), default=10.0, help="frames per second of the GIF")
     p.add_argument("--dpi", type=common.positive_number(1000.0), default=80)
     p.add_argument("--scene", default=None, help="scene file to draw the walls from")
+    p.add_argument("--force", action="store_true", help="replace the GIF if it exists")
     p.set_defaults(func=main)
 
 
@@ -116,7 +117,7 @@ def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> P
 
 
 def main(args):
-    common.check_writable(Path(args.out).parent, "the GIF's folder")
+    common.output_file(args.out, args.force, "GIF")
     out = animate(args.run, args.out, color=args.color, fps=args.fps, dpi=args.dpi, scene_path=args.scene)
     print(f"animation: {out}")
     return 0

@@ -110,6 +110,20 @@ def launcher(text: str) -> str:
 # before any work
 
 
+def output_file(path, force: bool, what: str = "output file") -> Path:
+    """``path`` for a command's single output file (-o FILE): refused when it exists, unless ``force``,
+    and always when it is a symbolic link or not a file (runout never writes through a link)."""
+    p = Path(path)
+    if p.is_symlink():
+        raise RunoutError(f"{p}: is a symbolic link; the {what} is not written through it (move it away)")
+    if p.exists() and not p.is_file():
+        raise RunoutError(f"{p}: exists and is not a file; give another {what}")
+    if p.exists() and not force:
+        raise RunoutError(f"{p}: exists; not overwritten (pass --force to replace it)")
+    check_writable(p.parent if str(p.parent) else Path("."), f"the {what}'s folder")
+    return p
+
+
 def check_writable(folder, what: str = "output folder"):
     """Raise RunoutError unless files can be written in ``folder`` (made if missing)."""
     from ..packing import writable_problem

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .. import engines
+from .. import engines, runfolder
 from ..errors import EngineError, RunoutError
 from . import common
 from .common import load_scene, progress_flag
@@ -87,6 +87,10 @@ def main(args):
     common.preflight(sc, [out] + [f for _, _, f in run_dirs(sc, out, names, args.seeds, args.seed)], args.seed,
                      allow_large=args.allow_large)
     todo = list(run_dirs(sc, out, names, args.seeds, args.seed))
+    problem = None if len(todo) < 2 or args.use_nonempty else runfolder.foreign_problem(out / "report",
+                                                                                          "report folder")
+    if problem:       # before any run, not after them all
+        raise RunoutError(problem)
     if args.jobs > 1 and len(todo) > 1:
         done = _parallel(sc, todo, options, args)
     else:
@@ -110,7 +114,8 @@ def main(args):
     if len(runs) > 1:
         from .. import compare
 
-        report = compare.compare(runs, out / "report")
+        with runfolder.RunFolder(out / "report", allow_foreign=args.use_nonempty, what="report folder"):
+            report = compare.compare(runs, out / "report")
         for line in compare.headline_lines(compare.read_metrics(report.parent)):
             print(line)
         print(f"comparison: {report}")

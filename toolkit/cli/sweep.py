@@ -42,6 +42,9 @@ def add(sub):
                    help="worker processes of the local executor (default: the number of CPUs)")
     p.add_argument("--timeout", type=common.timeout, default=None, help="seconds an external engine may run")
     p.add_argument("--force", action="store_true", help="rerun runs already in OUT (default: keep them)")
+    p.add_argument("--use-nonempty", action="store_true",
+                   help="write into a folder that is not a runout sweep, beside its files (none of the "
+                        "names the sweep writes may be taken)")
     add_model_option(p)
     p.add_argument("--allow-large", action="store_true",
                    help="plan grid points past the resource limits (memory, particle-steps, steps, frames, "
@@ -111,7 +114,8 @@ def main(args):
         raise RunoutError("--shard goes with --run DIR")
     if args.run or args.collect:
         _refuse(args, "--run / --collect (the plan holds the grid)", "scene", "--vary", "--set", "--study",
-                "--quick", "--seeds", "--seed", "--timeout", "--allow-large", "--tolerance", "--out")
+                "--quick", "--seeds", "--seed", "--timeout", "--allow-large", "--tolerance", "--out",
+                "--use-nonempty")
     if args.collect:
         _refuse(args, "--collect", "--force", "--jobs", "--scheduler", "--scheduler-file")
         return _done(sweep.collect(args.collect))
@@ -156,7 +160,7 @@ def main(args):
         grid = {"base": args.scene, "axes": [sweep.parse_assignment(v) for v in args.vary],
                 "seeds": args.seeds if args.seeds is not None else 2}
     grid.update(out_dir=out, engine=args.engine, first_seed=args.seed, fixed=fixed, options=options,
-                allow_large=args.allow_large,
+                allow_large=args.allow_large, use_nonempty=args.use_nonempty,
                 tolerances=dict(compare.parse_tolerance(t) for t in args.tolerance))
     if args.plan:
         _refuse(args, "--plan (shards run it later)", "--force", "--scheduler", "--scheduler-file")

@@ -64,6 +64,7 @@ def add(sub):
                    help="column width L0 in m (default 0.05)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene change")
     s.add_argument("-o", "--out", required=True, help="scene file to write")
+    s.add_argument("--force", action="store_true", help="replace the scene file if it exists")
     s.set_defaults(func=main_scene)
 
 
@@ -121,7 +122,7 @@ def main_scene(args):
             sc = sc.with_changes(fixed)
     except scene_mod.SceneError as exc:
         raise RunoutError(str(exc)) from None
-    common.check_writable(out.parent if str(out.parent) else ".")
+    common.output_file(out, args.force, "scene file")
     validate.write_scene(sc.raw, out, header=f"# column collapse of the validation study, nominal a = {args.aspect:g} "
                                              f"(settled about {validate.SETTLED_FRACTION * args.aspect:.3g}); "
                                              "written by runout validate scene")

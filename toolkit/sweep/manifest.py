@@ -134,14 +134,28 @@ def kept(task: Task):
     if not record.is_file():
         return None
     try:
-        row = json.loads(record.read_text())
-    except (json.JSONDecodeError, OSError):
+        row = json.loads(fileio.read_regular(record, fileio.LIMITS["json"]))
+    except (OSError, ValueError, RecursionError):
         return None
     # a run that failed before it started (a packing that cannot settle, a refused option) left no
     # result.json: its record is its end, and rerunning the same task would fail the same way
-    if not (run_dir / "result.json").is_file() and not row.get("failed_before_run"):
+    if not isinstance(row, dict) or row.get("identity") != task.identity or "stop" not in row:
         return None
-    return row if row.get("identity") == task.identity and "stop" in row else None
+    if not (run_dir / "result.json").is_file():
+        return row if row.get("failed_before_run") is True else None
+    # how the run ended is result.json's word, never the record's (a record saying ok beside a result
+    # saying unstable, edited or stale, is not believed)
+    try:
+        info = results.read(run_dir).info
+    except RunoutError:
+        return None
+    row.update(status=info.get("status", "failed"), message=str(info.get("message", "")))
+    _stop_fields(row, info)
+    for k in RUN_FIELDS:
+        if k != "t_stop":
+            row[k] = info.get(k)
+    row["t_stop"] = info.get("simulated_time") if row["at_rest"] else None
+    return row
 
 
 def run_task(task: Task) -> dict:
@@ -289,7 +303,7 @@ def load(root) -> Plan:
     if not path.is_file():
         raise SweepError(f"{path}: no sweep manifest here (make one with runout sweep SCENE --vary ... --plan {root})")
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(fileio.read_regular(path, fileio.LIMITS["json"]))
         if doc.get("format") != FORMAT or doc.get("version") != VERSION:
             raise ValueError(f"format {doc.get('format')!r} version {doc.get('version')!r}, "
                              f"expected {FORMAT!r} version {VERSION}")
@@ -322,6 +336,6 @@ def load(root) -> Plan:
                     raise ValueError(f"grid point {lab} names runs not in 'runs'")
                 point_tasks[(grp.name, lab)] = list(runs)
             groups.append(grp)
-    except (ValueError, KeyError, TypeError, AttributeError, RecursionError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, json.JSONDecodeError) as exc:
         raise SweepError(f"{path}: not a readable sweep manifest ({exc})") from None
     return Plan(root=root, tasks=tasks, groups=groups, point_tasks=point_tasks, meta=doc["meta"], cache=cache)

@@ -2,22 +2,35 @@
 (one executor, all runs or one shard), collect (the tables of whatever finished)."""
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
 
-from .. import budget, workers
+from .. import budget, fileio, runfolder, workers
 from .. import scene as scene_mod
-from ..errors import SceneError
+from ..errors import RunoutError, SceneError
 from . import executors, manifest, report
 from .grid import Group, SweepError, _check_axes, folder_name, format_value, grid, load_base, point_scene
 from .manifest import Plan, Task
 from .studies import STUDIES, study_groups
 
 
+WRITES = (manifest.MANIFEST, "runs", "cache", "sweep.csv", "runs.csv", "verdicts.json", "plots", "sweep.md")
+
+
+def _a_sweep(out: Path) -> bool:
+    """An older sweep folder (before the study marker): its manifest.json names a sweep."""
+    try:
+        doc = json.loads(fileio.read_regular(out / manifest.MANIFEST, fileio.LIMITS["json"]))
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == manifest.FORMAT
+
+
 def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
          fixed: dict | None = None, options=None, groups=None, title: str = "", own_cache: bool = False,
-         allow_large: bool = False, tolerances: dict | None = None) -> Plan:
+         allow_large: bool = False, tolerances: dict | None = None, use_nonempty: bool = False) -> Plan:
     """Every run of a sweep, each grid point validated and its cost checked (toolkit.budget) before
     anything runs; written to OUT/manifest.json. ``own_cache``: the runs' packings go to OUT/cache
     (a plan for other machines carries its packings), else where RUNOUT_CACHE or the scene puts them.
@@ -29,6 +42,10 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     verdicts of every point against its table's reference point: the point whose scene is the base
     scene (the standard one of a study), else the table's first point."""
     out = Path(out_dir)
+    try:
+        runfolder.claim_study_folder(out, "sweep", WRITES, use_nonempty, also_ours=_a_sweep)
+    except RunoutError as exc:
+        raise SweepError(str(exc)) from None
     fixed = dict(fixed or {})
     if seeds < 1:
         raise SweepError(f"--seeds {seeds}: must be >= 1")
@@ -206,12 +223,13 @@ def collect(p, how: str = "", stream=None) -> dict:
 def sweep(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
           jobs: int | None = None, fixed: dict | None = None, force: bool = False, options=None,
           groups=None, title: str = "", stream=None, executor: str = "local", scheduler=None,
-          scheduler_file=None, allow_large: bool = False, tolerances: dict | None = None) -> dict:
+          scheduler_file=None, allow_large: bool = False, tolerances: dict | None = None,
+          use_nonempty: bool = False) -> dict:
     """Plan, run every run with one executor and write the tables, plots and verdicts (:func:`collect`)."""
     executors.check(executor, scheduler, scheduler_file)
     p = plan(base, axes, out_dir, engine=engine, seeds=seeds, first_seed=first_seed, fixed=fixed,
              options=options, groups=groups, title=title, own_cache=executor != "local",
-             allow_large=allow_large, tolerances=tolerances)
+             allow_large=allow_large, tolerances=tolerances, use_nonempty=use_nonempty)
     execute(p, executor, jobs=jobs, force=force, scheduler=scheduler, scheduler_file=scheduler_file,
             stream=stream)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
