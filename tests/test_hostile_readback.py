@@ -327,3 +327,39 @@ def test_a_multi_packing_run_refuses_a_users_report_folder_before_running(tmp_pa
     assert cli_main(["run", str(scene.path), "--seeds", "2", "-o", str(out), "--no-progress"]) == 2
     assert "report folder" in capsys.readouterr().err
     assert (out / "report" / "report.md").read_text() == "mine" and not (out / "seed-0").exists()
+
+
+@pytest.mark.parametrize("field,value,words", [
+    ("energy", "x", "'energy' must be a table"),
+    ("seed", [1], "'seed' must be an integer"),
+    ("engine", 5, "'engine' must be text"),
+    ("energy", {"t": [0.0, 1.0], "kinetic": [1.0]}, "different lengths"),
+    ("energy", {"t": ["a"], "kinetic": [1.0]}, "list of numbers"),
+    ("at_rest", "yes", "true or false"),
+    ("differences", "none", "list of texts"),
+])
+def test_a_forged_result_field_is_named_not_a_traceback(tmp_path, scene, capsys, field, value, words):
+    # each ended in a traceback inside compare
+    runs = []
+    for k in (1, 2):
+        run = tmp_path / f"r{k}"
+        engines.simulate("ref", scene, run, progress=False)
+        runs.append(run)
+    info = json.loads((runs[0] / "result.json").read_text())
+    info[field] = value
+    (runs[0] / "result.json").write_text(json.dumps(info))
+    rc = cli_main(["compare", f"a={runs[0]}", f"b={runs[1]}", "-o", str(tmp_path / "report")])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and "Traceback" not in err, err
+
+
+def test_text_ids_in_final_csv_are_named(tmp_path, scene):
+    from toolkit import results
+
+    run = tmp_path / "run"
+    engines.simulate("ref", scene, run, progress=False)
+    text = (run / "final.csv").read_text().splitlines()
+    text[1] = "abc," + text[1].split(",", 1)[1]
+    (run / "final.csv").write_text("\n".join(text) + "\n")
+    with pytest.raises(RunoutError, match="id column"):
+        results.read(run)

@@ -136,16 +136,67 @@ def read(run_dir) -> Result:
         raise RunoutError(f"{rj}: not a readable result ({exc})") from None
     if not isinstance(info, dict):
         raise RunoutError(f"{rj}: not a result (a JSON object with engine, status, ... expected)")
+    problem = info_problem(info)
+    if problem:
+        raise RunoutError(f"{rj}: {problem}")
     fc = run_dir / "final.csv"
     odd = fileio.not_regular(fc)
     if odd:
         raise RunoutError(f"{fc}: not a readable particle file (it {odd})")
     if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost
         final = read_csv(fc)
-        ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1).astype(int)
+        try:
+            ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1)
+        except ValueError as exc:
+            raise RunoutError(f"{fc}: its id column is not numbers ({exc})") from None
+        if len(ids) != len(final) or not np.all(np.isfinite(ids)) or np.any(ids != np.round(ids)) or np.any(ids < 0):
+            raise RunoutError(f"{fc}: its id column must hold one whole number >= 0 per particle")
+        ids = ids.astype(int)
     else:
         final, ids = Particles.at_rest([], [], []), np.zeros(0, dtype=int)
     return Result(path=run_dir, info=info, final=final, ids=ids, frames=read_pvd(run_dir))
+
+
+_TEXT = ("engine", "engine_version", "scene", "scene_sha256", "status", "stop", "message")
+_NUMBER = ("n_particles", "dt", "dt_crit", "steps", "simulated_time", "wall_seconds", "particle_steps_per_second",
+           "lost")
+
+
+def _number(v) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+
+
+def info_problem(info: dict) -> str | None:
+    """What is wrong with the fields of a result.json that runout reads (their types; the energy series of
+    equal lengths), or None. A result folder may come from anyone: a wrong field is named here, not met as
+    a traceback deep inside the comparison."""
+    for k in _TEXT:
+        if k in info and info[k] is not None and not isinstance(info[k], str):
+            return f"'{k}' must be text, not {type(info[k]).__name__}"
+    if "seed" in info and (isinstance(info["seed"], bool) or not isinstance(info["seed"], int)):
+        return f"'seed' must be an integer, not {type(info['seed']).__name__}"
+    for k in _NUMBER:
+        if k in info and not _number(info[k]):
+            return f"'{k}' must be a number, not {type(info[k]).__name__}"
+    if "at_rest" in info and not isinstance(info["at_rest"], bool):
+        return "'at_rest' must be true or false"
+    for k in ("runout", "energy", "rest"):
+        if k in info and info[k] is not None and not isinstance(info[k], dict):
+            return f"'{k}' must be a table"
+    if isinstance(info.get("runout"), dict) and not all(_number(v) for v in info["runout"].values()):
+        return "'runout' must hold numbers"
+    energy = info.get("energy") or {}
+    lengths = set()
+    for k, v in energy.items():
+        if not isinstance(v, list) or not all(_number(x) for x in v):
+            return f"'energy.{k}' must be a list of numbers"
+        lengths.add(len(v))
+    if len(lengths) > 1:
+        return f"the 'energy' series have different lengths ({', '.join(map(str, sorted(lengths)))})"
+    diffs = info.get("differences", [])
+    if not isinstance(diffs, list) or not all(isinstance(d, str) for d in diffs):
+        return "'differences' must be a list of texts"
+    return None
 
 
 def base_info(scene, engine: str, engine_version: str, seed: int) -> dict:
