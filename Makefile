@@ -7,7 +7,7 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
 YADE_MODEL ?= native
 
-.PHONY: setup engines test test-nojit demo inputs bench study
+.PHONY: setup engines test test-fast test-nojit demo inputs bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test,dask]'
@@ -25,6 +25,11 @@ engines:
 test: setup
 	$(PY) -m pytest -q -ra
 	$(MAKE) test-nojit
+
+# the inner loop: no YADE, LIGGGHTS or LAMMPS run and no slow physics (tests/conftest.py marks the
+# tests that run an engine); after `make setup` once
+test-fast:
+	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider
 
 # the kernels as plain Python: readable, debuggable, and covered by the same oracle tests
 test-nojit:

@@ -48,6 +48,34 @@ def trajectories(res):
     return np.asarray(ts), {k: np.asarray(v) for k, v in cols.items()}
 
 
+EXTERNAL = tuple(engines.with_inputs())          # yade, liggghts, lammps: programs of their own
+_ENGINE_FILES = {"test_yade.py", "test_yade_native.py", "test_liggghts.py", "test_lammps.py"}
+
+
+def _needs_an_engine(item) -> bool:
+    """Whether a test runs YADE, LIGGGHTS or LAMMPS: an engine parameter (alone or first of a tuple),
+    an engine's own test file, a skip that names one, or its name."""
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    for v in params.values():
+        first = v[0] if isinstance(v, (tuple, list)) and v else v
+        if isinstance(first, str) and first in EXTERNAL:
+            return True
+    if item.path.name in _ENGINE_FILES:
+        return True
+    for m in item.iter_markers("skipif"):
+        if any(w in str(m.kwargs.get("reason", "")) for w in ("YADE", "LIGGGHTS", "LAMMPS")):
+            return True
+    name = item.name.lower()
+    return any(e in name for e in EXTERNAL)
+
+
+def pytest_collection_modifyitems(config, items):
+    # the `engine` marker is set here, so that `make test-fast` (-m "not engine") needs no list kept by hand
+    for item in items:
+        if _needs_an_engine(item):
+            item.add_marker(pytest.mark.engine)
+
+
 @pytest.fixture(params=engines.with_inputs())
 def external_engine(request):
     """YADE and LIGGGHTS in turn, for comparisons against the reference; skipped where not installed."""

@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fileio, runfolder
+from . import fileio, studyfolder
 from . import scene as scene_mod
 from .errors import RunoutError, SceneError
 
@@ -702,8 +702,8 @@ def calibrate(scene_path, targets, keys, out_dir, seeds: int = 3, first_seed=Non
 
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
-    runfolder.claim_study_folder(out, "calibration", ("scenes", "runs", "calibration.json", "calibration.png"),
-                                 also_ours=lambda p: runfolder.json_says(p / "calibration.json", "method",
+    studyfolder.claim_study_folder(out, "calibration", ("scenes", "runs", "calibration.json", "calibration.png"),
+                                 also_ours=lambda p: studyfolder.json_says(p / "calibration.json", "method",
                                                                         "local linear response surface"))
     t0 = time.perf_counter()
     if not targets:

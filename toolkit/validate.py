@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fileio, runfolder
+from . import fileio, studyfolder
 from . import scene as scene_mod
 from .errors import RunoutError
 
@@ -591,8 +591,8 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     OUT/validation.json, OUT/runs.csv and OUT/figures/*.png. Returns the JSON's dict."""
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
-    runfolder.claim_study_folder(out, "validation",
-                                 also_ours=lambda p: runfolder.json_says(p / "validation.json", "study", "collapse"))
+    studyfolder.claim_study_folder(out, "validation",
+                                 also_ours=lambda p: studyfolder.json_says(p / "validation.json", "study", "collapse"))
     t0, load0 = time.perf_counter(), _load()
     spec = STUDIES["collapse"]["quick" if quick else "full"]
     k = spec[1] if seeds is None else int(seeds)
@@ -935,8 +935,8 @@ def run_effects(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
     when both write to the same OUT."""
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
-    runfolder.claim_study_folder(out, "effects validation",
-                                 also_ours=lambda p: runfolder.json_says(p / "effects.json", "study", "effects"))
+    studyfolder.claim_study_folder(out, "effects validation",
+                                 also_ours=lambda p: studyfolder.json_says(p / "effects.json", "study", "effects"))
     t0, load0 = time.perf_counter(), _load()
     aspects, k, n_across = EFFECTS["quick" if quick else "full"]
     k = k if seeds is None else int(seeds)

@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from .. import budget, fileio, runfolder, workers
+from .. import budget, fileio, studyfolder, workers
 from .. import scene as scene_mod
 from ..errors import RunoutError, SceneError
 from . import executors, manifest, report
@@ -43,7 +43,7 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     scene (the standard one of a study), else the table's first point."""
     out = Path(out_dir)
     try:
-        runfolder.claim_study_folder(out, "sweep", WRITES, use_nonempty, also_ours=_a_sweep)
+        studyfolder.claim_study_folder(out, "sweep", WRITES, use_nonempty, also_ours=_a_sweep)
     except RunoutError as exc:
         raise SweepError(str(exc)) from None
     fixed = dict(fixed or {})
