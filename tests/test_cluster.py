@@ -66,6 +66,7 @@ def _plan(local, tmp_path, *extra, fresh: bool = False) -> Path:
         if not first.is_dir():
             assert cli_main(["sweep", local["scene"], *VARY, "--jobs", "1", "--plan", str(first)]) == 0
         shutil.copytree(first / "cache", plan / "cache")
+        shutil.copyfile(first / ".runout-study.json", plan / ".runout-study.json")   # a sweep's own folder
     assert cli_main(["sweep", local["scene"], *VARY, "--jobs", "1", "--plan", str(plan), *extra]) == 0
     return plan
 

@@ -434,11 +434,17 @@ def test_a_billion_segments_is_refused(tmp_path):
 
 
 def test_tolerance_below_round_off_is_refused(tmp_path):
-    # tolerance = 1e-300 never finished cutting the spline
+    # tolerance = 1e-300 never finished cutting the spline (now below any scene number, refused as such);
+    # 1e-20 is a number, but below the curve's round-off
     def change(raw):
-        raw["slope"][0] = {"id": "slope", "points": [[0.0, 0.1], [0.1, 0.02], [0.3, 0.0]], "tolerance": 1e-300}
-    with pytest.raises(SceneError, match=r"slope\[0\].tolerance = 1e-300: must be >= 3e-10 m"):
+        raw["slope"][0] = {"id": "slope", "points": [[0.0, 0.1], [0.1, 0.02], [0.3, 0.0]], "tolerance": 1e-20}
+    with pytest.raises(SceneError, match=r"slope\[0\].tolerance = 1e-20: must be >= 3e-10 m"):
         load_with(tmp_path, change)
+
+    def tiny(raw):
+        raw["slope"][0] = {"id": "slope", "points": [[0.0, 0.1], [0.1, 0.02], [0.3, 0.0]], "tolerance": 1e-300}
+    with pytest.raises(SceneError, match=r"slope\[0\].tolerance = 1e-300: must be 0 or between 1e-30"):
+        load_with(tmp_path, tiny)
 
 
 def test_bow_tie_packing_region_is_an_error(tmp_path):
