@@ -363,3 +363,15 @@ def test_text_ids_in_final_csv_are_named(tmp_path, scene):
     (run / "final.csv").write_text("\n".join(text) + "\n")
     with pytest.raises(RunoutError, match="id column"):
         results.read(run)
+
+
+@pytest.mark.parametrize("pid", [2 ** 70, -5, "12", True])
+def test_a_lock_holding_an_impossible_pid_is_taken_over(tmp_path, scene, pid):
+    # a lock holding pid 2^70 ended in an OverflowError
+    import socket
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / runfolder.LOCK).write_text(json.dumps({"pid": pid, "host": socket.gethostname()}))
+    engines.simulate("ref", scene, out, progress=False)
+    assert (out / "result.json").is_file() and not (out / runfolder.LOCK).exists()

@@ -296,16 +296,9 @@ def _alive(holder: dict) -> bool:
         return True
     if holder.get("host") != socket.gethostname():
         return True    # another machine's run: cannot tell, so it holds the folder
-    pid = holder.get("pid")
-    if not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    from .workers import alive
+
+    return alive(holder.get("pid"))
 
 
 def active_for(path) -> "RunFolder | None":

@@ -75,10 +75,13 @@ def _watch(parent: int):
 
 
 def alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (a zombie counts as gone: its runout has ended)."""
+    """Whether process ``pid`` runs on this machine (a zombie counts as gone: its runout has ended; a pid
+    that no process can have, as a forged lock may hold, is not running)."""
+    if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
+        return False
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):
         return False
     except PermissionError:
         return True
