@@ -29,6 +29,7 @@ restitution = {e}
 damping = "{damping}"
 rolling_friction = {mur}
 no_tension = {no_tension}
+{extra}
 [[slope]]
 id = "box"
 kind = "polyline"
@@ -55,9 +56,9 @@ def ref_run(scene, particles, out, sim=None):
 
 
 def box_scene(tmp_path, parts, g=0.0, kn=1e4, kt=5e3, mu=0.5, e=0.5, damping="viscous", mur=0.0,
-              no_tension="true", dtf=0.2):
+              no_tension="true", dtf=0.2, extra=""):
     return write_scene(tmp_path, BOX.format(g=g, kn=kn, kt=kt, mu=mu, e=e, damping=damping, mur=mur,
-                                            no_tension=no_tension, dtf=dtf), parts)
+                                            no_tension=no_tension, dtf=dtf, extra=extra), parts)
 
 
 def random_box_particles(overlap=0.15, seed=3, speed=0.05, pitch=0.0024):
@@ -122,6 +123,64 @@ def test_kernels_agree_with_numpy_oracle(tmp_path, no_tension, mur, threads, sor
     S2, Sw2 = listed_springs(sim)  # (a touching pair missing from the lists would show here too)
     np.testing.assert_allclose(S2, S1, rtol=1e-12, atol=1e-20)
     np.testing.assert_allclose(Sw2, Sw1, rtol=1e-12, atol=1e-20)
+
+
+def listed_rolling_springs(sim):
+    """The epsd rolling springs as dense matrices like :func:`listed_springs`: pairs [a, b] with a < b
+    (kernel indices) hold the torque on a (the kernels keep the torque on the grain of lower id)."""
+    n, g = sim.n, sim.geometry
+    M, Mw = np.zeros((n, n)), np.zeros((n, g.n_segments + len(g.vert)))
+    order, ids = sim.iw[L.ORDER], sim.iw[L.ID]
+    for q in range(sim.iprm[L.I_NRANK]):
+        i = order[q]
+        for k in range(sim.pp_start[q], sim.pp_start[q + 1]):
+            j = sim.pp_j[k]
+            on_low_id = sim.pp_m[k]
+            a, b = min(i, j), max(i, j)
+            M[a, b] = on_low_id if ids[a] < ids[b] else -on_low_id
+        for k in range(sim.pw_start[q], sim.pw_start[q + 1]):
+            Mw[i, sim.pw_f[k]] = sim.pw_m[k]
+    return M, Mw
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("threads,sort_every,etar", [(1, 0, 0.0), (2, 1, 0.3)])
+def test_kernels_agree_with_numpy_oracle_on_the_rolling_spring(tmp_path, threads, sort_every, etar):
+    # the epsd rolling law (spring, cap, dashpot below the cap) in the kernels is the one the oracle
+    # states, whichever grain owns a pair after a reordering
+    sc = box_scene(tmp_path, random_box_particles(), mur=0.3, no_tension="true",
+                   extra=f'rolling_model = "epsd"\nrolling_stiffness = 1.5\nrolling_damping = {etar}')
+    sim = Simulation(sc, packing.initial(sc), max_overlap=10.0, threads=threads, sort_every=sort_every)
+    sim.evaluate_forces()
+    rng = np.random.default_rng(6)
+    npp, nw = sim.pp_start[-1], sim.pw_start[-1]
+    sim.pp_s[:npp] = rng.normal(0, 2e-6, npp)
+    sim.pw_s[:nw] = rng.normal(0, 2e-6, nw)
+    # springs from well below their cap to well above it (then the cap and no dashpot)
+    sim.pp_m[:npp] = rng.normal(0, 2e-4, npp)
+    sim.pw_m[:nw] = rng.normal(0, 2e-4, nw)
+    S, Sw = listed_springs(sim)
+    M, Mw = listed_rolling_springs(sim)
+    sim.evaluate_forces(rebuild=False)
+    st, p, g = sim.state, sim.prm, sim.geometry
+    args = (st[L.X], st[L.Y], st[L.VX], st[L.VY], st[L.W], st[L.R], st[L.INVM], st[L.INVI])
+    law = (p[L.P_KN], p[L.P_KT], p[L.P_C0])
+    fx, fy, tq, S1, M1 = oracle.pair_forces(*args, S, *law, p[L.P_MU], p[L.P_MUR], True, p[L.P_DT], roll=M,
+                                            krf=1.5, etar=etar)
+    vsegs = [list(np.flatnonzero((g.seg_vert == v).any(axis=1))) for v in range(len(g.vert))]
+    wx, wy, wt, Sw1, Mw1 = oracle.wall_forces(*args, g.seg, sim.seg_mu, g.vert, sim.vert_mu, vsegs, g.seg_vert,
+                                              Sw, *law, p[L.P_MUR], True, p[L.P_DT], roll=Mw, krf=1.5, etar=etar)
+    a, b = np.nonzero(M1)
+    assert len(a) > 50 and (Mw1 != 0).sum() > 5
+    reff = st[L.R][a] * st[L.R][b] / (st[L.R][a] + st[L.R][b])
+    elastic = M[a, b] - 1.5 * p[L.P_KT] * reff**2 * (st[L.W][a] - st[L.W][b]) * p[L.P_DT]
+    capped = np.abs(M1[a, b]) < np.abs(elastic) * (1 - 1e-9)
+    assert capped.sum() > 10 and (~capped).sum() > 10  # both regimes: below the cap and at it
+    np.testing.assert_allclose(st[L.TQ], tq + wt, rtol=1e-12, atol=1e-12 * np.abs(tq + wt).max())
+    np.testing.assert_allclose(st[L.FX], fx + wx, rtol=1e-12, atol=1e-12 * np.abs(fx + wx).max())
+    M2, Mw2 = listed_rolling_springs(sim)
+    np.testing.assert_allclose(M2, M1, rtol=1e-12, atol=1e-22)
+    np.testing.assert_allclose(Mw2, Mw1, rtol=1e-12, atol=1e-22)
 
 
 @pytest.mark.nojit

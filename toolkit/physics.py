@@ -12,8 +12,14 @@ The contact model all three engines reproduce:
 * tangential force: Cundall's incremental spring ``kt``, capped at ``mu*max(Fn, 0)`` (rescaled on
   sliding; no friction while the dashpot pulls); the contact point is the middle of the overlap, so
   the arm of its moment is ``r - delta/2`` (as in YADE's ScGeom and LIGGGHTS).
-* rolling resistance: a constant torque ``mu_r * r_eff * |Fn|`` opposing the relative rolling,
-  ``r_eff = r1*r2/(r1+r2)`` (wall: r).
+* rolling resistance, ``material.rolling_model``, with ``r_eff = r1*r2/(r1+r2)`` (wall: r):
+  ``"constant"``: a torque ``mu_r * r_eff * |Fn|`` opposing the relative spin (the dissertation's; no
+  static regime: a grain held by it on a slope creeps); ``"epsd"``: the elastic-plastic spring-dashpot
+  of Iwashita & Oda (1998) and Ai et al. (2011, model C): a spring torque ``M -= k_r * (w1 - w2) dt``
+  per contact, ``k_r = rolling_stiffness * kt * r_eff^2`` (:func:`rolling_stiffness`), capped at
+  ``mu_r * r_eff * max(Fn, 0)``, plus a dashpot ``rolling_damping * 2 sqrt(I_r k_r)`` below the cap
+  (``1/I_r = sum 1/(I + m r^2)``). A grain then stands on a slope up to ``tan(theta) = mu_r`` and
+  rolls at the cap beyond it.
 """
 from __future__ import annotations
 
@@ -180,11 +186,48 @@ def pull_impulse(z: float) -> float:
     return restitution_of(z, True) - restitution_of(z, False)
 
 
+def epsd(material) -> bool:
+    """Whether the scene's rolling resistance is the elastic-plastic spring-dashpot (and acts)."""
+    return material.rolling_model == "epsd" and material.rolling_friction > 0 and material.kt > 0
+
+
+def rolling_stiffness(scene, reff):
+    """Rolling spring k_r (N m/rad) of a contact of effective radius reff (m): rolling_stiffness x kt x
+    reff^2 -- LAMMPS' ``rolling sds`` k_roll = kt (N/m) acting at the arm reff, and LIGGGHTS' epsd2."""
+    return scene.material.rolling_stiffness * scene.material.kt * np.asarray(reff, dtype=float) ** 2
+
+
+def _wall_modes(scene, r: float, kr: float) -> tuple[float, float]:
+    """Squared angular frequencies (rad^2/s^2) (slow, fast) of a grain of radius r on a rigid wall,
+    held by the tangential spring kt at the arm r and by a rolling spring kr: the eigenvalues of
+    M^-1 K, M = diag(m, I), K = [[kt, kt r], [kt r, kt r^2 + kr]] (the normal mode is apart). The slow
+    mode is the grain rocking about its contact point, the fast one the tangential-rotational mode."""
+    m = float(mass(scene, r))
+    inertia_ = inertia_factor(scene) * m * r * r
+    kt = scene.material.kt
+    tr = kt / m + (kt * r * r + kr) / inertia_
+    det = kt * kr / (m * inertia_)
+    root = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+    return max(tr / 2.0 - root, 0.0), tr / 2.0 + root
+
+
+def rocking_period(scene, r: float) -> float:
+    """Period (s) of a grain of radius r (m) rocking on a flat wall under the epsd rolling spring
+    without slipping (the slow mode of :func:`_wall_modes`; k_r = rolling_stiffness kt r^2); inf
+    without the spring."""
+    if not epsd(scene.material):
+        return math.inf
+    slow, _ = _wall_modes(scene, r, float(rolling_stiffness(scene, r)))
+    return 2.0 * math.pi / math.sqrt(slow) if slow > 0 else math.inf
+
+
 def critical_time_step(scene, rmin: float) -> dict:
     """Critical step (s) of the lightest particle against a rigid wall, for each mode.
 
     normal: 2*sqrt(m/kn). tangential-rotational: the tangential spring drives the contact point,
-    whose effective mass is m*I/(I + m r^2), so 2*sqrt(m_t/kt). The smaller is ``dt_crit``.
+    whose effective mass is m*I/(I + m r^2), so 2*sqrt(m_t/kt); with the epsd rolling spring the
+    rotation is stiffer still (the fast mode of :func:`_wall_modes`, 2/omega: for a sphere and
+    rolling_stiffness 1 the step is 0.79 of the one without it). The smaller is ``dt_crit``.
     A contact between two particles has half the mass, so an isolated pair is stable up to
     dt_fraction 1/sqrt(2); a dense packing (several contacts each) needs about 0.3 or less."""
     m = float(mass(scene, rmin))
@@ -192,6 +235,9 @@ def critical_time_step(scene, rmin: float) -> dict:
     mt = m * f / (1.0 + f)
     normal = 2.0 * math.sqrt(m / scene.material.kn)
     tangential = 2.0 * math.sqrt(mt / scene.material.kt) if scene.material.kt > 0 else math.inf
+    if epsd(scene.material):
+        _, fast = _wall_modes(scene, rmin, float(rolling_stiffness(scene, rmin)))
+        tangential = 2.0 / math.sqrt(fast)
     return {"normal": normal, "tangential": tangential, "dt_crit": min(normal, tangential)}
 
 

@@ -27,6 +27,7 @@ DAMPING = ("viscous", "local", "both", "none")
 CURVE_KINDS = ("spline", "pchip", "polyline")   # cubic curves cut into chords, or straight as given
 RELEASES = ("gate", "friction_drop", "none")
 RESTITUTION_MODELS = ("exact", "linear")
+ROLLING_MODELS = ("constant", "epsd")
 
 # What the strings of a scene may hold (README, "Safety"). A scene file is data shared like a document:
 # its strings reach file names, engine inputs and terminals, so they are held to what is harmless in all.
@@ -55,11 +56,18 @@ class Material:
     restitution: float      # normal coefficient of restitution, sets each contact's dashpot
     damping: str            # viscous | local | both | none
     local_damping: float    # Cundall's alpha, used when damping is local or both
-    rolling_friction: float  # dimensionless coefficient of the constant rolling torque
+    rolling_friction: float  # mu_r: the rolling torque (constant) or its cap (epsd) is mu_r*r_eff*|Fn|
     no_tension: bool        # clip the normal force at zero (no attraction from the dashpot)
     # how restitution sets the dashpot: "exact" (a head-on impact rebounds at restitution, clip and
     # all) or "linear" (the textbook zeta of the unclipped law); see physics.damping_ratio
     restitution_model: str = "exact"
+    # rolling resistance: "constant" (a torque mu_r*r_eff*|Fn| against the relative spin, the
+    # dissertation's) or "epsd" (an elastic-plastic spring-dashpot: a spring k_r = rolling_stiffness *
+    # kt * r_eff^2 (N m/rad) capped at mu_r*r_eff*max(Fn, 0), with a dashpot of rolling_damping x its
+    # critical value below the cap; see physics.rolling_stiffness)
+    rolling_model: str = "constant"
+    rolling_stiffness: float = 1.0
+    rolling_damping: float = 0.0
 
     @property
     def viscous(self) -> bool:
@@ -234,7 +242,7 @@ def from_dict(raw: dict, path) -> Scene:
     mt = v.table(raw, "material", required=True)
     _keys(v, mt, "material", {"density", "kn", "kt", "friction", "wall_friction", "restitution",
                               "damping", "local_damping", "rolling_friction", "no_tension",
-                              "restitution_model"})
+                              "restitution_model", "rolling_model", "rolling_stiffness", "rolling_damping"})
     friction = v.number(mt, "material.friction", default=0.5, minimum=0.0)
     damping = v.choice(mt, "material.damping", DAMPING, default="viscous")
     material = Material(
@@ -251,7 +259,13 @@ def from_dict(raw: dict, path) -> Scene:
         rolling_friction=v.number(mt, "material.rolling_friction", default=0.0, minimum=0.0),
         no_tension=v.boolean(mt, "material.no_tension", default=True),
         restitution_model=v.choice(mt, "material.restitution_model", RESTITUTION_MODELS, default="exact"),
+        rolling_model=v.choice(mt, "material.rolling_model", ROLLING_MODELS, default="constant"),
+        rolling_stiffness=v.number(mt, "material.rolling_stiffness", default=1.0, positive=True),
+        rolling_damping=v.number(mt, "material.rolling_damping", default=0.0, minimum=0.0),
     )
+    if material.rolling_model == "epsd" and material.rolling_friction > 0 and material.kt <= 0:
+        raise SceneError(v.file, "material.kt", material.kt,
+                         'must be > 0 with rolling_model = "epsd": the rolling spring is rolling_stiffness * kt * r_eff^2')
 
     curves, late_warnings = [], []
     for i, c in enumerate(v.array_of_tables(raw, "slope")):

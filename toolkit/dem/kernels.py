@@ -1,7 +1,8 @@
 """Numba kernels of the reference 2D DEM: arrays in, arrays out, no Python objects.
 
 The contact law is the one stated in :mod:`toolkit.physics` (linear spring-dashpot, Cundall's
-incremental tangential spring with a Coulomb cap, constant rolling torque); time integration is the
+incremental tangential spring with a Coulomb cap, rolling resistance as a constant torque or an
+elastic-plastic spring-dashpot); time integration is the
 explicit central-difference (leapfrog) scheme of dynamic relaxation: velocities live at half steps.
 
 Contact detection: at each list build the live particles are ordered by cell -- a stable counting
@@ -57,7 +58,7 @@ from .layout import (BAD_ENERGY, BAD_NAN, BAD_OVERLAP, BAD_TUNNEL, CHUNK, CNT_P,
                      D_REBUILDS, D_SORTS, D_STEPS, D_WHAT, D_WHO, FX, FY, GROW_PAIRS, GROW_WALLS, ID, INVI, INVM,
                      I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG, I_NSTRIP, I_SORT_EVERY, I_THREADS, I_WNCX,
                      I_WNCY, MAX_STRIPS, NC_ACC, NROWS, NSACC_CLEAR, OK, OLD_RANK, ORDER, PREV, P_ALPHA, P_C0,
-                     P_CELL, P_DT, P_EREF, P_ETOL, P_GX, P_GY, P_KN, P_KT, P_MAXOV, P_MU, P_MUR, P_NOTENSION,
+                     P_CELL, P_DT, P_EPSD, P_EREF, P_ETAR, P_ETOL, P_GX, P_GY, P_KN, P_KRF, P_KT, P_MAXOV, P_MU, P_MUR, P_NOTENSION,
                      P_ROTATION, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMAX, P_XMIN, P_YMAX, P_YMIN, R, RANK, S_BAD,
                      S_ELASTIC, S_ELOST, S_KE, S_KEROT, S_LOST, S_MAXOV, S_PE, S_REBUILD, S_STATUS, S_TOUCH, S_WHAT,
                      S_WHO, S_WORST, TQ, VX, VY, W, X, X0, Y, Y0)
@@ -100,6 +101,40 @@ def rolling_torque(wrel, fn, reff, mur, dt, inv_inertia_sum):
     return -m if wrel > 0.0 else m
 
 
+@kernel
+def rolling_spring(mk, wrel, fn, reff, mur, kr, cr, dt):
+    """Elastic-plastic spring-dashpot rolling torque (N m) on the first body and the spring's new
+    torque (N m) (Iwashita & Oda 1998; Ai et al. 2011, model C).
+
+    The spring mk turns against the relative rotation of the step, wrel*dt (rad), with stiffness kr
+    (N m/rad) and is capped at mu_r*r_eff*max(Fn, 0): a grain stands on a slope below the cap and rolls
+    at it. The dashpot cr (N m s) acts only below the cap (off at full mobilisation, where the torque
+    is the slider's)."""
+    mk -= kr * wrel * dt
+    cap = mur * reff * fn if fn > 0.0 else 0.0
+    if abs(mk) >= cap:
+        mk = cap if mk > 0.0 else -cap
+        return mk, mk
+    return mk - cr * wrel, mk
+
+
+@kernel
+def rocking_inverse_inertia(invm, invi, r):
+    """1 / (I + m r^2) (1/(kg m^2)): a grain's inverse inertia about its contact point, from 1/m, 1/I
+    and r; 0 for a grain that cannot move."""
+    den = invm + r * r * invi
+    return invi * invm / den if den > 0.0 else 0.0
+
+
+@kernel
+def rolling_dashpot(kr, etar, irinv):
+    """Rolling dashpot cr (N m s) at ratio etar of critical, 2*sqrt(I_r kr), with 1/I_r = irinv the
+    sum of the grains' rocking inverse inertias (Ai et al. 2011)."""
+    if etar <= 0.0 or irinv <= 0.0:
+        return 0.0
+    return etar * 2.0 * math.sqrt(kr / irinv)
+
+
 # ---------------------------------------------------------------------------------------------
 # forces
 
@@ -120,7 +155,7 @@ def fail(sacc, sn, status, who, what, maxov):
 
 
 @kernel
-def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, prm, sacc):
+def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, prm, sacc):
     """Add the forces and torques of the listed pairs owned by the strips 2t + colour, t0 <= t < t1,
     strip by strip; returns the status of the first strip that failed. A failure ends its strip's
     pass, not the others': what was summed then depends on the strip alone, not on how the strips
@@ -133,6 +168,8 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
     dt, kn, kt, c0, mu, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MU], prm[P_MUR]
+    epsd, krf, etar = prm[P_EPSD] > 0.0, prm[P_KRF], prm[P_ETAR]
+    ids = iw[ID]
     no_tension = prm[P_NOTENSION] > 0.0
     rotation = prm[P_ROTATION] > 0.0
     maxov = prm[P_MAXOV]
@@ -159,6 +196,7 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                 d2 = dx * dx + dy * dy
                 if d2 >= rs * rs:
                     pp_s[k] = 0.0  # contact lost: the tangential spring starts afresh next time
+                    pp_m[k] = 0.0  # and so does the rolling one
                     continue
                 d = math.sqrt(d2)
                 nx = dx / d
@@ -194,7 +232,20 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                     tq[i] += ai * ft
                     tq[j] += aj * ft
                     if mur > 0.0:
-                        m = rolling_torque(w[i] - w[j], fn, r[i] * r[j] / rs, mur, dt, invi[i] + invi[j])
+                        reff = r[i] * r[j] / rs
+                        if epsd:
+                            # the spring is kept as the torque on the grain of lower id, so it does not
+                            # depend on which grain owns the pair in the list (owners change at rebuilds)
+                            sg = 1.0 if ids[i] < ids[j] else -1.0
+                            kr = krf * kt * reff * reff
+                            cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i])
+                                                 + rocking_inverse_inertia(invm[j], invi[j], r[j]))
+                            m, mk = rolling_spring(sg * pp_m[k], w[i] - w[j], fn, reff, mur, kr, cr, dt)
+                            pp_m[k] = sg * mk
+                            if kr > 0.0:
+                                elastic += 0.5 * mk * mk / kr
+                        else:
+                            m = rolling_torque(w[i] - w[j], fn, reff, mur, dt, invi[i] + invi[j])
                         tq[i] += m
                         tq[j] -= m
                 ncontact[i] += 1
@@ -222,7 +273,7 @@ def nearest_on_segment(px, py, ax, ay, bx, by):
 
 
 @kernel
-def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_side, seg, seg_vert,
+def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_m, pw_side, seg, seg_vert,
                 seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
     """Add the forces of the particle-wall feature pairs (faces and vertices) of the strips
     2t + colour, t0 <= t < t1, as :func:`strip_pairs` does for pairs; returns the status.
@@ -235,6 +286,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
     dt, kn, kt, c0, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MUR]
+    epsd, krf, etar = prm[P_EPSD] > 0.0, prm[P_KRF], prm[P_ETAR]
     no_tension = prm[P_NOTENSION] > 0.0
     rotation = prm[P_ROTATION] > 0.0
     maxov = prm[P_MAXOV]
@@ -255,12 +307,14 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 if f < nseg:
                     if not seg_active[f]:
                         pw_s[k] = 0.0
+                        pw_m[k] = 0.0
                         continue
                     u, sd = nearest_on_segment(x[i], y[i], seg[f, 0], seg[f, 1], seg[f, 2], seg[f, 3])
                     side = 1 if sd > 0.0 else (-1 if sd < 0.0 else 0)
                     if u <= 0.0 or u >= 1.0:
                         pw_side[k] = side  # beside the face: free to change sides around its end
                         pw_s[k] = 0.0
+                        pw_m[k] = 0.0
                         continue
                     if pw_side[k] != 0 and side != 0 and side != pw_side[k]:
                         status = fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
@@ -292,6 +346,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                         usable = True
                     if not usable:
                         pw_s[k] = 0.0
+                        pw_m[k] = 0.0
                         continue
                     mu = vert_mu[v]
                 dx = cx - x[i]
@@ -299,6 +354,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 d2 = dx * dx + dy * dy
                 if d2 >= r[i] * r[i]:
                     pw_s[k] = 0.0
+                    pw_m[k] = 0.0
                     continue
                 d = math.sqrt(d2)
                 if d == 0.0:
@@ -328,7 +384,16 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 if rotation:
                     tq[i] += arm * ft
                     if mur > 0.0:
-                        tq[i] += rolling_torque(w[i], fn, r[i], mur, dt, invi[i])
+                        if epsd:
+                            kr = krf * kt * r[i] * r[i]  # a wall's r_eff is the grain's radius
+                            cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i]))
+                            m, mk = rolling_spring(pw_m[k], w[i], fn, r[i], mur, kr, cr, dt)
+                            pw_m[k] = mk
+                            if kr > 0.0:
+                                elastic += 0.5 * mk * mk / kr
+                            tq[i] += m
+                        else:
+                            tq[i] += rolling_torque(w[i], fn, r[i], mur, dt, invi[i])
                 ncontact[i] += 1
                 elastic += 0.5 * kn * delta * delta
                 if kt > 0.0:
@@ -381,7 +446,7 @@ def strip_work(colour, stepping, nstrip, strip_start, pp_start, pw_start, sacc, 
 
 
 @parallel_kernel
-def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s,
+def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m,
                  pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
     """Pair and wall forces of the strips of one colour (0: even strips, 1: odd), a run of them per
     thread, the runs cut for equal work. A strip's pairs reach at most into the next strip, which has
@@ -399,8 +464,8 @@ def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j
                 sacc[2 * t + colour, c] = 0.0
         # the walls are done even after a failed pair: the failure reported, the first strip's, is
         # then the same however the strips are shared out
-        strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, prm, sacc)
-        strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_side, seg, seg_vert,
+        strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, prm, sacc)
+        strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_m, pw_side, seg, seg_vert,
                     seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
         if stepping and colour == 1:
             # the strips 2*t0 + 1 .. 2*t1 (the first run from strip 0, the last to the end) now have
@@ -415,7 +480,7 @@ def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j
 
 
 @kernel
-def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg,
+def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m, pw_side, seg,
            seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag):
     """Add every contact force (the forces must start at zero) and, if ``stepping``, take the
     leapfrog step with them (its sums gathered by :func:`integrate`); returns the status of the first
@@ -424,7 +489,7 @@ def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_sta
     A step is taken even when a strip failed: which forces a failed strip summed depends on that
     strip alone, so the state it leaves is the same on any number of threads."""
     for colour in range(2):
-        contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s,
+        contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m,
                      pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
     elastic = 0.0
     worst = 0.0
@@ -803,20 +868,20 @@ def count_contacts(state, iw, prm, iprm, line_start, wg_start, wg_feat, seg, ver
 
 
 @inline_kernel
-def old_spring(a, b, old_rank, old_start, old_j, old_s):
-    """The tangential spring (m) of pair (a, b) in the old list (old particle indices), under either
-    particle; 0 if the pair was not listed."""
+def old_entry(a, b, old_rank, old_start, old_j):
+    """Where pair (a, b) (old particle indices) was in the old list, under either particle; -1 if it
+    was not listed. Its springs carry over as they are: neither depends on which particle owns it."""
     ra = old_rank[a]
     if ra >= 0:
         for p in range(old_start[ra], old_start[ra + 1]):
             if old_j[p] == b:
-                return old_s[p]
+                return p
     rb = old_rank[b]
     if rb >= 0:
         for p in range(old_start[rb], old_start[rb + 1]):
             if old_j[p] == a:
-                return old_s[p]
-    return 0.0
+                return p
+    return -1
 
 
 @parallel_kernel
@@ -833,9 +898,9 @@ def fill_pairs(state, iw, prm, iprm, line_start, pp_start, pp_j):
 
 
 @parallel_kernel
-def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s,
-                  old_start, old_j, old_s, pw_start, pw_f, pw_s, pw_side, wold_start, wold_f, wold_s, wold_side):
-    """Carry the tangential springs of listed pairs over from the old list, and write every rank's
+def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s, pp_m,
+                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side):
+    """Carry the tangential and rolling springs of listed pairs over from the old list, and write every rank's
     wall features (offsets pw_start already set) with the springs and face sides they had."""
     nrank = iprm[I_NRANK]
     x, y, r = state[X], state[Y], state[R]
@@ -845,7 +910,9 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
             i = order[q]
             a = prev[i]
             for k in range(pp_start[q], pp_start[q + 1]):
-                pp_s[k] = old_spring(a, prev[pp_j[k]], old_rank, old_start, old_j, old_s)
+                p = old_entry(a, prev[pp_j[k]], old_rank, old_start, old_j)
+                pp_s[k] = old_s[p] if p >= 0 else 0.0
+                pp_m[k] = old_m[p] if p >= 0 else 0.0
             w0 = pw_start[q]
             scan_walls(i, x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, w0)
             ra = old_rank[a]
@@ -857,9 +924,11 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
                     p += 1
                 if p < pend and wold_f[p] == f:
                     pw_s[k] = wold_s[p]
+                    pw_m[k] = wold_m[p]
                     pw_side[k] = wold_side[p]
                 else:
                     pw_s[k] = 0.0
+                    pw_m[k] = 0.0
                     pw_side[k] = 0
 
 
@@ -931,9 +1000,9 @@ def reorder(state, alive, iw, iprm, ftmp, itmp):
 
 
 @kernel
-def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_start, pp_j, pp_s, old_start,
-                old_j, old_s, wg_start, wg_feat, seg, vert, pw_start, pw_f, pw_s, pw_side, wold_start, wold_f,
-                wold_s, wold_side):
+def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_start, pp_j, pp_s, pp_m, old_start,
+                old_j, old_s, old_m, wg_start, wg_feat, seg, vert, pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f,
+                wold_s, wold_m, wold_side):
     """Rebuild the pair and wall lists (every live particle's partners within the cutoff, listed
     under its rank); the tangential springs and face sides of listed contacts carry over, and every
     I_SORT_EVERY builds the particle arrays are reordered by cell first.
@@ -959,10 +1028,12 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
     copy_into(pp_start, old_start)
     copy_into(pp_j[:npp], old_j[:npp])
     copy_into(pp_s[:npp], old_s[:npp])
+    copy_into(pp_m[:npp], old_m[:npp])
     nw = pw_start[n]
     copy_into(pw_start, wold_start)
     copy_into(pw_f[:nw], wold_f[:nw])
     copy_into(pw_s[:nw], wold_s[:nw])
+    copy_into(pw_m[:nw], wold_m[:nw])
     copy_into(pw_side[:nw], wold_side[:nw])
     rank, old_rank, prev = iw[RANK], iw[OLD_RANK], iw[PREV]
     copy_into(rank, old_rank)
@@ -983,8 +1054,8 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
         pp_start[q] = npairs
         pw_start[q] = nwall
     fill_pairs(state, iw, prm, iprm, line_start, pp_start, pp_j)
-    fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s,
-                  old_start, old_j, old_s, pw_start, pw_f, pw_s, pw_side, wold_start, wold_f, wold_s, wold_side)
+    fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s, pp_m,
+                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side)
     copy_into(state[X], state[X0])
     copy_into(state[Y], state[Y0])
     diag[D_NEED] = 0.0
@@ -1088,9 +1159,9 @@ def _segments_cross(px, py, qx, qy, ax, ay, bx, by):
 
 @kernel
 def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, sacc, cacc,
-            pp_start, pp_j, pp_s, old_start, old_j, old_s,
+            pp_start, pp_j, pp_s, pp_m, old_start, old_j, old_s, old_m,
             seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, wg_start, wg_feat,
-            pw_start, pw_f, pw_s, pw_side, wold_start, wold_f, wold_s, wold_side):
+            pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side):
     """Run up to ``nsteps`` steps; returns the status (layout.OK or why it stopped).
 
     diag[D_NEED] > 0 asks for a rebuild of the lists at the next step (set on entry to force one)."""
@@ -1104,13 +1175,13 @@ def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, 
                 diag[D_WHAT] = f
                 diag[D_STEPS] = steps
                 return BAD_TUNNEL
-            st = build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_start, pp_j, pp_s,
-                             old_start, old_j, old_s, wg_start, wg_feat, seg, vert, pw_start, pw_f, pw_s, pw_side,
-                             wold_start, wold_f, wold_s, wold_side)
+            st = build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_start, pp_j, pp_s, pp_m,
+                             old_start, old_j, old_s, old_m, wg_start, wg_feat, seg, vert, pw_start, pw_f, pw_s, pw_m, pw_side,
+                             wold_start, wold_f, wold_s, wold_m, wold_side)
             if st != OK:
                 diag[D_STEPS] = steps
                 return st
-        st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pw_start, pw_f, pw_s, pw_side, seg,
+        st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m, pw_side, seg,
                     seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag)
         steps += 1  # taken, even if a strip failed
         if st != OK:

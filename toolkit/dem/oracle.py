@@ -2,7 +2,8 @@
 
 Slow and obvious on purpose: dense pair matrices, no lists, no cells. Same model as kernels.py
 (see toolkit.physics): linear spring-dashpot normal force (clipped at zero with no_tension),
-Cundall's incremental tangential spring capped by Coulomb friction, constant rolling torque.
+Cundall's incremental tangential spring capped by Coulomb friction, rolling resistance as a constant
+torque or an elastic-plastic spring-dashpot (``epsd``).
 """
 from __future__ import annotations
 
@@ -27,10 +28,26 @@ def _rolling(wrel, fn, reff, mur, dt, inv_inertia_sum):
     return -np.sign(wrel) * np.where(mur > 0, m, 0.0)
 
 
-def pair_forces(x, y, vx, vy, w, r, invm, invi, shear, kn, kt, c0, mu, mur, no_tension, dt):
-    """Forces (N), torques (N m) and the new tangential springs of all particle pairs.
+def _rocking_inverse(invm, invi, r):
+    return invi * invm / (invm + r * r * invi)
 
-    shear: (N, N) matrix, entry [i, j] for i < j is the pair's spring (m)."""
+
+def _spring(mk, wrel, fn, reff, mur, kr, cr, dt):
+    """The epsd rolling torque on the first body and the new spring (Ai et al. 2011, model C)."""
+    mk = mk - kr * wrel * dt
+    cap = mur * reff * np.maximum(fn, 0.0)
+    full = np.abs(mk) >= cap
+    mk = np.where(full, np.sign(mk) * cap, mk)
+    return np.where(full, mk, mk - cr * wrel), mk
+
+
+def pair_forces(x, y, vx, vy, w, r, invm, invi, shear, kn, kt, c0, mu, mur, no_tension, dt, roll=None,
+                krf=1.0, etar=0.0):
+    """Forces (N), torques (N m) and the new tangential springs of all particle pairs (and, given
+    ``roll``, the epsd rolling springs: then ``(fx, fy, tq, shear, roll)``).
+
+    shear: (N, N) matrix, entry [i, j] for i < j is the pair's spring (m); roll likewise the rolling
+    spring (N m, the torque on i)."""
     n = len(x)
     i, j = np.triu_indices(n, 1)
     dx, dy = x[j] - x[i], y[j] - y[i]
@@ -54,20 +71,31 @@ def pair_forces(x, y, vx, vy, w, r, invm, invi, shear, kn, kt, c0, mu, mur, no_t
     np.add.at(fy, i, fyi)
     np.add.at(fx, j, -fxi)
     np.add.at(fy, j, -fyi)
-    m = _rolling(w[i] - w[j], fn, r[i] * r[j] / rs, mur, dt, invi[i] + invi[j]) if mur > 0 else 0.0 * fn
+    reff = r[i] * r[j] / rs
+    if roll is not None:
+        kr = krf * kt * reff**2
+        cr = etar * 2.0 * np.sqrt(kr / (_rocking_inverse(invm[i], invi[i], r[i])
+                                        + _rocking_inverse(invm[j], invi[j], r[j])))
+        m, mk = _spring(roll[i, j], w[i] - w[j], fn, reff, mur, kr, cr, dt)
+        new_roll = np.zeros_like(roll)
+        new_roll[i, j] = mk
+    else:
+        m = _rolling(w[i] - w[j], fn, reff, mur, dt, invi[i] + invi[j]) if mur > 0 else 0.0 * fn
     np.add.at(tq, i, ai * ft + m)
     np.add.at(tq, j, aj * ft - m)
-    return fx, fy, tq, new
+    return (fx, fy, tq, new) if roll is None else (fx, fy, tq, new, new_roll)
 
 
 def wall_forces(x, y, vx, vy, w, r, invm, invi, seg, seg_mu, vert, vert_mu, vert_segs, seg_vert, shear,
-                kn, kt, c0, mur, no_tension, dt):
+                kn, kt, c0, mur, no_tension, dt, roll=None, krf=1.0, etar=0.0):
     """Forces of all particle-wall features: faces (segment interiors), then vertices.
 
-    shear: (N, S + V) matrix of the springs; vert_segs[v]: segments meeting at vertex v."""
+    shear: (N, S + V) matrix of the springs; vert_segs[v]: segments meeting at vertex v; roll (same
+    shape): the epsd rolling springs (N m), returned last when given."""
     n, nseg = len(x), len(seg)
     fx, fy, tq = np.zeros(n), np.zeros(n), np.zeros(n)
     new = np.zeros_like(shear)
+    new_roll = None if roll is None else np.zeros_like(roll)
     px = np.stack([x, y], axis=1)
     feats = []
     us = []
@@ -97,5 +125,12 @@ def wall_forces(x, y, vx, vy, w, r, invm, invi, seg, seg_mu, vert, vert_mu, vert
         new[k, f] = s
         fx[k] += -fn * nx - ft * ny
         fy[k] += -fn * ny + ft * nx
-        tq[k] += arm * ft + (_rolling(w[k], fn, r[k], mur, dt, invi[k]) if mur > 0 else 0.0)
-    return fx, fy, tq, new
+        if roll is not None:
+            kr = krf * kt * r[k] ** 2
+            cr = etar * 2.0 * np.sqrt(kr / _rocking_inverse(invm[k], invi[k], r[k]))
+            m, mk = _spring(roll[k, f], w[k], fn, r[k], mur, kr, cr, dt)
+            new_roll[k, f] = mk
+        else:
+            m = _rolling(w[k], fn, r[k], mur, dt, invi[k]) if mur > 0 else 0.0
+        tq[k] += arm * ft + m
+    return (fx, fy, tq, new) if roll is None else (fx, fy, tq, new, new_roll)

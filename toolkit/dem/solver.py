@@ -86,6 +86,8 @@ class Simulation:
         prm[L.P_DT], prm[L.P_KN], prm[L.P_KT] = self.dt, mat.kn, mat.kt
         prm[L.P_C0] = float(physics.dashpot(scene, 1.0))  # cn / sqrt(m_eff)
         prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
+        prm[L.P_EPSD] = 1.0 if mat.rolling_model == "epsd" else 0.0
+        prm[L.P_KRF], prm[L.P_ETAR] = mat.rolling_stiffness, mat.rolling_damping
         alpha = mat.local_damping if mat.local else 0.0
         prm[L.P_ALPHA] = alpha if local_damping is None else local_damping
         prm[L.P_GX], prm[L.P_GY] = scene.gravity
@@ -139,15 +141,17 @@ class Simulation:
         old = getattr(self, "pp_start", None)
         self.pp_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pp_j = np.zeros(cap, np.int32)
-        self.pp_s = np.zeros(cap)
+        self.pp_s = np.zeros(cap)   # tangential springs (m)
+        self.pp_m = np.zeros(cap)   # rolling springs (N m, the torque on the grain of lower id)
         self.old_start = np.zeros(n + 1, INDEX)
         self.old_j = np.zeros(cap, np.int32)
         self.old_s = np.zeros(cap)
+        self.old_m = np.zeros(cap)
 
     def _grow_pairs(self, need):
-        keep_j, keep_s, npp = self.pp_j, self.pp_s, int(self.pp_start[-1])
+        keep_j, keep_s, keep_m, npp = self.pp_j, self.pp_s, self.pp_m, int(self.pp_start[-1])
         self._alloc_pairs(int(need * 1.3) + 16)
-        self.pp_j[:npp], self.pp_s[:npp] = keep_j[:npp], keep_s[:npp]
+        self.pp_j[:npp], self.pp_s[:npp], self.pp_m[:npp] = keep_j[:npp], keep_s[:npp], keep_m[:npp]
 
     def _alloc_walls(self, cap):
         n = self.n
@@ -155,17 +159,19 @@ class Simulation:
         self.pw_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pw_f = np.zeros(cap, np.int32)
         self.pw_s = np.zeros(cap)
+        self.pw_m = np.zeros(cap)
         self.pw_side = np.zeros(cap, np.int8)
         self.wold_start = np.zeros(n + 1, INDEX)
         self.wold_f = np.zeros(cap, np.int32)
         self.wold_s = np.zeros(cap)
+        self.wold_m = np.zeros(cap)
         self.wold_side = np.zeros(cap, np.int8)
 
     def _grow_walls(self, need):
-        keep = (self.pw_f, self.pw_s, self.pw_side)
+        keep = (self.pw_f, self.pw_s, self.pw_m, self.pw_side)
         nw = int(self.pw_start[-1])
         self._alloc_walls(int(need * 1.3) + 16)
-        self.pw_f[:nw], self.pw_s[:nw], self.pw_side[:nw] = (a[:nw] for a in keep)
+        self.pw_f[:nw], self.pw_s[:nw], self.pw_m[:nw], self.pw_side[:nw] = (a[:nw] for a in keep)
 
     def _wall_grid(self, reach, cell, n):
         """Map each face and vertex once into the cells of a static grid it may touch from."""
@@ -261,21 +267,21 @@ class Simulation:
     def _advance(self, nsteps):
         return K.advance(nsteps, self.state, self.alive, self.iw, self.prm, self.iprm, self.diag,
                          self.line_start, self.strip_start, self.sacc, self.cacc,
-                         self.pp_start, self.pp_j, self.pp_s, self.old_start, self.old_j, self.old_s,
+                         self.pp_start, self.pp_j, self.pp_s, self.pp_m, self.old_start, self.old_j, self.old_s, self.old_m,
                          self.geometry.seg, self.geometry.seg_vert, self.seg_mu, self.seg_active,
                          self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx, self.wg_start,
-                         self.wg_feat, self.pw_start, self.pw_f, self.pw_s, self.pw_side,
-                         self.wold_start, self.wold_f, self.wold_s, self.wold_side)
+                         self.wg_feat, self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side,
+                         self.wold_start, self.wold_f, self.wold_s, self.wold_m, self.wold_side)
 
     def build_lists(self):
         """Rebuild the pair and wall lists now (growing them as needed), as a step does when due."""
         self._use_threads()
         while True:
             st = K.build_lists(self.state, self.alive, self.iw, self.prm, self.iprm, self.diag, self.line_start,
-                               self.strip_start, self.pp_start, self.pp_j, self.pp_s, self.old_start, self.old_j,
-                               self.old_s, self.wg_start, self.wg_feat, self.geometry.seg, self.geometry.vert,
-                               self.pw_start, self.pw_f, self.pw_s, self.pw_side, self.wold_start, self.wold_f,
-                               self.wold_s, self.wold_side)
+                               self.strip_start, self.pp_start, self.pp_j, self.pp_s, self.pp_m, self.old_start, self.old_j,
+                               self.old_s, self.old_m, self.wg_start, self.wg_feat, self.geometry.seg, self.geometry.vert,
+                               self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side, self.wold_start, self.wold_f,
+                               self.wold_s, self.wold_m, self.wold_side)
             if st == L.GROW_PAIRS:
                 self._grow_pairs(int(self.diag[L.D_NPAIRS]))
             elif st == L.GROW_WALLS:
@@ -291,8 +297,8 @@ class Simulation:
             self.build_lists()
         self._use_threads()
         K.clear_forces(self.state, self.iw)
-        st = K.forces(False, self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s,
-                      self.pw_start, self.pw_f, self.pw_s, self.pw_side, self.geometry.seg, self.geometry.seg_vert,
+        st = K.forces(False, self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s, self.pp_m,
+                      self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side, self.geometry.seg, self.geometry.seg_vert,
                       self.seg_mu, self.seg_active, self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx,
                       self.prm, self.iprm, self.sacc, self.diag)
         self.iw[L.CONTACTS] = self.iw[L.NC_ACC]
