@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from toolkit import physics
 from toolkit.errors import SceneError
@@ -96,14 +97,16 @@ def test_a_sphere_rolls_down_a_slope_at_the_rolling_cap(engine, tmp_path):
     assert a == pytest.approx(expect, rel=0.01)
 
 
-def rocking(tmp_path, periods=6):
+def rocking(tmp_path, periods=6, stiffness=1.0, damping=0.0):
     """A sphere on a flat floor set rocking in the slow mode of its tangential and rolling springs, at a
-    fifth of the rotation the rolling cap allows; no damping acts on that mode."""
+    fifth of the rotation the rolling cap allows; no damping acts on that mode but the rolling dashpot
+    (``damping``: its ratio to critical). A fine step: the fast tangential-rotational mode, which the start
+    excites a little, is resolved too (omega dt = 0.04), so the dashpot's half-step lag costs < 0.5 %."""
     toml_head = f"""
     [scene]
     name = "epsd-rocking"
     gravity = [0.0, -9.81]
-    {material('damping = "none"')}
+    {material(f'damping = "none"{chr(10)}    rolling_stiffness = {stiffness}{chr(10)}    rolling_damping = {damping}')}
     [[wall]]
     id = "floor"
     points = [[-0.01, 0.0], [0.01, 0.0]]
@@ -127,18 +130,18 @@ def rocking(tmp_path, periods=6):
     [run]
     duration = {periods * period!r}
     stop_when_kinetic_below = 0.0
-    dt_fraction = 0.1
+    dt_fraction = 0.02
     output_interval = {period / 40!r}
     """
     sc = write_scene(tmp_path, toml, [(0.0, R - delta0, R, vx0, 0.0, w0)])
-    del inertia
     return sc, period, w0
 
 
-def test_a_rocking_sphere_oscillates_at_the_period_of_its_springs(engine, tmp_path):
+@pytest.mark.parametrize("stiffness", [1.0, 2.0])
+def test_a_rocking_sphere_oscillates_at_the_period_of_its_springs(engine, tmp_path, stiffness):
     # the slow eigenmode of M = diag(m, I), K = [[kt, kt r], [kt r, kt r^2 + k_r]]: the grain rocks
-    # about its contact point, held by the rolling spring k_r = kt r^2
-    sc, period, _ = rocking(tmp_path)
+    # about its contact point, held by the rolling spring k_r = rolling_stiffness kt r^2
+    sc, period, _ = rocking(tmp_path, stiffness=stiffness)
     res = run(engine, sc, tmp_path / "out")
     assert res.status == "ok", res.info["message"]
     t, tr = trajectories(res)
@@ -160,6 +163,32 @@ def test_the_rolling_spring_makes_no_energy(engine, tmp_path):
     n = len(w) // 5
     assert w[-n:].max() <= w[:n].max() * 1.01
     assert w[-n:].max() >= 0.9 * w0  # and it still rocks
+
+
+def sc_vx0(sc):
+    """The grain's initial vx (m/s), from the scene's particles file."""
+    return float(np.loadtxt(sc.path.parent / "particles.csv", delimiter=",", skiprows=1)[3])
+
+
+def test_the_rolling_dashpot_damps_the_rocking_as_the_linear_model_says(engine, tmp_path):
+    # M q'' + C q' + K q = 0 for q = (x, theta), C = diag(0, c_r), c_r = 0.2 x 2 sqrt((I + m r^2) k_r):
+    # the spin follows the exact solution exp(A t) q0 of the damped two-degree-of-freedom system
+    sc, period, w0 = rocking(tmp_path, periods=6, damping=0.2)
+    m = mass()
+    inertia = physics.inertia_factor(sc) * m * R**2
+    kr = float(physics.rolling_stiffness(sc, R))
+    cr = 0.2 * 2 * math.sqrt((inertia + m * R**2) * kr)
+    Mi = np.diag([1 / m, 1 / inertia])
+    K = np.array([[KT, KT * R], [KT * R, KT * R**2 + kr]])
+    C = np.array([[0.0, 0.0], [0.0, cr]])
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [-Mi @ K, -Mi @ C]])
+    res = run(engine, sc, tmp_path / "out")
+    assert res.status == "ok", res.info["message"]
+    t, tr = trajectories(res)
+    q0 = np.array([0.0, 0.0, sc_vx0(sc), w0])
+    exact = np.array([(expm(A * tk) @ q0)[3] for tk in t])
+    assert np.abs(exact[-40:]).max() < 0.2 * w0  # the dashpot matters: the rocking has decayed 5x
+    assert np.abs(tr["omega"][:, 0] - exact).max() < 0.01 * w0
 
 
 @pytest.mark.parametrize("key,value,why", [

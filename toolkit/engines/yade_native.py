@@ -210,6 +210,14 @@ def differences(scene, particles) -> list[str]:
     mat = scene.material
     out = []
     r = _radii(scene, particles)
+    if physics.epsd(mat):
+        out.append(
+            'rolling_model = "epsd" is not in YADE 2023.02a\'s C++ laws with this normal law: '
+            "CohFrictMat's moment law (Law2_ScGeom6D_CohFrictPhys_CohesionMoment) has the elastic-plastic "
+            "rolling spring but no contact dashpot at all (restitution 1), Law2_ScGeom_MindlinPhys_Mindlin has "
+            "both but Hertzian springs and one k_r for every contact; the native model runs ViscElMat's viscous "
+            "rolling instead, with no rolling spring (below); the exact model (--yade-model exact) runs the "
+            "spring as the reference does")
     if mat.rolling_friction > 0:
         if particles is not None and len(particles):
             wc = omega_c(scene, particles)

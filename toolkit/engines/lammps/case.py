@@ -368,6 +368,7 @@ class Plan:
     z_box: float        # m, half-width of the periodic z box
     tsuji: float | None  # pair_coeff coefficient of damping tsuji (None: no dashpot)
     roll: tuple         # (k_roll N/m, gamma_roll kg/s, mu_r) of rolling sds, or ()
+    wall_roll: tuple    # the same for the wall fixes
     pieces: list
     dropped: list
     strips: list
@@ -381,13 +382,30 @@ class Plan:
     rest: physics.RestRule  # the at-rest rule
 
 
-def rolling_parameters(scene, particles) -> tuple:
-    """``rolling sds`` k_roll, gamma_roll, mu_r: the slider is the reference's torque cap mu_r*r_eff*|Fn|;
-    the spring (ROLL_STIFFNESS * kt) makes the elastic roll before slip mu_r*|Fn|/k_roll, and its dashpot
-    damps the rolling oscillation of the median grain on a wall critically."""
+def rolling_parameters(scene, particles, wall: bool = False) -> tuple:
+    """``rolling sds`` k_roll (N/m), gamma_roll (N s/m), mu_r; LAMMPS' rolling torque is r_eff x the
+    force -k_roll*x - gamma_roll*v of a rolling displacement x = r_eff*theta (pair_granular.cpp), so the
+    torque spring is k_roll*r_eff^2 and the cap mu_r*r_eff*|Fn|.
+
+    ``rolling_model = "epsd"``: that is the scene's law: k_roll = rolling_stiffness * kt gives k_r =
+    rolling_stiffness*kt*r_eff^2 for every contact, and the dashpot rolling_damping*2*sqrt(I_r k_r) is
+    gamma_roll*r_eff^2 for a pair of median grains (``wall``: for a median grain on a wall, r_eff = r and
+    I_r = I + m r^2; the wall fixes take their own coefficients), 0 without one. ``"constant"``: sds stands in for the
+    constant torque (differences): the slider is its cap, the spring ROLL_STIFFNESS * kt, and the
+    dashpot damps the rolling oscillation of the median grain on a wall critically."""
     mat = scene.material
     if mat.rolling_friction <= 0:
         return ()
+    if physics.epsd(mat):
+        kr = mat.rolling_stiffness * mat.kt
+        if mat.rolling_damping <= 0:
+            return kr, 0.0, mat.rolling_friction
+        r = float(np.median(np.asarray(particles.r, float)))
+        m = float(physics.mass(scene, r))
+        reff = r if wall else 0.5 * r
+        ir = (1.0 if wall else 0.5) * (1.0 + physics.inertia_factor(scene)) * m * r * r  # [sum 1/(I + m r^2)]^-1
+        cr = mat.rolling_damping * 2.0 * math.sqrt(ir * kr * reff * reff)
+        return kr, cr / (reff * reff), mat.rolling_friction
     kr = ROLL_STIFFNESS * (mat.kt if mat.kt > 0 else mat.kn)
     m = float(np.median(physics.mass(scene, np.asarray(particles.r, float))))
     gamma = 2.0 * math.sqrt(kr * physics.inertia_factor(scene) * m)
@@ -409,7 +427,8 @@ def plan(scene, particles) -> Plan:
     return Plan(dt=sch.dt, dt_crit=sch.dt_crit, total=sch.total, out_every=sch.out_every,
                 sample=sch.sample, drop_step=sch.drop_step, n=len(r), rmin=rmin, rmax=rmax, skin=skin,
                 z_box=4.0 * rmax, tsuji=tsuji_coefficient(z) if z > 0 else None,
-                roll=rolling_parameters(scene, particles), pieces=pieces, dropped=dropped,
+                roll=rolling_parameters(scene, particles), wall_roll=rolling_parameters(scene, particles, True),
+                pieces=pieces, dropped=dropped,
                 strips=exit_strips(scene, geometry, particles, pieces, rmax),
                 owner_ids=list(deck_ids(geometry.owners).values()),
                 rot_factor=physics.erotate_sphere_factor(scene),
@@ -435,7 +454,13 @@ def differences(scene, particles=None) -> list[str]:
                    f"reference caps it at mu*max(Fn, 0). An impact's friction impulse differs by up to mu x the "
                    f"pull's impulse: {100 * cap_excess(scene):.2g} % of the largest friction impulse at this "
                    f"restitution (more when sliding, possibly less when sticking)")
-    if mat.rolling_friction > 0:
+    if physics.epsd(mat) and mat.rolling_damping > 0:
+        out.append("rolling dashpot (rolling_damping > 0): rolling sds' gamma_roll is one number for every "
+                   "contact pair type (grains; walls have their own), set so that a pair of median grains (a median "
+                   "grain on a wall) gets rolling_damping x critical; the reference's "
+                   "2*sqrt(I_r k_r) follows each pair's masses and radii. LAMMPS also caps spring and dashpot "
+                   "together at mu_r*r_eff*|Fn| (the reference caps the spring and drops the dashpot at the cap)")
+    elif mat.rolling_friction > 0 and not physics.epsd(mat):
         out.append("rolling resistance: LAMMPS has only `rolling sds` (spring-dashpot-slider): its slider is the "
                    "reference's torque cap mu_r*r_eff*|Fn|, but below the cap a spring (k_roll = "
                    f"{ROLL_STIFFNESS:g} kt) and dashpot act instead of the clipped constant torque, so a grain "
@@ -455,7 +480,9 @@ def differences(scene, particles=None) -> list[str]:
                    "longer cancel. Measured on a 300-grain column collapse (mu_r = 0.1), 12 round-off "
                    "realisations each: front_q90 0.0696 +- 0.0024 m serial with the sort, 0.0704 +- 0.0030 m "
                    "without, 0.0698 +- 0.0019 m at -np 2: within the spread; the column-collapse template's 90 % "
-                   "mass front (3 packings) is 0.122 m with the sort and without")
+                   "mass front (3 packings) is 0.122 m with the sort and without"
+                   + (" (measured with rolling_model = \"constant\"; with \"epsd\", where the spring holds grains "
+                      "at rest, not yet measured)" if physics.epsd(mat) else ""))
     out.append("tangential sliding velocity: LAMMPS takes the contact point's spin velocity at the full radius "
                "(r*omega), the reference at the mid-overlap arm (r - delta/2)*omega; both use r - delta/2 for "
                "the moment (a relative difference of delta/(2r) in the spin part of the slip)")
@@ -502,8 +529,8 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
                                    ((xmin, xmax), (ymin, ymax), (-pl.z_box, pl.z_box)))
 
 
-def model_words(scene, pl: Plan, friction: float) -> str:
-    """The granular model (pair_coeff / wall fix arguments) with Coulomb coefficient ``friction``."""
+def model_words(scene, pl: Plan, friction: float, wall: bool = False) -> str:
+    """The granular model (pair_coeff / ``wall`` fix arguments) with Coulomb coefficient ``friction``."""
     mat = scene.material
     if pl.tsuji is not None:
         normal = f"hooke {num(mat.kn)} {num(pl.tsuji)} damping tsuji"
@@ -511,7 +538,7 @@ def model_words(scene, pl: Plan, friction: float) -> str:
         normal = f"hooke {num(mat.kn)} 0.0 damping velocity"
     words = f"{normal} tangential linear_history {num(mat.kt)} 0.0 {num(friction)}"
     if pl.roll:
-        kr, gr, mur = pl.roll
+        kr, gr, mur = pl.wall_roll if wall else pl.roll
         words += f" rolling sds {num(kr)} {num(gr)} {num(mur)}"
     if mat.no_tension:
         words += " limit_damping"
@@ -545,7 +572,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a(f"#     ({physics.restitution_words(mat)}); tangential linear_history kt with no damping and")
     a("#     the Coulomb cap mu*|Fn|;" + (" limit_damping: Fn >= 0." if mat.no_tension else " Fn may pull."))
     if pl.roll:
-        a(f"#     rolling sds: spring {pl.roll[0]:.6g} N/m, dashpot {pl.roll[1]:.6g} kg/s, cap mu_r = {pl.roll[2]:g}.")
+        a(f"#     rolling sds: spring {pl.roll[0]:.6g} N/m, dashpot {pl.roll[1]:.6g} kg/s (walls "
+          f"{pl.wall_roll[1]:.6g} kg/s), cap mu_r = {pl.roll[2]:g}.")
     a("#  4. Walls: one region per wall segment (a flat block, or a prism 2e-9 r_min thick, side out) and")
     a("#     one wall/gran/region fix each, or a one-sided wall/gran plane where a segment crosses the whole")
     a("#     domain. Each region fix acts on a near group (the grains within reach of its segments,")
@@ -603,10 +631,10 @@ def input_text(scene, pl: Plan, seed: int) -> str:
 
     def wall_fix(k, pc, friction):
         if pc.style in ("yplane", "xplane"):
-            return (f"fix              {pc.deck} all wall/gran granular {model_words(scene, pl, friction)} "
+            return (f"fix              {pc.deck} all wall/gran granular {model_words(scene, pl, friction, True)} "
                     f"{pc.style} {pc.args}")
         return (f"fix              {pc.deck} {group_of.get(k, 'all')} wall/gran/region granular "
-                f"{model_words(scene, pl, friction)} region {pc.deck}")
+                f"{model_words(scene, pl, friction, True)} region {pc.deck}")
 
     for k, pc in enumerate(pl.pieces):
         a(wall_fix(k, pc, pc.friction))

@@ -197,7 +197,13 @@ def differences(scene, particles=None) -> list[str]:
         out.append(f"local (Cundall) damping (material.damping = \"{mat.damping}\", alpha = {mat.local_damping:g}) "
                    "has no LIGGGHTS equivalent: this case runs without it"
                    + ("" if mat.viscous else ", and with no damping at all"))
-    if mat.rolling_friction > 0:
+    if physics.epsd(mat):
+        out.append(f"rolling spring at a wall: LIGGGHTS' {rolling_model(mat)} turns a wall contact's spring by "
+                   "omega*dt*(r - delta/2)/(r - delta) (surface_model_default.h), the reference by omega*dt: "
+                   "k_r larger by delta/(2r), under 1e-3 at the scene's overlaps"
+                   + ("" if mat.no_tension else "; and with no_tension = false the cap uses |Fn| (the reference "
+                      "max(Fn, 0))"))
+    if mat.rolling_friction > 0 and not physics.epsd(mat):
         out.append("rolling resistance: LIGGGHTS' rolling_friction cdt applies mu_r*r_eff*kn*delta (the elastic "
                    "normal force, without the dashpot) and does not clip the torque, so it can reverse the "
                    "relative spin within a step (the reference uses |Fn| and clips); same direction "
@@ -280,6 +286,41 @@ def _matrix(fix_id, prop, mat) -> list[str]:
     return out
 
 
+def rolling_model(mat) -> str:
+    """LIGGGHTS 3.8's rolling model for the scene's law ("" without rolling resistance).
+
+    ``"constant"``: ``cdt`` (differences). ``"epsd"``: rolling_model_epsd2.h has k_r = kt*r_eff^2 and no
+    dashpot, exactly the scene's law at rolling_stiffness 1 and rolling_damping 0; otherwise
+    rolling_model_epsd3.h, k_r = rollingStiffness*kn*mu_r^2*r_eff^2 (one global scalar: kn, kt and mu_r
+    are the same for every type pair here) and a dashpot coefficientRollingViscousDamping x 2*sqrt(I_r k_r)
+    below the cap, I_r from I + m r^2 of each grain, as in the reference. Both cap the spring at
+    mu_r*r_eff*|Fn| (limitForce on: max(Fn, 0)) and keep a contact's spring when the pair changes hands."""
+    if mat.rolling_friction <= 0:
+        return ""
+    if not physics.epsd(mat):
+        return "cdt"
+    return "epsd2" if mat.rolling_stiffness == 1.0 and mat.rolling_damping == 0.0 else "epsd3"
+
+
+def epsd3_stiffness(mat) -> float:
+    """epsd3's ``rollingStiffness`` for the scene's k_r = rolling_stiffness*kt*r_eff^2 (LIGGGHTS refuses
+    one below 1 in SI units)."""
+    return mat.rolling_stiffness * mat.kt / (mat.kn * mat.rolling_friction**2)
+
+
+def check_rolling(scene) -> None:
+    """Refuse, saying why, a rolling law LIGGGHTS 3.8 cannot be given."""
+    from ...errors import EngineError
+
+    mat = scene.material
+    if rolling_model(mat) == "epsd3" and epsd3_stiffness(mat) < 1.0:
+        raise EngineError(
+            f"LIGGGHTS: rolling_model = \"epsd\" with rolling_stiffness = {mat.rolling_stiffness:g} and "
+            f"rolling_damping = {mat.rolling_damping:g} needs epsd3, whose rollingStiffness "
+            f"(rolling_stiffness*kt/(kn*mu_r^2) = {epsd3_stiffness(mat):.4g}) LIGGGHTS 3.8 refuses below 1 in SI "
+            f"units; epsd2 (rolling_stiffness = 1, rolling_damping = 0) has no such bound")
+
+
 def properties_text(scene, pl: Plan, geometry, friction=None, wall_friction=None, header="") -> str:
     tab = pair_tables(scene, pl.types, geometry, friction, wall_friction)
     names = {"kn": "m_kn", "kt": "m_kt", "gamman": "m_gn", "gammat": "m_gt",
@@ -289,6 +330,10 @@ def properties_text(scene, pl: Plan, geometry, friction=None, wall_friction=None
         if prop == "coefficientRollingFriction" and scene.material.rolling_friction <= 0:
             continue
         lines += _matrix(fid, prop, tab[prop])
+    if rolling_model(scene.material) == "epsd3":
+        lines += _matrix("m_rvd", "coefficientRollingViscousDamping",
+                         np.full_like(tab["kn"], scene.material.rolling_damping))
+        lines.append(f"fix m_krs all property/global rollingStiffness scalar {epsd3_stiffness(scene.material)!r}")
     return "\n".join(lines) + "\n"
 
 
@@ -309,7 +354,7 @@ def model_words(scene) -> tuple[str, str]:
     mat = scene.material
     model = "model hooke/stiffness tangential history"
     if mat.rolling_friction > 0:
-        model += " rolling_friction cdt"
+        model += f" rolling_friction {rolling_model(mat)}"
     settings = "absolute_damping off tangential_damping off limitForce " + ("on" if mat.no_tension else "off")
     return model, settings
 
@@ -348,7 +393,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a(f"#     zeta = {physics.damping_ratio(mat):.6g} ({physics.restitution_words(mat)});")
     a("#     no tangential damping; Coulomb cap mu*|Fn|;")
     a(f"#     limitForce {'on clips Fn at zero (no tension)' if mat.no_tension else 'off: the dashpot may pull'}"
-      + (f"; rolling_friction cdt with mu_r = {mat.rolling_friction:g}." if mat.rolling_friction > 0 else "."))
+      + (f"; rolling_friction {rolling_model(mat)} with mu_r = {mat.rolling_friction:g}."
+         if mat.rolling_friction > 0 else "."))
     a("#  4. Walls: each slope curve / wall is an STL mesh (its segments extruded in z); friction per")
     a("#     wall through the mesh's atom type.")
     a("#  5. Motion: velocity-Verlet (nve/sphere), gravity, " +
@@ -581,6 +627,7 @@ def names_json(scene, pl: Plan) -> str:
 
 def write_case(scene, particles, case_dir, seed) -> "Path":
     """Write the case folder; return the path of its input script."""
+    check_rolling(scene)
     case = Path(case_dir)
     geometry = build_geometry(scene)
     pl = plan(scene, particles)
