@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 
 from .. import budget, packing, particles, physics
 from ..geometry import build
@@ -87,6 +88,7 @@ def main(args):
           f"{md['tangential']:.4g} s); dt = {sc.run.dt_fraction:g} x dt_crit = {s['dt']:.4g} s")
     print(f"contact: kn {sc.material.kn:g} N/m, kt {sc.material.kt:g} N/m, damping ratio "
           f"{physics.damping_ratio(sc.material):.4g} ({physics.restitution_words(sc.material)})")
+    print(rolling_words(sc, parts))
     print(f"run: up to {sc.run.duration:g} s = {s['steps']} steps ({s['steps'] * len(parts):.3g} particle-steps), "
           f"a frame every {sc.run.output_interval:g} s")
     rest = physics.rest_rule(sc, float(parts.r.min()), float(parts.r.max()))
@@ -103,6 +105,25 @@ def main(args):
     for r in s["refusals"]:
         print(f"limit: runout run refuses this scene: {r} ({budget.OVERRIDE} runs it anyway)")
     return 0
+
+
+def rolling_words(sc, parts) -> str:
+    """The rolling law in a line: its model, the cap and, for the spring, k_r and the rocking period of
+    the smallest, median and largest grains on a wall (a pair has r_eff about r/2: k_r a quarter)."""
+    mat = sc.material
+    if mat.rolling_friction <= 0:
+        return "rolling resistance: none (material.rolling_friction = 0)"
+    if not physics.epsd(mat):
+        return (f"rolling resistance: constant torque mu_r*r_eff*|Fn|, mu_r = {mat.rolling_friction:g} "
+                "(no static regime: a grain it holds on a slope creeps; rolling_model = \"epsd\" has one)")
+    r = np.asarray(parts.r, float)
+    sizes = [("smallest", float(r.min())), ("median", float(np.median(r))), ("largest", float(r.max()))]
+    per = ", ".join(f"{name} r {x:.3g} m: k_r {float(physics.rolling_stiffness(sc, x)):.3g} N m/rad, "
+                    f"period {physics.rocking_period(sc, x):.3g} s" for name, x in sizes)
+    return (f"rolling resistance: elastic-plastic spring-dashpot (epsd), k_r = {mat.rolling_stiffness:g} x kt "
+            f"x r_eff^2 capped at mu_r*r_eff*max(Fn, 0), mu_r = {mat.rolling_friction:g}, dashpot "
+            f"{mat.rolling_damping:g} x critical below the cap; a grain on a wall stands up to tan(slope) = "
+            f"{mat.rolling_friction:g} and rocks ({per}); the critical step includes its rotation")
 
 
 def overshoot_words(info) -> str:
