@@ -246,3 +246,14 @@ def test_the_rolling_spring_shortens_the_critical_step():
     spring = physics.critical_time_step(S(dataclasses.replace(base, rolling_model="epsd")), R)
     assert spring["tangential"] == pytest.approx(0.79 * const["tangential"], rel=0.01)
     assert spring["dt_crit"] < const["dt_crit"]
+
+
+def test_check_states_the_rolling_spring_and_its_periods(tmp_path, capsys):
+    # a user choosing k_r sees what it means for the scene's grains before running
+    from toolkit.cli import main as cli_main
+    sc, _, _ = rocking(tmp_path)
+    assert cli_main(["check", str(sc.path)]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("rolling resistance:"))
+    assert "epsd" in line and "k_r" in line
+    assert f"period {physics.rocking_period(sc, R):.3g} s" in line

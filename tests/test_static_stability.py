@@ -22,7 +22,7 @@ from toolkit.errors import SceneError
 R = 0.00125      # m
 
 
-def face_scene(tmp_path, theta_deg, mur, parts):
+def face_scene(tmp_path, theta_deg, mur, parts, model="constant"):
     """A flat face, gravity tilted by theta (so the face is a slope of theta), explicit grains."""
     th = math.radians(theta_deg)
     toml = f"""
@@ -38,6 +38,7 @@ def face_scene(tmp_path, theta_deg, mur, parts):
     wall_friction = 0.9
     restitution = 0.5
     rolling_friction = {mur}
+    rolling_model = "{model}"
     [[slope]]
     id = "face"
     kind = "polyline"
@@ -55,9 +56,9 @@ def face_scene(tmp_path, theta_deg, mur, parts):
     return write_scene(tmp_path, toml, parts), th
 
 
-def grain_on_face(tmp_path, theta_deg, mur):
+def grain_on_face(tmp_path, theta_deg, mur, model="constant"):
     """One grain (r = R) resting on the face, ready to step."""
-    sc, th = face_scene(tmp_path, theta_deg, mur, [(0.05, R, R)])
+    sc, th = face_scene(tmp_path, theta_deg, mur, [(0.05, R, R)], model)
     return sc, th, Simulation(sc, packing.initial(sc), threads=1)
 
 
@@ -85,6 +86,37 @@ def test_grain_with_rolling_friction_above_the_slope_tangent_stays_but_for_the_t
     lag = 9.81 * math.sin(th) * sim.dt / physics.inertia_factor(sc)
     assert v == pytest.approx(lag, rel=0.05)
     assert dx < 0.05 * R   # rolling freely it would have gone 0.6 m
+
+
+def test_the_rolling_spring_holds_the_grain_the_constant_torque_lets_creep(tmp_path):
+    # the same grain under the epsd law: the springs take the steady force m g sin th (and its torque) at
+    # a displacement of about that / kt (7e-9 m; 3e-8 with the overshoot of loading from rest) and hold
+    # it there: no lag, no creep (the constant torque's grain creeps 1.7e-5 m in the same 0.5 s)
+    sc, th, sim = grain_on_face(tmp_path, 10.0, 0.3, model="epsd")
+    sim.step(int(round(0.25 / sim.dt)))
+    p0, _ = sim.particles()
+    sim.step(int(round(0.25 / sim.dt)))
+    p, _ = sim.particles()
+    assert abs(float(p.x[0]) - 0.05) < 1e-7
+    # (it rocks in place: no dashpot acts on rocking, so the loading's overshoot rings at ~1e-9 m)
+    assert abs(float(p.x[0]) - float(p0.x[0])) < 2e-9
+
+
+def test_a_thick_layer_that_creeps_under_the_constant_torque_stands_under_the_spring(tmp_path):
+    # a 0.02 m layer of ~240 grains settled on the 20 deg slope, then run 0.5 s under its own physics:
+    # with the spring its centre stays within 0.01 mean diameters (benchmarks/statics_layer.py runs a
+    # 0.04 m layer for 5 s in every engine)
+    raw = scene_mod.load(TEMPLATES / "friction-drop" / "scene.toml").raw
+    assert raw["material"]["rolling_model"] == "epsd"
+    sc = scene_mod.from_dict(raw, tmp_path / "layer.toml")
+    p = settle(sc, packing.generate(sc))
+    sim = Simulation(sc, p, threads=1)
+    m = physics.mass(sc, p.r)
+    start = np.array([np.dot(m, p.x), np.dot(m, p.y)]) / m.sum()
+    sim.step(int(round(0.5 / sim.dt)))
+    q, _ = sim.particles()
+    moved = float(np.hypot(*(np.array([np.dot(m, q.x), np.dot(m, q.y)]) / m.sum() - start)))
+    assert moved < 0.01 * 2 * float(np.mean(p.r))
 
 
 def small_layer(tmp_path, mur):

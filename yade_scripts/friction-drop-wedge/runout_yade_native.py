@@ -46,7 +46,7 @@ from yade import *  # noqa: F401,F403 (O, ViscElMat, sphere, box, ... as in any 
 from yade import utils
 
 # ---- scene parameters (written by runout; SI units) ----
-# scene_sha256 5d1d02fba03684e31c7534a0e94a30e64375cb61f8fe27ef59f58ce6a47f8970, packing seed 1, runout 0.1.0
+# scene_sha256 ae8c858e457b79cda633a73f47afe25454f53f47d80dafd8518a96730beaba96, packing seed 1, runout 0.1.0
 NAME = 'friction-drop-wedge'
 SHAPE = 'sphere'                # mass and inertia per grain are in particles.txt
 DENSITY = 2650.0           # kg/m^3
@@ -58,6 +58,9 @@ C0 = 51.055127529730285   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff
 NO_TENSION = True        # clip Fn at zero
 FRICTION = 0.5          # grain-grain Coulomb coefficient
 MU_R = 0.6              # rolling resistance coefficient
+ROLLING_EPSD = True      # rolling law: elastic-plastic spring-dashpot (else the constant torque)
+KR_FACTOR = 5000.0   # N/m: the rolling spring k_r = KR_FACTOR*r_eff^2 (N m/rad)
+ETA_R = 0.0             # the rolling dashpot's ratio to critical, below the cap
 LOCAL_DAMPING = 0.0     # Cundall's alpha (NewtonIntegrator.damping)
 GRAVITY = (0.0, -9.81)
 BOUNDS = (-0.02, -0.05, 1.85, 0.45)   # grains outside are deleted
@@ -66,24 +69,24 @@ WALL_FRICTION = [0.9]
 GATE = None                   # wall removed at t = 0
 WALL_HALF_THICKNESS = 1.0036568472686999e-12   # m
 Z_HALF = 0.0014992794453258522               # m, the boxes' half depth along z
-DT = 1.01294551617545e-05      # s: run.dt_fraction 0.2 x the critical step 5.064727580877249e-05 s
+DT = 8.044384099334417e-06      # s: run.dt_fraction 0.2 x the critical step 4.0221920496672083e-05 s
 DURATION = 4.0
-TOTAL_STEPS = 394888
-OUT_EVERY = 2468              # steps between frames
-SAMPLE = 246                 # steps between kinetic-energy samples and rest checks
-CHECK = 246                  # steps between NaN / overlap / leak checks
-DROP_STEP = 9872               # friction drop after this step (-1: none)
+TOTAL_STEPS = 497242
+OUT_EVERY = 3108              # steps between frames
+SAMPLE = 310                 # steps between kinetic-energy samples and rest checks
+CHECK = 310                  # steps between NaN / overlap / leak checks
+DROP_STEP = 12431               # friction drop after this step (-1: none)
 DROP_FRICTION = None
 DROP_WALL_FRICTION = 0.3
 REST_FRACTION = 0.0001   # at rest: KE < this x its peak since release,
 REST_SPEED = 0.014032728652479492   # m/s: and no grain faster,
-REST_WINDOW = 5423            # steps: at every check for this long (0.0549252 s)
-REST_AFTER = 9872
+REST_WINDOW = 6828            # steps: at every check for this long (0.0549252 s)
+REST_AFTER = 12431
 MAX_OVERLAP = 0.5
 # the native model (YADE's own engines)
 EN = 0.499567766720139   # ViscElMat.en: YADE's solve of cn from it gives ZETA (relative error -6.2e-14)
 WALL_CLASSES = [(0.0010036568472686998, 0.0010413830008148563), (0.0010449593833186859, 0.0010831025827964856), (0.0010878043818914058, 0.0011303623609118583), (0.0011327277157593889, 0.0011780764288743494), (0.001181665695722637, 0.0012290397802430597), (0.00123162001814369, 0.0012812450332610587), (0.0012852822989762491, 0.0013373446977173887), (0.0013441881128622457, 0.0013956718441748782), (0.0013995678455029391, 0.0014566256533387583), (0.0014655892386777614, 0.0014992794453258522)]   # m, radius classes of the wall boxes (grain-wall kn within 1 %)
-OMEGA_C = 594.7591091021477   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
+OMEGA_C = 478.73164963201265   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin
 # ---- end of parameters ----
 
 HERE = os.path.dirname(os.path.abspath(sys.argv[0]))

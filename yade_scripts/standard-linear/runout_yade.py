@@ -12,8 +12,11 @@
 #     infinitely heavy: m_eff = m); clipped at zero unless NO_TENSION is False;
 #   * Cundall's incremental tangential spring kt capped at mu*max(Fn, 0) (mu per grain pair and per wall),
 #     no tangential dashpot: no friction while the dashpot pulls (the law's own cap, as in the reference);
-#   * rolling resistance: a constant torque mu_r*r_eff*|Fn| against the relative spin, clipped so that it
-#     never reverses the relative spin within one step (r_eff = r1*r2/(r1+r2), against a wall r);
+#   * rolling resistance (r_eff = r1*r2/(r1+r2), against a wall r): a constant torque mu_r*r_eff*|Fn| against
+#     the relative spin, clipped so that it never reverses the relative spin within one step; or, with
+#     ROLLING_EPSD, the elastic-plastic spring-dashpot: a spring torque per contact M -= k_r*(w1 - w2)*dt,
+#     k_r = KR_FACTOR*r_eff^2, capped at mu_r*r_eff*max(Fn, 0), and below the cap a dashpot
+#     ETA_R*2*sqrt(I_r*k_r), 1/I_r = sum of 1/(I + m r^2) of the grains;
 #   * Cundall's local damping in NewtonIntegrator.damping when the scene asks for it;
 #   * walls: each straight segment of the slope and the walls is a thin fixed Box centred on it;
 #   * leapfrog integration with the reference's time step; grains leaving the domain are deleted.
@@ -26,8 +29,8 @@
 #     ViscElMat would take the smaller of the two materials' angles;
 #   * a per-contact dashpot and a constant rolling torque are not in the C++ law: the PyRunner
 #     `contact_model` (between InteractionLoop and NewtonIntegrator, every step) sets the exact cn of each
-#     new contact and corrects that first step's force, adds the constant rolling torque, and, where the
-#     scene allows tension, gives back the pull the law clipped.
+#     new contact and corrects that first step's force, adds the rolling torque (and keeps the rolling
+#     springs), and, where the scene allows tension, gives back the pull the law clipped.
 import json
 import math
 import os
@@ -52,6 +55,9 @@ C0 = 51.055127529730285   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff
 NO_TENSION = True        # clip Fn at zero
 FRICTION = 0.5          # grain-grain Coulomb coefficient
 MU_R = 0.1              # rolling resistance coefficient
+ROLLING_EPSD = False      # rolling law: elastic-plastic spring-dashpot (else the constant torque)
+KR_FACTOR = 5000.0   # N/m: the rolling spring k_r = KR_FACTOR*r_eff^2 (N m/rad)
+ETA_R = 0.0             # the rolling dashpot's ratio to critical, below the cap
 LOCAL_DAMPING = 0.0     # Cundall's alpha (NewtonIntegrator.damping)
 GRAVITY = (0.0, -9.81)
 BOUNDS = (-0.02, -0.05, 1.45, 0.55)   # grains outside are deleted
@@ -162,11 +168,38 @@ WALL_OF = {bid: k for k, ids in enumerate(WALL_BODIES) for bid in ids}
 # the contact model's per-contact parts (see the header)
 
 
+ROLL_SPRING = {}   # (id1, id2) -> the rolling spring's torque on id1 (N m), for the contacts of the last step
+
+
+def rocking_inverse(k):
+    """1/(I + m r^2) of body k about its contact point (0 for a wall)."""
+    m = MASS[k]
+    return 1.0 / (1.0 / INV_I[k] + m * RADIUS[k] ** 2) if m > 0.0 else 0.0
+
+
+def rolling_spring(key, dw, fn, reff, a, b, springs):
+    """The epsd rolling torque on body a (N m); the spring's new torque goes into springs[key]."""
+    kr = KR_FACTOR * reff * reff
+    mk = ROLL_SPRING.get(key, 0.0) - kr * dw * DT
+    cap = MU_R * reff * fn if fn > 0.0 else 0.0
+    if abs(mk) >= cap:
+        mk = cap if mk > 0.0 else -cap
+        springs[key] = mk
+        return mk
+    springs[key] = mk
+    if ETA_R > 0.0:
+        irinv = rocking_inverse(a) + rocking_inverse(b)
+        return mk - ETA_R * 2.0 * math.sqrt(kr / irinv) * dw
+    return mk
+
+
 def contact_model():
+    global ROLL_SPRING
     rolling = MU_R > 0.0
     if rolling:
         w = [s.angVel[2] for s in STATES]
         torque = [0.0] * NB
+        springs = {}
     for I in O.interactions.all(True):     # real interactions only (contacts), not the collider's pairs
         ph = I.phys
         a = I.id1
@@ -179,7 +212,13 @@ def contact_model():
                 fn = 0.0               # the force the law applied (and the reference's rolling torque sees)
             else:
                 give_back_pull(I, a, b, fn)
-        if rolling:
+        if rolling and ROLLING_EPSD:
+            ra, rb = RADIUS[a], RADIUS[b]
+            reff = ra * rb / (ra + rb) if (ra > 0.0 and rb > 0.0) else ra + rb
+            m = rolling_spring((a, b), w[a] - w[b], fn, reff, a, b, springs)
+            torque[a] += m
+            torque[b] -= m
+        elif rolling:
             dw = w[a] - w[b]
             if dw != 0.0 and fn != 0.0:
                 ra, rb = RADIUS[a], RADIUS[b]
@@ -193,6 +232,7 @@ def contact_model():
                 torque[a] += m
                 torque[b] -= m
     if rolling:
+        ROLL_SPRING = springs      # a contact that ended takes its spring with it
         for k in range(N):
             if torque[k] != 0.0:
                 O.forces.addT(k, (0.0, 0.0, torque[k]))

@@ -58,6 +58,9 @@ C0 = 51.055127529730285   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff
 NO_TENSION = True        # clip Fn at zero
 FRICTION = 0.5          # grain-grain Coulomb coefficient
 MU_R = 0.1              # rolling resistance coefficient
+ROLLING_EPSD = False      # rolling law: elastic-plastic spring-dashpot (else the constant torque)
+KR_FACTOR = 5000.0   # N/m: the rolling spring k_r = KR_FACTOR*r_eff^2 (N m/rad)
+ETA_R = 0.0             # the rolling dashpot's ratio to critical, below the cap
 LOCAL_DAMPING = 0.0     # Cundall's alpha (NewtonIntegrator.damping)
 GRAVITY = (0.0, -9.81)
 BOUNDS = (-0.02, -0.05, 1.45, 0.55)   # grains outside are deleted
