@@ -107,15 +107,17 @@ def test_forces_and_contacts_per_grain_do_not_depend_on_the_reordering(tmp_path)
 
 
 @pytest.mark.nojit
-def test_tangential_springs_survive_a_rebuild_that_reorders(tmp_path):
-    # a contact's spring is its memory of sliding: a list build that permutes the arrays under it
-    # (and may list a pair under the other grain) must hand every pair its own value
+def test_tangential_and_rolling_springs_survive_a_rebuild_that_reorders(tmp_path):
+    # a contact's springs are its memory of sliding and rolling: a list build that permutes the arrays
+    # under it (and may list a pair under the other grain) must hand every pair its own values
     sc = box_scene(tmp_path, random_box_particles())
     sim = Simulation(sc, packing.initial(sc), max_overlap=10.0, sort_every=0)
     sim.build_lists()  # in input order: ranks are not indices
     rng = np.random.default_rng(7)
     sim.pp_s[: sim.pp_start[-1]] = rng.normal(0, 1e-6, sim.pp_start[-1])
     sim.pw_s[: sim.pw_start[-1]] = rng.normal(0, 1e-6, sim.pw_start[-1])
+    sim.pp_m[: sim.pp_start[-1]] = rng.normal(0, 1e-6, sim.pp_start[-1])
+    sim.pw_m[: sim.pw_start[-1]] = rng.normal(0, 1e-6, sim.pw_start[-1])
 
     def springs():
         ids, order = sim.iw[L.ID], sim.iw[L.ORDER]
@@ -123,9 +125,10 @@ def test_tangential_springs_survive_a_rebuild_that_reorders(tmp_path):
         for q in range(sim.iprm[L.I_NRANK]):
             i = order[q]
             for k in range(sim.pp_start[q], sim.pp_start[q + 1]):
-                pairs[frozenset((int(ids[i]), int(ids[sim.pp_j[k]])))] = sim.pp_s[k]
+                # (the rolling spring is kept as the torque on the grain of lower id: owner-free too)
+                pairs[frozenset((int(ids[i]), int(ids[sim.pp_j[k]])))] = (sim.pp_s[k], sim.pp_m[k])
             for k in range(sim.pw_start[q], sim.pw_start[q + 1]):
-                walls[(int(ids[i]), int(sim.pw_f[k]))] = sim.pw_s[k]
+                walls[(int(ids[i]), int(sim.pw_f[k]))] = (sim.pw_s[k], sim.pw_m[k])
         return pairs, walls
 
     before = springs()
