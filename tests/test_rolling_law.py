@@ -257,3 +257,32 @@ def test_check_states_the_rolling_spring_and_its_periods(tmp_path, capsys):
     line = next(x for x in out.splitlines() if x.startswith("rolling resistance:"))
     assert "epsd" in line and "k_r" in line
     assert f"period {physics.rocking_period(sc, R):.3g} s" in line
+
+
+def test_each_engine_input_carries_the_spring_or_declares_it_absent(tmp_path):
+    # the mapping, read without running anything: LIGGGHTS epsd2 (k_r = kt r_eff^2, no dashpot) at the
+    # defaults and epsd3 otherwise; LAMMPS sds with k_roll = f kt; YADE native says it has no such law
+    from toolkit import packing
+    from toolkit.engines import yade_native
+    from toolkit.engines.lammps import case as lmp
+    from toolkit.engines.liggghts import case as lig
+    sc, _, _ = rocking(tmp_path / "a")
+    parts = packing.initial(sc)
+    assert lig.rolling_model(sc.material) == "epsd2"
+    assert lmp.rolling_parameters(sc, parts) == (KT, 0.0, MU_R)
+    assert any('"epsd" is not in YADE' in d for d in yade_native.differences(sc, parts))
+    stiff, _, _ = rocking(tmp_path / "b", stiffness=2.0, damping=0.3)
+    assert lig.rolling_model(stiff.material) == "epsd3"
+    assert lig.epsd3_stiffness(stiff.material) * KN * MU_R**2 == pytest.approx(2.0 * KT)
+    kr, gamma, mur = lmp.rolling_parameters(stiff, packing.initial(stiff))
+    assert kr == 2.0 * KT and gamma > 0 and mur == MU_R
+
+
+def test_a_spring_liggghts_cannot_be_given_is_refused_naming_the_bound(tmp_path):
+    # epsd3's rollingStiffness (f kt / (kn mu_r^2)) below 1 is refused by LIGGGHTS 3.8 in SI units: say so
+    # before writing a deck that would stop with a C++ error
+    from toolkit.engines.liggghts import case as lig
+    from toolkit.errors import EngineError
+    sc, _, _ = rocking(tmp_path, stiffness=0.01, damping=0.1)
+    with pytest.raises(EngineError, match="rollingStiffness"):
+        lig.check_rolling(sc)
