@@ -46,6 +46,7 @@ def layer_region(thick=0.04, back=0.08, top_end=0.24, front_deg=30.0):
 
 def scene_text(mu_r, model, duration, packing, interval):
     s = TEMPLATE.read_text()
+    s = re.sub(r"rolling_model = .*?\n(?=\S)", "", s, flags=re.S)
     s = re.sub(r"rolling_friction = 0\.6.*?\n(?=\S)", f'rolling_friction = {mu_r}\nrolling_model = "{model}"\n',
                s, flags=re.S)
     s = re.sub(r"\[packing\].*?\n\[release\]", "[packing]\n" + packing + "\n\n[release]", s, flags=re.S)
