@@ -482,7 +482,9 @@ def differences(scene, particles=None) -> list[str]:
                    "without, 0.0698 +- 0.0019 m at -np 2: within the spread; the column-collapse template's 90 % "
                    "mass front (3 packings) is 0.122 m with the sort and without"
                    + (" (measured with rolling_model = \"constant\"; with \"epsd\", where the spring holds grains "
-                      "at rest, not yet measured)" if physics.epsd(mat) else ""))
+                      "at rest, the friction-drop template with 10 packings: front_q90 1.012 +- 0.028 m at -np 2, "
+                      "1.015 +- 0.026 m serial, 1.017 +- 0.026 m in the reference, all equivalent)"
+                      if physics.epsd(mat) else ""))
     out.append("tangential sliding velocity: LAMMPS takes the contact point's spin velocity at the full radius "
                "(r*omega), the reference at the mid-overlap arm (r - delta/2)*omega; both use r - delta/2 for "
                "the moment (a relative difference of delta/(2r) in the spin part of the slip)")
