@@ -248,6 +248,17 @@ def test_the_rolling_spring_shortens_the_critical_step():
     assert spring["dt_crit"] < const["dt_crit"]
 
 
+def test_a_grain_rocks_about_its_rim_with_the_parallel_axis_inertia():
+    # rocking turns the grain about its contact point: I + m r^2, 7/5 m r^2 for a sphere, 3/2 for a disk
+    class S:
+        def __init__(self, shape):
+            self.shape, self.thickness = shape, 0.01
+            self.material = type("M", (), {"density": RHO})()
+    for shape, factor in (("sphere", 1.4), ("disk", 1.5)):
+        m = float(physics.mass(S(shape), R))
+        assert float(physics.rocking_inertia(S(shape), R)) == pytest.approx(factor * m * R**2)
+
+
 def test_check_states_the_rolling_spring_and_its_periods(tmp_path, capsys):
     # a user choosing k_r sees what it means for the scene's grains before running
     from toolkit.cli import main as cli_main

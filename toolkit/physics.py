@@ -58,6 +58,14 @@ def inertia(scene, r, m=None):
     return inertia_factor(scene) * m * r**2
 
 
+def rocking_inertia(scene, r, m=None):
+    """Moment of inertia (kg m^2) of a grain about a point of its rim, I + m r^2: what a rolling
+    contact rocks it about."""
+    r = np.asarray(r, dtype=float)
+    m = mass(scene, r) if m is None else m
+    return inertia(scene, r, m) + m * r**2
+
+
 def zeta(e: float) -> float:
     """Damping ratio of a linear spring-dashpot that gives restitution e (no clipping): the textbook
     ``-ln e / sqrt(pi^2 + ln^2 e)``."""
@@ -203,7 +211,7 @@ def _wall_modes(scene, r: float, kr: float) -> tuple[float, float]:
     M^-1 K, M = diag(m, I), K = [[kt, kt r], [kt r, kt r^2 + kr]] (the normal mode is apart). The slow
     mode is the grain rocking about its contact point, the fast one the tangential-rotational mode."""
     m = float(mass(scene, r))
-    inertia_ = inertia_factor(scene) * m * r * r
+    inertia_ = float(inertia(scene, r, m))
     kt = scene.material.kt
     tr = kt / m + (kt * r * r + kr) / inertia_
     det = kt * kr / (m * inertia_)

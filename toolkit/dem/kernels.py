@@ -238,8 +238,10 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                             # depend on which grain owns the pair in the list (owners change at rebuilds)
                             sg = 1.0 if ids[i] < ids[j] else -1.0
                             kr = krf * kt * reff * reff
-                            cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i])
-                                                 + rocking_inverse_inertia(invm[j], invi[j], r[j]))
+                            cr = 0.0
+                            if etar > 0.0:  # the two divisions stay off the hot path without a dashpot
+                                cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i])
+                                                     + rocking_inverse_inertia(invm[j], invi[j], r[j]))
                             m, mk = rolling_spring(sg * pp_m[k], w[i] - w[j], fn, reff, mur, kr, cr, dt)
                             pp_m[k] = sg * mk
                             if kr > 0.0:
@@ -386,7 +388,9 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                     if mur > 0.0:
                         if epsd:
                             kr = krf * kt * r[i] * r[i]  # a wall's r_eff is the grain's radius
-                            cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i]))
+                            cr = 0.0
+                            if etar > 0.0:
+                                cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i]))
                             m, mk = rolling_spring(pw_m[k], w[i], fn, r[i], mur, kr, cr, dt)
                             pw_m[k] = mk
                             if kr > 0.0:

@@ -86,7 +86,7 @@ class Simulation:
         prm[L.P_DT], prm[L.P_KN], prm[L.P_KT] = self.dt, mat.kn, mat.kt
         prm[L.P_C0] = float(physics.dashpot(scene, 1.0))  # cn / sqrt(m_eff)
         prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
-        prm[L.P_EPSD] = 1.0 if mat.rolling_model == "epsd" else 0.0
+        prm[L.P_EPSD] = 1.0 if physics.epsd(mat) else 0.0
         prm[L.P_KRF], prm[L.P_ETAR] = mat.rolling_stiffness, mat.rolling_damping
         alpha = mat.local_damping if mat.local else 0.0
         prm[L.P_ALPHA] = alpha if local_damping is None else local_damping

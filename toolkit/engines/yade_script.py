@@ -142,8 +142,9 @@ def rocking_inverse(k):
     return 1.0 / (1.0 / INV_I[k] + m * RADIUS[k] ** 2) if m > 0.0 else 0.0
 
 
-def rolling_spring(key, dw, fn, reff, a, b, springs):
-    """The epsd rolling torque on body a (N m); the spring's new torque goes into springs[key]."""
+def rolling_spring(key, dw, fn, reff, springs):
+    """The epsd rolling torque (N m) on body key[0] of the contact key; the spring's new torque goes
+    into springs[key]."""
     kr = KR_FACTOR * reff * reff
     mk = ROLL_SPRING.get(key, 0.0) - kr * dw * DT
     cap = MU_R * reff * fn if fn > 0.0 else 0.0
@@ -153,9 +154,20 @@ def rolling_spring(key, dw, fn, reff, a, b, springs):
         return mk
     springs[key] = mk
     if ETA_R > 0.0:
-        irinv = rocking_inverse(a) + rocking_inverse(b)
+        irinv = rocking_inverse(key[0]) + rocking_inverse(key[1])
         return mk - ETA_R * 2.0 * math.sqrt(kr / irinv) * dw
     return mk
+
+
+def rolling_constant(a, b, dw, fn, reff):
+    """The constant rolling torque (N m) on body a, clipped to what stops the relative spin this step."""
+    if dw == 0.0 or fn == 0.0:
+        return 0.0
+    m = MU_R * reff * abs(fn)
+    stop = abs(dw) / (DT * (INV_I[a] + INV_I[b]))
+    if m > stop:
+        m = stop
+    return -m if dw > 0.0 else m
 
 
 def contact_model():
@@ -177,25 +189,15 @@ def contact_model():
                 fn = 0.0               # the force the law applied (and the reference's rolling torque sees)
             else:
                 give_back_pull(I, a, b, fn)
-        if rolling and ROLLING_EPSD:
+        if rolling:
             ra, rb = RADIUS[a], RADIUS[b]
             reff = ra * rb / (ra + rb) if (ra > 0.0 and rb > 0.0) else ra + rb
-            m = rolling_spring((a, b), w[a] - w[b], fn, reff, a, b, springs)
+            if ROLLING_EPSD:
+                m = rolling_spring((a, b), w[a] - w[b], fn, reff, springs)
+            else:
+                m = rolling_constant(a, b, w[a] - w[b], fn, reff)
             torque[a] += m
             torque[b] -= m
-        elif rolling:
-            dw = w[a] - w[b]
-            if dw != 0.0 and fn != 0.0:
-                ra, rb = RADIUS[a], RADIUS[b]
-                reff = ra * rb / (ra + rb) if (ra > 0.0 and rb > 0.0) else ra + rb
-                m = MU_R * reff * abs(fn)
-                stop = abs(dw) / (DT * (INV_I[a] + INV_I[b]))   # what stops the relative spin this step
-                if m > stop:
-                    m = stop
-                if dw > 0.0:
-                    m = -m
-                torque[a] += m
-                torque[b] -= m
     if rolling:
         ROLL_SPRING = springs      # a contact that ended takes its spring with it
         for k in range(N):

@@ -403,7 +403,7 @@ def rolling_parameters(scene, particles, wall: bool = False) -> tuple:
         r = float(np.median(np.asarray(particles.r, float)))
         m = float(physics.mass(scene, r))
         reff = r if wall else 0.5 * r
-        ir = (1.0 if wall else 0.5) * (1.0 + physics.inertia_factor(scene)) * m * r * r  # [sum 1/(I + m r^2)]^-1
+        ir = (1.0 if wall else 0.5) * float(physics.rocking_inertia(scene, r, m))  # [sum 1/(I + m r^2)]^-1
         cr = mat.rolling_damping * 2.0 * math.sqrt(ir * kr * reff * reff)
         return kr, cr / (reff * reff), mat.rolling_friction
     kr = ROLL_STIFFNESS * (mat.kt if mat.kt > 0 else mat.kn)
