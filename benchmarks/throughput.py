@@ -2,6 +2,7 @@
 ordering, memory per particle and the scaling slope against N.
 
     python benchmarks/throughput.py [--quick] [--repeats 3] [--threads 2]
+    python benchmarks/throughput.py --contended [--repeats 3] [--seconds 5]
 
 The column-collapse scene at N ~ 10^3 .. 10^6: one settled column (the shared packing of a small
 column) tiled k x k into a wide block of the same aspect ratio, so every size has a dense, realistic
@@ -17,6 +18,13 @@ interleaved, medians), and at the largest size also on --threads threads without
 come). Every ratio is measured side by side in this one run; the machine and its load average at
 the start and the end are printed: on a machine shared with other work the thread speed-up is
 depressed, and that is reported, not hidden.
+
+``--contended``: the reference's default (it chooses its threads as it runs, dem/chooser.py) against
+told 1 and told 2 threads, and told 2 under the unbounded spin (``OMP_WAIT_POLICY=active``, the idle-core
+policy before), at N ~ 1.1e4 and 9.7e4: on the idle machine, beside one other busy process started
+before the run, and beside one started after its thread pool. Each variant is a fresh process (the
+pool and its wait policy start as in a real run), repeats interleaved, medians and the spread of the
+repeats printed.
 """
 from __future__ import annotations
 
@@ -126,12 +134,116 @@ def measure(scene, parts, steps, repeats, variants, every):
             {v: float(np.median(t)) for v, t in static.items() if t}, first)
 
 
+CONTENDED_KS = (6, 18)        # N ~ 1.1e4 and 9.7e4
+CONTENDED_SECONDS = 5.0       # wall seconds of stepping timed in each child run
+VARIANTS = ("1", "2", "auto", "2-active")  # threads told 1, told 2, left to choose; told 2 spinning on
+ENVS = {"2-active": {"OMP_WAIT_POLICY": "active"}}  # the wait policy runout chose on idle cores before
+
+
+def hog():
+    """One other busy process (a pure-Python spin)."""
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def child(k: int, variant: str, seconds: float, late: bool) -> None:
+    """One timed run in a fresh process (the OpenMP pool and its wait policy start as in a real run):
+    ``seconds`` of stepping after the first step, a list build forced at the flowing rate; prints
+    the particle-steps per second as JSON. ``late``: the other busy process starts after the pool
+    (the machine was idle when the run chose its wait policy)."""
+    import json
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scene, parts = tile_scene(Path(tmp), k)
+        sim = Simulation(scene, parts, threads=None if variant == "auto" else int(variant[0]))
+        sim.release()
+        sim.step(1)
+        other = hog() if late else None
+        try:
+            if late:
+                time.sleep(0.3)
+            t0 = time.perf_counter()
+            done = 0
+            while time.perf_counter() - t0 < seconds:
+                sim.diag[L.D_NEED] = 1.0
+                done += sim.step(FLOW_INTERVAL)
+            wall = time.perf_counter() - t0
+        finally:
+            if other is not None:
+                other.kill()
+                other.wait()
+        print(json.dumps({"n": sim.n, "rate": sim.n * done / wall, "choice": sim.thread_choice(),
+                          "policy": jit.WAIT_POLICY}))
+
+
+FLOW_INTERVAL = 37   # steps between forced list builds: the rate the small column rebuilds at while it flows
+MODES = ("idle", "busy", "late")  # no other work; one busy process from before the run; from after its start
+
+
+def contended(repeats: int, seconds: float) -> None:
+    """The reference's default threads against told 1 and told 2, on the idle machine, beside one
+    other busy process started before the run and beside one started after it; each variant a fresh
+    process, repeats interleaved."""
+    import json
+    import subprocess
+
+    print(f"machine: {machine()}")
+    print(f"at start: {load()}")
+    rates = {}
+    for mode in MODES:
+        other = hog() if mode == "busy" else None
+        try:
+            time.sleep(0.5 if other else 0.0)
+            for k in CONTENDED_KS:
+                for _ in range(repeats):
+                    for v in VARIANTS:
+                        out = subprocess.run([sys.executable, __file__, "--child",
+                                              f"{k},{v},{seconds},{int(mode == 'late')}"],
+                                             capture_output=True, text=True, check=True,
+                                             env=dict(os.environ, **ENVS.get(v, {}))).stdout
+                        got = json.loads(out.strip().splitlines()[-1])
+                        rates.setdefault((mode, got["n"], v), []).append(got["rate"])
+                        if v == "auto":
+                            print(f"  {mode} N = {got['n']}: auto ran {got['choice'].get('steps_on')} steps on "
+                                  f"(threads), {got['rate']:.3e} p-steps/s, wait policy {got['policy']}", flush=True)
+        finally:
+            if other is not None:
+                other.kill()
+                other.wait()
+    print(f"\n{'machine':>8} {'N':>7} " + " ".join(f"{'threads ' + v:>13}" for v in VARIANTS)
+          + f" {'auto/1':>7} {'auto/2':>7} {'2/1':>6} {'2/2-active':>10}   (median p-steps/s; spread = max/min of "
+          f"{repeats})")
+    for mode in MODES:
+        for n in sorted({key[1] for key in rates}):
+            med = {v: float(np.median(rates[(mode, n, v)])) for v in VARIANTS}
+            spread = " ".join(f"{max(rates[(mode, n, v)]) / min(rates[(mode, n, v)]):.2f}" for v in VARIANTS)
+            print(f"{mode:>8} {n:>7} " + " ".join(f"{med[v]:>13.3e}" for v in VARIANTS)
+                  + f" {med['auto'] / med['1']:>7.2f} {med['auto'] / med['2']:>7.2f} {med['2'] / med['1']:>6.2f}"
+                  f" {med['2'] / med['2-active']:>10.2f}   spread {spread}")
+    print("idle: no other work; busy: one other busy process started before the run; late: started after the run's "
+          "thread pool (which chose its wait policy on idle cores)")
+    print("targets: busy and late auto/1 >= 0.95 (the default never loses to one thread); idle auto/2 >= 0.95 (it "
+          f"keeps the two-thread speed); idle 2/1 >= {TARGETS['threads']}; 2/2-active: the bounded spin against the "
+          "unbounded one runout used on idle cores before")
+    print(f"at end: {load()}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="N ~ 10^3, 10^4 and 10^5 only (a few minutes)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2, help="the parallel figure's threads (default 2)")
+    ap.add_argument("--contended", action="store_true",
+                    help="the default threads against 1 and 2, idle and beside one busy process (~12 min)")
+    ap.add_argument("--seconds", type=float, default=CONTENDED_SECONDS, help="timed seconds per --contended run")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child:
+        k, v, sec, late = args.child.split(",")
+        return child(int(k), v, float(sec), late == "1")
+    if args.contended:
+        return contended(args.repeats, args.seconds)
     nthreads = jit.resolve_threads(args.threads)
     ks = [2, 6, 18] if args.quick else [2, 6, 18, 58]
     print(f"machine: {machine()}")

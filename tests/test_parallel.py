@@ -18,6 +18,7 @@ from toolkit import packing, templates
 from toolkit import scene as scene_mod
 from toolkit.dem import jit
 from toolkit.dem import layout as L
+from toolkit.dem.chooser import ThreadChooser
 from toolkit.dem.solver import Simulation, Unstable
 from toolkit.errors import RunoutError
 from toolkit.particles import write_csv
@@ -180,11 +181,11 @@ def test_threads_run_on_openmp(tmp_path):
     if "NUMBA_THREADING_LAYER" in os.environ:
         pytest.skip("NUMBA_THREADING_LAYER chosen by the environment")
     sc = box_scene(tmp_path, random_box_particles())
-    had_policy = "OMP_WAIT_POLICY" in os.environ
+    had = {k: os.environ.get(k) for k in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     Simulation(sc, packing.initial(sc), max_overlap=10.0, threads=min(2, jit.max_threads())).step(2)
     assert numba.threading_layer() == "omp"
-    # the sleeping wait policy is the reference's own: engines started later do not inherit it
-    assert ("OMP_WAIT_POLICY" in os.environ) == had_policy
+    # the wait policy is the reference's own: engines started later do not inherit it
+    assert {k: os.environ.get(k) for k in had} == had
 
 
 @pytest.mark.nojit
@@ -263,3 +264,103 @@ def test_the_state_a_failed_step_leaves_is_the_same_on_one_and_two_threads(tmp_p
     assert m1 == m2 and s1 == s2 and np.array_equal(i1, i2)
     for a, b in zip((p1.x, p1.y, p1.vx, p1.vy, p1.omega), (p2.x, p2.y, p2.vx, p2.vy, p2.omega)):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+@needs_two_threads
+def test_a_run_that_switches_threads_every_step_matches_the_one_thread_run(tmp_path):
+    # the chooser may change the count between any two windows; no strip's sum depends on the split,
+    # so a run switching 2, 1, 2, 1 ... step by step must end bit for bit where the 1-thread run does
+    sc, parts = released("spline-slope")
+    one = short_run(sc, parts, 1)
+    sim = Simulation(sc, parts, threads=2)
+    sim.chooser = ThreadChooser(2, probe_s=0.0, hold_s=0.0)  # every window a probe of one step
+    sim.release()
+    used = set()
+    for _ in range(STEPS // REBUILD_EVERY):
+        sim.diag[L.D_NEED] = 1.0
+        for _ in range(REBUILD_EVERY):
+            used.add(sim.chooser.threads())
+            sim.step(1)
+    assert used == {1, 2} and sim.thread_choice()["looks"] >= 10
+    write_csv(tmp_path / "one.csv", *one.particles())
+    write_csv(tmp_path / "auto.csv", *sim.particles())
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "auto.csv").read_bytes()
+    assert one.total_energy() == sim.total_energy()
+
+
+class Clock:
+    """A wall clock the test moves by hand (s)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def feed(chooser, clock, cost, steps=1000):
+    """Run ``steps`` steps through ``chooser`` at ``cost[threads]`` wall seconds a step."""
+    done = 0
+    while done < steps:
+        n, k = chooser.threads(), chooser.window(steps - done)
+        clock.t += k * cost[n]
+        chooser.record(k, k * cost[n])
+        done += k
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("faster", [1, 2])
+def test_the_chooser_keeps_the_count_that_ran_faster(faster):
+    # a busy machine makes one thread faster, an idle one two: the run must find which from its own steps
+    clock = Clock()
+    chooser = ThreadChooser(2, clock=clock, probe_s=0.01, hold_s=1.0)
+    cost = {faster: 1e-4, 3 - faster: 2e-4}
+    feed(chooser, clock, cost, steps=2000)
+    assert chooser.looks >= 1 and chooser.choice == faster
+    assert chooser.steps_on[faster] > 5 * chooser.steps_on[3 - faster]  # little time spent on the slower
+
+
+@pytest.mark.nojit
+def test_the_chooser_looks_again_when_the_machine_changes():
+    # other work comes and goes: after its hold the chooser times both counts again and follows
+    clock = Clock()
+    chooser = ThreadChooser(2, clock=clock, probe_s=0.01, hold_s=0.5)
+    feed(chooser, clock, {1: 2e-4, 2: 1e-4}, steps=3000)
+    assert chooser.choice == 2
+    feed(chooser, clock, {1: 1e-4, 2: 3e-4}, steps=10000)
+    assert chooser.choice == 1
+
+
+@pytest.mark.nojit
+def test_the_first_window_is_not_a_timing():
+    # the first step loads the JIT cache and builds the lists: timing it would make its count look slow
+    clock = Clock()
+    chooser = ThreadChooser(2, clock=clock, probe_s=0.01, hold_s=1.0)
+    assert chooser.window(100) == 1
+    chooser.record(1, 5.0)
+    feed(chooser, clock, {1: 2e-4, 2: 1e-4}, steps=2000)
+    assert chooser.choice == 2
+
+
+@pytest.mark.nojit
+def test_a_run_told_its_threads_does_not_choose(tmp_path, monkeypatch):
+    # --threads N means N: the chooser runs only for a run left to the default, and stops once told
+    monkeypatch.delenv(jit.THREADS_ENV, raising=False)
+    sc, parts = released("spline-slope")
+    assert Simulation(sc, parts, threads=1).chooser is None
+    assert Simulation(sc, parts, threads=1).thread_choice() == {"auto": False, "threads": 1}
+    auto = Simulation(sc, parts)
+    assert (auto.chooser is not None) == (jit.default_threads(len(parts)) > 1)
+    auto.threads = 1
+    assert auto.chooser is None and auto.threads == 1
+
+
+@pytest.mark.nojit
+def test_the_run_summary_says_how_the_threads_were_chosen_and_ignores_a_forged_field():
+    # result.json is read back from anywhere: only the chooser's own shape is printed, never its text
+    from toolkit.cli.run import _threads_line
+    line = _threads_line({"auto": True, "candidates": [2, 1], "steps_on": {"2": 900, "1": 100}, "looks": 3})
+    assert "90% of the steps on 2 threads" in line and "10% of the steps on 1 thread" in line
+    for forged in (None, [], {"auto": False, "threads": 2}, {"auto": True, "steps_on": {"2": "x"}},
+                   {"auto": True, "steps_on": {"\x1b[2J": 5}}, {"auto": True, "steps_on": {"2": True}}):
+        assert _threads_line(forged) is None

@@ -29,6 +29,7 @@ def test_threads_option_reaches_the_reference(tmp_path):
     assert cli(["run", str(sc.path), "--threads", "2", "--no-progress", "-o", str(tmp_path / "t2")]) == 0
     info = json.loads((tmp_path / "t2" / "result.json").read_text())
     assert info["threads"] == min(2, max_threads())   # numba's pool is at most NUMBA_NUM_THREADS
+    assert info["thread_choice"] == {"auto": False, "threads": info["threads"]}  # told: no choosing
 
 
 def test_parallel_runs_share_the_free_cores(tmp_path, capsys):

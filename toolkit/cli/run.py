@@ -155,8 +155,27 @@ def _show(name, folder, info, print_folder=False):
           f"{info['simulated_time']:.4g} s simulated in {info['wall_seconds']:.3g} s "
           f"({info['particle_steps_per_second']:.3g} particle-steps/s), lost {info['lost']}"
           + (f", deposit front {dep:.4g} m" if dep is not None else ""))
+    threads = _threads_line(info.get("thread_choice"))
+    if threads:
+        print(f"[{name}] {threads}")
     for d in info.get("differences", []):
         print(f"[{name}] difference: {d}")
+
+
+def _threads_line(choice) -> str | None:
+    """What the reference's thread chooser did (dem/chooser.py), from result.json; None if it did not choose
+    (or the field is not what the reference writes)."""
+    if not isinstance(choice, dict) or choice.get("auto") is not True or not isinstance(choice.get("steps_on"), dict):
+        return None
+    steps = {k: v for k, v in choice["steps_on"].items()
+             if isinstance(k, str) and k.isdigit() and len(k) < 6 and isinstance(v, int) and not isinstance(v, bool)
+             and v >= 0}
+    total = sum(steps.values())
+    if not total or len(steps) != len(choice["steps_on"]):
+        return None
+    share = ", ".join(f"{v / total:.0%} of the steps on {k} thread{'s' if k != '1' else ''}"
+                      for k, v in sorted(steps.items(), key=lambda kv: -kv[1]))
+    return f"threads chosen as it ran (the faster in timed windows): {share}"
 
 
 def _child_init(jobs: int = 1):

@@ -10,14 +10,17 @@ launch against 1.9-2.3 us under OpenMP (measured here, numba 0.68, 2 threads, an
 prange); the step loop opens two regions per step, and a step of 10^4 grains takes ~150 us.
 ``NUMBA_THREADING_LAYER`` in the environment still wins, for a machine without libgomp.
 
-Wait policy, chosen once when the thread pool starts (libgomp reads ``OMP_WAIT_POLICY`` once; the
-environment's value wins): threads spin between parallel regions (``active``) when the machine has idle
-cores for them (a 0.1 s look at /proc/stat, :func:`idle_cores`), and sleep (``passive``) otherwise.
-Measured here on the 2 cores, 2 threads, flowing column, idle machine: N = 1.1e4 / 9.7e4: 1.75x / 1.97x
-the 1-thread speed spinning; N = 1.2e3 / 1.1e4: 0.22x / 0.60x sleeping (waking a sleeping thread twice a
-step costs more than a 10^4-grain step saves; three-region steps, before: 0.57x at 1.1e4). At load
-average ~5.6, N = 1.1e4: 4.8e6 particle-steps/s spinning, 1.3e7 with a short spin (GOMP_SPINCOUNT=1e4)
-and 2.5e7 sleeping (1 thread: 2.1-3.1e7), since a spinning thread takes the core its partner needs.
+Wait policy, chosen once when the thread pool starts (libgomp reads ``OMP_WAIT_POLICY`` and
+``GOMP_SPINCOUNT`` once; either in the environment wins): on idle cores (a 0.1 s look at /proc/stat,
+:func:`idle_cores`) the threads spin a bounded while between parallel regions (``GOMP_SPINCOUNT`` =
+SPIN_COUNT, libgomp's own default, ~1-3 ms: it bridges the gaps between a step's regions) and then
+sleep; on busy cores they sleep at once (``passive``). A run left to its default picks its thread
+count as it goes (dem/chooser.py), so a thread left idle when one thread is chosen must give its core
+back: under ``active`` (the policy on idle cores before) it spins on for minutes. The old default
+there (2 threads, spinning) did 0.61x the 1-thread speed, the chooser with the bounded spin 0.88-0.98x
+(``python benchmarks/throughput.py --contended``, 2 cores, N = 1.1e4 / 9.7e4, one busy process started
+after the pool). Sleeping threads at once on idle cores cost 2 threads 0.22x / 0.60x the 1-thread speed
+at N = 1.2e3 / 1.1e4 (waking a sleeping thread twice a step costs more than a 10^4-grain step saves).
 ``WAIT_POLICY`` says which one this process took.
 """
 from __future__ import annotations
@@ -157,22 +160,34 @@ def idle_cores() -> bool:
     return load < free_cores() - 0.5
 
 
+SPIN_COUNT = 300000   # GOMP_SPINCOUNT on idle cores: libgomp's own default when no policy is set, ~1-3 ms
+
+
 def _start_pool() -> None:
-    """Start numba's thread pool (loading libgomp, which reads OMP_WAIT_POLICY once, then) with the
-    wait policy above, without leaving it in the environment the other engines are started from."""
+    """Start numba's thread pool (loading libgomp, which reads OMP_WAIT_POLICY and GOMP_SPINCOUNT
+    once, then) with the wait policy above, without leaving it in the environment the other engines
+    are started from."""
     global _pool_started
     if _pool_started:
         return
     global WAIT_POLICY
-    set_here = "OMP_WAIT_POLICY" not in os.environ
+    names = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
+    set_here = not any(k in os.environ for k in names)
     if set_here:
-        os.environ["OMP_WAIT_POLICY"] = "active" if idle_cores() else "passive"
-    WAIT_POLICY = os.environ["OMP_WAIT_POLICY"] + ("" if set_here else " (from the environment)")
+        if idle_cores():
+            os.environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
+            WAIT_POLICY = f"spin {SPIN_COUNT} then sleep"
+        else:
+            os.environ["OMP_WAIT_POLICY"] = "passive"
+            WAIT_POLICY = "passive"
+    else:
+        WAIT_POLICY = " ".join(f"{k}={os.environ[k]}" for k in names if k in os.environ) + " (from the environment)"
     try:
         numba.get_num_threads()  # launches the threading layer
     finally:
         if set_here:
-            del os.environ["OMP_WAIT_POLICY"]
+            for k in names:
+                os.environ.pop(k, None)
     _pool_started = True
 
 

@@ -13,6 +13,7 @@ no file. The kernels keep the particles in their own (cell) order; everything th
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from ..geometry import build as build_geometry
 from ..geometry.distance import distance_to_segment
 from ..particles import Particles
 from . import jit
+from .chooser import ThreadChooser
 from . import kernels as K
 from . import layout as L
 
@@ -49,12 +51,15 @@ class Simulation:
 
     def __init__(self, scene, particles: Particles, geometry=None, *, local_damping=None,
                  max_overlap: float = MAX_OVERLAP, threads: int | None = None, sort_every: int = SORT_EVERY):
-        """``threads``: how many threads the kernels use (default: the free cores, capped by
-        $RUNOUT_THREADS, and one below jit.PARALLEL_MIN_PARTICLES grains); the result does not
-        depend on it, bit for bit. ``sort_every``: reorder the particle arrays by cell every that
+        """``threads``: how many threads the kernels use; by default the run chooses, window by window,
+        between the free cores (capped by $RUNOUT_THREADS) and one, whichever its own steps run
+        faster on (one below jit.PARALLEL_MIN_PARTICLES grains); the result does not depend on it,
+        bit for bit. ``sort_every``: reorder the particle arrays by cell every that
         many list builds (0: never; the result changes at round-off level, not its physics)."""
         self.scene = scene
-        self.threads = jit.resolve_threads(threads, len(particles))
+        self._threads = jit.resolve_threads(threads, len(particles))
+        # not told: the run times its own steps on these threads and on one, and keeps the faster
+        self.chooser = ThreadChooser(self._threads) if threads is None and self._threads > 1 else None
         self.geometry = build_geometry(scene) if geometry is None else geometry
         g = self.geometry
         n = len(particles)
@@ -108,7 +113,7 @@ class Simulation:
         iprm[L.I_NCY] = int((ymax - ymin) / cell) + 1
         iprm[L.I_NSEG], iprm[L.I_NVERT] = g.n_segments, len(g.vert)
         iprm[L.I_SORT_EVERY] = int(sort_every)
-        iprm[L.I_THREADS] = self.threads
+        iprm[L.I_THREADS] = self._threads
         # the first build starts from row-major cell order, so its sort within lines is short
         ix = np.clip(((st[L.X] - xmin) / cell).astype(np.int64), 0, iprm[L.I_NCX] - 1)
         iy = np.clip(((st[L.Y] - ymin) / cell).astype(np.int64), 0, iprm[L.I_NCY] - 1)
@@ -241,13 +246,41 @@ class Simulation:
 
     # -- stepping -----------------------------------------------------------------------------
 
+    @property
+    def threads(self) -> int:
+        """The threads the kernels run on now (chosen step by step unless told; see dem/chooser.py)."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, n: int):
+        # told between steps: that count from now on, no more choosing
+        self._threads = jit.resolve_threads(n, self.n)
+        self.chooser = None
+
+    def thread_choice(self) -> dict:
+        """How the threads were chosen: {"auto": False, "threads": n} when told (or one grain's worth of
+        work), else the chooser's counts of steps run on each."""
+        return {"auto": False, "threads": self._threads} if self.chooser is None else self.chooser.summary()
+
     def _use_threads(self):
-        self.threads = jit.resolve_threads(self.threads, self.n)  # one may set sim.threads between steps
-        self.iprm[L.I_THREADS] = self.threads
-        jit.use_threads(self.threads)
+        self.iprm[L.I_THREADS] = self._threads
+        jit.use_threads(self._threads)
 
     def step(self, nsteps: int) -> int:
         """Advance ``nsteps`` steps; raise Unstable with the named cause if a guard trips."""
+        if self.chooser is None:
+            return self._step(nsteps)
+        done = 0
+        while done < nsteps:
+            self._threads = self.chooser.threads()
+            k = self.chooser.window(nsteps - done)
+            t0 = time.perf_counter()
+            self._step(k)
+            self.chooser.record(k, time.perf_counter() - t0)
+            done += k
+        return done
+
+    def _step(self, nsteps: int) -> int:
         self._use_threads()
         done = 0
         while done < nsteps:
