@@ -160,6 +160,9 @@ def _share_settled_packing(sc, seed: int):
         finally:
             del os.environ["RUNOUT_CACHE"]
         found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+        if not found:  # the key hashes the settling code: it changed between the key and the write
+            raise RuntimeError(f"settling wrote no packing under key {key}: was toolkit/ edited while the "
+                               "tests ran? (the cache key hashes the settling code)")
     own = packing.cache_dir(sc)
     own.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(found[0], own / found[0].name)
