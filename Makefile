@@ -22,14 +22,16 @@ engines:
 	  echo "note: yade/liggghts/lammps missing and not root: their tests will be skipped"; \
 	fi
 
+# on every core (pytest-xdist), a test module's tests on one worker so that its shared fixtures
+# (the templates run to rest, the settled packings) are built once
 test: setup
-	$(PY) -m pytest -q -ra
+	$(PY) -m pytest -q -ra -n $(JOBS) --dist loadscope
 	$(MAKE) test-nojit
 
 # the inner loop: no YADE, LIGGGHTS or LAMMPS run and no slow physics (tests/conftest.py marks the
 # tests that run an engine); after `make setup` once
 test-fast:
-	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider
+	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider -n $(JOBS) --dist loadscope
 
 # the kernels as plain Python: readable, debuggable, and covered by the same oracle tests
 test-nojit:
