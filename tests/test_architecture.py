@@ -109,3 +109,14 @@ def test_a_new_engine_runs_through_run_emit_compare_and_sweep(tmp_path, fake_eng
     for r in rows:
         run_dir = Path(r["run_dir"]) if Path(r["run_dir"]).is_absolute() else tmp_path / "sweep" / r["run_dir"]
         assert json.loads((run_dir / "result.json").read_text())["engine"] == "fake"
+
+
+def test_the_version_has_one_source():
+    # pyproject reads toolkit.__version__: the installed metadata, the engines' headers and the CLI agree
+    import tomllib
+    from pathlib import Path
+
+    import toolkit
+    pyproject = tomllib.loads((Path(toolkit.__file__).parents[1] / "pyproject.toml").read_text())
+    assert "version" not in pyproject["project"] and "version" in pyproject["project"]["dynamic"]
+    assert pyproject["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "toolkit.__version__"}

@@ -1,6 +1,6 @@
 """Derived physics, computed once and handed to every engine (SI units).
 
-The contact model all three engines reproduce:
+The contact model every engine reproduces:
 
 * normal force ``Fn = kn*delta + cn*vn`` (vn: approach speed), with a dashpot
   ``cn = 2*zeta*sqrt(m_eff*kn)``, ``m_eff = m1*m2/(m1+m2)`` (against a wall ``m_eff = m``). With

@@ -12,8 +12,8 @@ COMMANDS = ("new", "check", "build", "emit", "run", "compare", "animate", "sweep
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="runout", description="Granular runout with DEM: one scene, three engines "
-                                "(reference 2D DEM, YADE, LIGGGHTS).")
+    p = argparse.ArgumentParser(prog="runout", description="Granular runout with DEM: one scene, four engines "
+                                "(reference 2D DEM, YADE, LIGGGHTS, LAMMPS).")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"{__name__}.{name}").add(sub)
