@@ -47,8 +47,10 @@ class ThreadChooser:
 
     def window(self, remaining: int) -> int:
         """Steps (1 .. remaining) to run on :meth:`threads` before asking again."""
-        if not self._warm or self._seconds_per_step is None:
-            return 1 if not self._warm else min(remaining, 16)
+        if not self._warm:
+            return 1
+        if self._seconds_per_step is None:  # the first timed window: a few steps to learn a step's cost
+            return min(remaining, 16)
         if self._queue:
             left = self.probe_s - self._acc_s
         else:

@@ -258,8 +258,9 @@ class Simulation:
         self.chooser = None
 
     def thread_choice(self) -> dict:
-        """How the threads were chosen: {"auto": False, "threads": n} when told (or one grain's worth of
-        work), else the chooser's counts of steps run on each."""
+        """How the threads were chosen: {"auto": False, "threads": n} when told (or when one thread is the
+        only choice: one free core, or fewer than jit.PARALLEL_MIN_PARTICLES grains), else the chooser's
+        counts of steps run on each."""
         return {"auto": False, "threads": self._threads} if self.chooser is None else self.chooser.summary()
 
     def _use_threads(self):

@@ -194,17 +194,6 @@ def rolling_spring(key, dw, fn, reff, springs):
     return mk
 
 
-def rolling_constant(a, b, dw, fn, reff):
-    """The constant rolling torque (N m) on body a, clipped to what stops the relative spin this step."""
-    if dw == 0.0 or fn == 0.0:
-        return 0.0
-    m = MU_R * reff * abs(fn)
-    stop = abs(dw) / (DT * (INV_I[a] + INV_I[b]))
-    if m > stop:
-        m = stop
-    return -m if dw > 0.0 else m
-
-
 def contact_model():
     global ROLL_SPRING
     rolling = MU_R > 0.0
@@ -224,13 +213,20 @@ def contact_model():
                 fn = 0.0               # the force the law applied (and the reference's rolling torque sees)
             else:
                 give_back_pull(I, a, b, fn)
-        if rolling:
+        dw = w[a] - w[b] if rolling else 0.0
+        # the constant torque acts only on a spinning, loaded contact: the others cost no more here
+        if rolling and (ROLLING_EPSD or (dw != 0.0 and fn != 0.0)):
             ra, rb = RADIUS[a], RADIUS[b]
             reff = ra * rb / (ra + rb) if (ra > 0.0 and rb > 0.0) else ra + rb
             if ROLLING_EPSD:
-                m = rolling_spring((a, b), w[a] - w[b], fn, reff, springs)
+                m = rolling_spring((a, b), dw, fn, reff, springs)
             else:
-                m = rolling_constant(a, b, w[a] - w[b], fn, reff)
+                m = MU_R * reff * abs(fn)
+                stop = abs(dw) / (DT * (INV_I[a] + INV_I[b]))   # what stops the relative spin this step
+                if m > stop:
+                    m = stop
+                if dw > 0.0:
+                    m = -m
             torque[a] += m
             torque[b] -= m
     if rolling:
