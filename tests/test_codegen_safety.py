@@ -62,7 +62,7 @@ def _encodable(s: str) -> bool:
         s.encode("utf-8")
     except UnicodeEncodeError:
         with pytest.raises(ValueError):
-            codegen.py_literal(s)
+            codegen.json_text(s)
         return False
     return True
 
@@ -126,35 +126,27 @@ def test_no_scene_string_reaches_a_lammps_family_deck(base, field):
         assert all(t.isascii() for t in texts)
 
 
-LITERAL_LINES = ("NAME = ", "WALL_NAMES = ", "GATE = ")
-
-
 @pytest.mark.parametrize("field", FIELDS)
-def test_no_scene_string_reaches_the_yade_script_as_code(base, field):
-    # strings enter the YADE script only as Python literals: the script is the same, line for line,
-    # except the literal assignments that carry the names, and each of those is one plain literal
+def test_no_scene_string_reaches_yade_as_code(base, field, tmp_path):
+    # YADE runs the same runners for every scene: a scene's strings reach it only as JSON data, ASCII,
+    # that reads back to the string itself
     sc, parts = base
-    ref = yade_module.script_text(_with(sc, field, "plain"), parts, 1).splitlines()
-    for s in hostile_strings():
+    runners = yade_module.runner_files()
+    for k, s in enumerate(hostile_strings()):
         if field != "scene.name" and s == "":
             continue
-        text = yade_module.script_text(_with(sc, field, s), parts, 1)
+        case = tmp_path / f"c{k}"
+        yade_module.write(_with(sc, field, s), parts, case, 1)
+        assert {name: (case / name).read_text() for name in runners} == runners
+        text = (case / "parameters.json").read_text()
         assert text.isascii()
-        lines = text.splitlines()
-        assert len(lines) == len(ref), f"the script's lines changed with {s!r}"
-        values = {}
-        for a, b in zip(lines, ref):
-            if a == b:
-                continue
-            assert a.startswith(LITERAL_LINES), f"{s!r} changed a line that is not a name literal: {a[:80]!r}"
-            tree = ast.parse(a)
-            assert len(tree.body) == 1 and isinstance(tree.body[0], ast.Assign)
-            values[tree.body[0].targets[0].id] = ast.literal_eval(tree.body[0].value)
+        scene = json.loads(text)["scene"]
         if field == "scene.name":
-            assert values["NAME"] == s
+            assert scene["NAME"] == s
         else:
-            assert s in values["WALL_NAMES"]
-    ast.parse("\n".join(ref))       # and the script itself is Python
+            assert s in scene["WALL_NAMES"]
+    for name, text in runners.items():
+        ast.parse(text)       # and the runners are Python
 
 
 WORST = ["x\nshell touch pwned\n#", "x &\nshell touch pwned", "x\rimport os; os.system('touch pwned')\r#",

@@ -121,9 +121,8 @@ def test_engine_writers_are_given_the_exact_dashpot(tmp_path):
     z = physics.zeta_clipped(0.3)
     parts = packing.initial(sc)
     block = yade.parameters(sc, parts, 0)
-    line = next(ln for ln in block.splitlines() if ln.startswith("ZETA = "))
-    assert float(line.split("=")[1].split("#")[0]) == z
-    assert "head-on restitution 0.3 with the no-tension clip" in line
+    assert block["scene"]["ZETA"] == z
+    assert "head-on restitution 0.3 with the no-tension clip" in block["about"]["ZETA"]
     types = lcase.atom_types(sc, parts, build(sc))
     gn = lcase.pair_tables(sc, types, build(sc))["gamman"]
     assert gn[0, 0] == pytest.approx(2 * z * math.sqrt(KN / (M / 2)), rel=1e-12)

@@ -6,8 +6,12 @@ interactions, a small column collapse against the reference's seed-to-seed sprea
 emitted scripts, and the failure paths."""
 from __future__ import annotations
 
+import json
 import math
+import shutil
 import stat
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,12 +140,73 @@ def test_emitted_case_is_deterministic(tmp_path, template):
     b = engines.emit("yade", sc, tmp_path / "b", progress=False)
     names = sorted(p.name for p in a.parent.iterdir())
     assert names == sorted(p.name for p in b.parent.iterdir())
-    assert {"runout_yade.py", "particles.txt", "walls.txt", "README.md"} <= set(names)
+    assert {"runout_yade.py", "runout_yade_common.py", "parameters.json", "particles.txt", "walls.txt",
+            "README.md"} <= set(names)
     for n in names:
         assert (a.parent / n).read_bytes() == (b.parent / n).read_bytes(), n
     text = a.read_text()
     assert "import toolkit" not in text and "from toolkit" not in text      # self-contained
     compile(text, str(a), "exec")
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _committed_layout(tmp_path, scene="column-collapse", steps=200):
+    """yade_scripts/'s runners and one of its scene folders, cut to ``steps`` steps, under tmp_path."""
+    for name in yade_module.runner_files():
+        shutil.copy(ROOT / "yade_scripts" / name, tmp_path / name)
+    folder = tmp_path / scene
+    shutil.copytree(ROOT / "yade_scripts" / scene, folder)
+    data = json.loads((folder / "parameters.json").read_text())
+    data["scene"].update(TOTAL_STEPS=steps, OUT_EVERY=100)
+    (folder / "parameters.json").write_text(json.dumps(data))
+    return folder
+
+
+@needs_yade
+def test_committed_exact_runner_runs_a_scene_folder_from_inside_it(tmp_path):
+    # the command each committed scene's README gives: the runner one level up, the folder itself
+    folder = _committed_layout(tmp_path)
+    proc = subprocess.run([Y.program.path(), "-n", "-x", "-j", "1", "../runout_yade.py", "."], cwd=folder,
+                          capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    summary = json.loads((folder / "out" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["steps"] == 200 and summary["n_particles"] > 0
+
+
+@needs_yade
+@pytest.mark.skipif(shutil.which("yade-batch") is None, reason="yade-batch not installed beside yade")
+def test_yade_batch_runs_scene_folders_from_a_table(tmp_path):
+    # the yade-batch way the index README gives: one runner, a table of scene folders, one job each
+    _committed_layout(tmp_path)
+    (tmp_path / "scenes.table").write_text("scene out\n'column-collapse' 'cc-out'\n")
+    proc = subprocess.run(["yade-batch", "--job-threads=1", "--jobs=1", "scenes.table", "runout_yade.py"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0 and "FAILED" not in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "cc-out" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["steps"] == 200
+
+
+@needs_yade
+@pytest.mark.parametrize("damage, said", [("drop KN", "'scene' has no KN"), ("not json", "is not JSON"),
+                                          ("no folder", "holds no parameters.json")])
+def test_a_broken_scene_folder_stops_the_runner_with_what_is_wrong(tmp_path, damage, said):
+    # a hand-edited folder must not die in a traceback from deep inside YADE (or run something else)
+    folder = _committed_layout(tmp_path)
+    path = folder / "parameters.json"
+    if damage == "drop KN":
+        data = json.loads(path.read_text())
+        del data["scene"]["KN"]
+        path.write_text(json.dumps(data))
+    elif damage == "not json":
+        path.write_text(path.read_text()[:-20])
+    else:
+        path.unlink()
+    proc = subprocess.run([Y.program.path(), "-n", "-x", "-j", "1", "runout_yade.py", folder.name], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2 and "RUNOUT-ERROR " in proc.stdout and said in proc.stdout, proc.stdout[-1000:]
+    assert not (folder / "out").exists()
 
 
 def test_emit_without_yade_still_writes(tmp_path, monkeypatch):

@@ -200,35 +200,40 @@ def test_case_holds_both_models_and_returns_the_chosen(tmp_path, monkeypatch):
     path = Y.write(sc, parts, tmp_path / "case", 1, model="native")
     assert path.name == yade_native.SCRIPT
     assert Y.write(sc, parts, tmp_path / "case2", 1).name == yade_module.SCRIPT
-    for name in (yade_module.SCRIPT, yade_native.SCRIPT):
+    for name in (yade_module.SCRIPT, yade_native.SCRIPT, yade_module.COMMON):
         text = (path.parent / name).read_text()
         compile(text, name, "exec")
         assert "import toolkit" not in text and "from toolkit" not in text
     assert "the NATIVE model" in path.read_text()
+    assert set(json.loads((path.parent / "parameters.json").read_text())["native"]) >= {"EN", "WALL_CLASSES"}
     readme = (path.parent / "README.md").read_text()
     assert "native model" in readme and "rolling resistance is viscous" in readme
 
 
+def _short_copy(scene_folder, to, steps=200, every=100):
+    """A copy of a committed scene folder cut to ``steps`` steps (frames every ``every``)."""
+    shutil.copytree(scene_folder, to)
+    data = json.loads((to / "parameters.json").read_text())
+    data["scene"].update(TOTAL_STEPS=steps, OUT_EVERY=every)
+    (to / "parameters.json").write_text(json.dumps(data))
+    return to
+
+
 @needs_yade
-def test_committed_native_script_runs_standalone(tmp_path):
-    # what a YADE user gets: the committed case, run by YADE alone on two threads with VTK output
-    case = tmp_path / "case"
-    shutil.copytree(ROOT / "yade_scripts" / "column-collapse", case)
-    script = case / yade_native.SCRIPT
-    text = script.read_text()
-    assert "the NATIVE model" in text
-    for key, value in (("TOTAL_STEPS", 200), ("OUT_EVERY", 100)):    # a short run of the same script
-        lines = [ln for ln in text.splitlines() if ln.startswith(f"{key} = ")]
-        assert len(lines) == 1
-        text = text.replace(lines[0], f"{key} = {value}")
-    script.write_text(text)
-    proc = subprocess.run([Y.program.path(), "-n", "-x", "-j", "2", script.name, "outdir", "--vtk"], cwd=case,
-                          capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+def test_committed_native_runner_runs_a_scene_folder(tmp_path):
+    # what a YADE user gets: the committed runner given a committed scene folder, run by YADE alone on two
+    # threads with VTK output, writing where it is told
+    case = _short_copy(ROOT / "yade_scripts" / "column-collapse", tmp_path / "case")
+    runner = ROOT / "yade_scripts" / yade_native.SCRIPT
+    assert "the NATIVE model" in runner.read_text()
+    proc = subprocess.run([Y.program.path(), "-n", "-x", "-j", "2", str(runner), str(case), "outdir", "--vtk"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    summary = json.loads((case / "outdir" / "summary.json").read_text())
+    out = tmp_path / "outdir"                           # OUTDIR is relative to where yade runs
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["steps"] == 200
-    assert all((case / "outdir" / name).is_file() for _, _, name in summary["frames"])
-    energy = (case / "outdir" / "yade_energy.txt").read_text().splitlines()
+    assert all((out / name).is_file() for _, _, name in summary["frames"])
+    energy = (out / "yade_energy.txt").read_text().splitlines()
     assert len(energy) == 3 and "kinetic" in energy[-1]          # header + the frames at steps 100, 200
     assert "YADE-ENERGY" in proc.stdout and "unbalanced=" in proc.stdout
-    assert list((case / "outdir" / "vtk").glob("*.vtu")) or list((case / "outdir" / "vtk").glob("*.vtm"))
+    assert list((out / "vtk").glob("*.vtu")) or list((out / "vtk").glob("*.vtm"))

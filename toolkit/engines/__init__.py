@@ -120,9 +120,10 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
 
 
 def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = True,
-         use_nonempty: bool = False, **options) -> Path:
+         use_nonempty: bool = False, bundle: bool = True, **options) -> Path:
     """Write engine ``name``'s inputs for ``scene`` (no run) into the case folder ``case_dir``;
-    ``options``: run options, of which those that change the inputs (e.g. YADE's ``model``) are used."""
+    ``options``: run options, of which those that change the inputs (e.g. YADE's ``model``) are used.
+    ``bundle=False``: leave out the engine's shared inputs (its runners), written once beside the case."""
     from .. import packing
     from ..runfolder import RunFolder
 
@@ -133,4 +134,6 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     seed = scene.packing.seed if seed is None else seed
     with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)
+        if not bundle and engine.shared_inputs():
+            inputs["bundle"] = False
         return engine.write(scene, particles, Path(case_dir), seed, **inputs)

@@ -336,6 +336,8 @@ class Engine:
     * ``inputs_folder``/``inputs_title`` -- where ``make inputs`` commits the inputs of every shipped
       scene (None: the engine has no input files);
     * ``rerun`` -- how to run an emitted case by hand (``{dir}`` and ``{input}`` are filled in);
+      ``inputs_rerun`` -- how to run one scene of the committed inputs, from their folder (default:
+      ``rerun``); ``inputs_notes`` -- more on that, for their index README;
     * ``options`` -- the run options it accepts, beyond the common ``timeout``;
     * ``write_options`` -- those of them that change the inputs it writes (a model choice): passed to
       ``write`` and ``differences`` as keywords;
@@ -346,6 +348,8 @@ class Engine:
     inputs_folder: str | None = None
     inputs_title = ""
     rerun = ""
+    inputs_rerun = ""
+    inputs_notes = ""
     options: tuple[str, ...] = ()
     write_options: tuple[str, ...] = ()
     program: Program | None = None
@@ -363,6 +367,12 @@ class Engine:
     def write(self, scene, particles, case_dir, seed) -> Path:
         """Write a self-contained case into ``case_dir``; return the path of its main input."""
         raise EngineError(f"engine '{self.name}' has no input files to write")
+
+    def shared_inputs(self) -> dict[str, str]:
+        """Files (name -> text) the same for every scene: committed once at the top of ``inputs_folder``,
+        the scene folders beside them (``write(..., bundle=False)``) holding data only. Empty: each case
+        is self-contained."""
+        return {}
 
     def run(self, scene, particles, out_dir, seed, progress=True, **options) -> dict:
         raise NotImplementedError

@@ -2,8 +2,9 @@
 
 A scene file is data, never code. Two target languages:
 
-* Python (the YADE script): :func:`py_literal` -- a ``repr`` literal of plain data (str, numbers, bool,
-  None, lists/tuples of those), never placed in a comment;
+* JSON (a YADE scene folder's parameters.json, read by the fixed runners in yade_scripts/): :func:`json_text`
+  -- plain data (str, numbers, bool, None, lists of those) as ASCII-only JSON; no scene string reaches
+  YADE as Python at all, since the runners are the same text for every scene;
 * LAMMPS-family decks (LIGGGHTS, LAMMPS): no scene string at all. Numbers go through
   :func:`deck_number`; walls and meshes are named by :func:`deck_ids` -- derived ids of
   ``[A-Za-z0-9_]``, unique by construction and checked -- and the human names go to a JSON side file
@@ -13,6 +14,7 @@ A scene file is data, never code. Two target languages:
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 
@@ -20,28 +22,44 @@ NAMES_FILE = "names.json"
 _DECK_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,47}$")
 
 
-def py_literal(value) -> str:
-    """A Python literal of plain data that evaluates back to ``value``."""
+def json_data(value):
+    """``value`` as plain JSON data (dict, list, str, int, float, bool, None), refusing what cannot be
+    written faithfully: a non-finite number or text that is not valid Unicode."""
     if isinstance(value, bool) or value is None:
-        return repr(value)
+        return value
     if isinstance(value, int):
-        return repr(int(value))
+        return int(value)
     if isinstance(value, float):
         if not math.isfinite(value):
             raise ValueError(f"non-finite number {value!r} cannot be written into an input")
-        return repr(value)
+        return float(value)
     if isinstance(value, str):
         try:
             value.encode("utf-8")
         except UnicodeEncodeError:     # a lone surrogate cannot be written: fail here, not in the file
-            raise ValueError(f"{ascii(value)} is not text that can be written into a script") from None
-        return ascii(value)            # escapes every non-ASCII and control character
+            raise ValueError(f"{ascii(value)} is not text that can be written into an input") from None
+        return value
     if isinstance(value, (list, tuple)):
-        inner = ", ".join(py_literal(v) for v in value)
-        return f"[{inner}]" if isinstance(value, list) else f"({inner}{',' if len(value) == 1 else ''})"
+        return [json_data(v) for v in value]
+    if isinstance(value, dict):
+        return {str(json_data(k)): json_data(v) for k, v in value.items()}
     if hasattr(value, "item"):          # numpy scalars
-        return py_literal(value.item())
-    raise TypeError(f"{type(value).__name__} is not plain data for a generated script")
+        return json_data(value.item())
+    raise TypeError(f"{type(value).__name__} is not plain data for an input")
+
+
+def json_text(value) -> str:
+    """The one way a value reaches a JSON input: ASCII only (every other character escaped), floats as
+    their shortest repr (they read back exactly), one key of each table per line."""
+    return _json(json_data(value), "") + "\n"
+
+
+def _json(value, indent: str) -> str:
+    if isinstance(value, dict) and value:
+        inner = indent + " "
+        rows = [inner + json.dumps(k, ensure_ascii=True) + ": " + _json(v, inner) for k, v in value.items()]
+        return "{\n" + ",\n".join(rows) + "\n" + indent + "}"
+    return json.dumps(value, ensure_ascii=True, allow_nan=False, separators=(", ", ": "))
 
 
 def deck_number(v) -> str:

@@ -8,21 +8,22 @@ Two models of the scene, chosen per run by the run option ``model`` (``--yade-mo
 * **native** -- YADE's own C++ engines only (:mod:`toolkit.engines.yade_native`): at YADE's speed, with
   its differences (a viscous rolling law above all) declared with their sizes.
 
-``write`` puts into a case folder
+``write`` puts into a case folder the scene as data only, the yade-batch way --
 
-* ``runout_yade.py`` -- the exact model's script (:mod:`toolkit.engines.yade_script` with the scene's
-  numbers in its parameter block), commented so that a YADE user recognises every engine;
-* ``runout_yade_native.py`` -- the native model's script (:mod:`toolkit.engines.yade_native_script`);
-* ``particles.txt`` (x y r vx vy omega mass inertia per grain) and ``walls.txt`` (wall x0 y0 x1 y1 per
-  segment) -- the data it reads;
-* ``README.md`` -- how to run it by hand.
+* ``parameters.json`` (the numbers, through :func:`toolkit.engines.codegen.json_text`), ``particles.txt``
+  (x y r vx vy omega mass inertia per grain), ``walls.txt`` (wall x0 y0 x1 y1 per segment) and a
+  ``README.md`` saying how to run it by hand --
+
+and beside them the runners, the same text for every scene (toolkit/engines/yade_runner/, committed once
+in yade_scripts/): ``runout_yade.py`` (exact), ``runout_yade_native.py`` (native) and the module both
+import, ``runout_yade_common.py``. No scene string ever reaches YADE as Python.
 
 A run writes the case into ``OUT/case``, runs ``yade -n -x`` on the chosen model's script there through
 the shared launcher (progress from its ``RUNOUT-PROGRESS`` lines, everything it prints kept in
 ``OUT/yade.log``), then turns its plain-text outputs (``OUT/case/out/frame_*.txt``, ``energy.txt``,
 ``summary.json``) into the common layout (:class:`toolkit.engines.base.RunWriter`).
 
-Each model and how YADE is made to follow it are described in its script's header. What YADE cannot do
+Each model and how YADE is made to follow it are described in its runner's header. What YADE cannot do
 exactly is listed by :func:`differences` (and lands in result.json).
 """
 from __future__ import annotations
@@ -38,12 +39,13 @@ from ..errors import EngineError
 from ..physics import MAX_OVERLAP
 from . import yade_native
 from .base import ExternalEngine, Outcome, Program, stop_message
-from .codegen import py_literal
+from .codegen import deck_number, json_text
 
 SCRIPT = "runout_yade.py"
 MODELS = ("exact", "native")  # exact: the reference's model term by term (per-step Python); native: C++ only
 DEFAULT_MODEL = "exact"
-TEMPLATE = Path(__file__).with_name("yade_script.py")
+RUNNERS = Path(__file__).with_name("yade_runner")   # the runners, the same text for every scene
+COMMON = "runout_yade_common.py"
 WALL_HALF_THICKNESS = 1e-9   # x rmin: the wall boxes' half thickness (their faces sit this far off the line)
 CHECK_EVERY = 100            # steps between the script's NaN / overlap / leak checks (at most)
 
@@ -160,12 +162,15 @@ def _validate(scene, particles):
 
 
 def _f(v) -> str:
-    return py_literal(float(v))
+    return deck_number(v)
 
 
-def parameters(scene, particles, seed, check_every: int = CHECK_EVERY) -> str:
-    """The script's parameter block (Python assignments, deterministic text); ``check_every``: the most
-    steps between the monitor's checks."""
+FORMAT = "runout-yade-scene 1"    # the runners' runout_yade_common.FORMAT
+
+
+def parameters(scene, particles, seed) -> dict:
+    """parameters.json of a scene folder: the numbers both runners read ("scene"), each model's own
+    ("exact", "native") and what each number is ("about"); SI units."""
     from ..geometry import build
 
     mat = scene.material
@@ -174,9 +179,8 @@ def parameters(scene, particles, seed, check_every: int = CHECK_EVERY) -> str:
     r = np.asarray(particles.r, float)
     plan = physics.schedule(scene, float(r.min()))
     dt, dt_crit = plan.dt, plan.dt_crit
-    total, out_every, sample, drop = plan.total, plan.out_every, plan.sample, plan.drop_step
+    sample, drop = plan.sample, plan.drop_step
     rest = physics.rest_rule(scene, float(r.min()), float(r.max()), plan)
-    rest_speed = _f(rest.speed) if math.isfinite(rest.speed) else 'float("inf")'
     wall_mu = []
     for k, owner in enumerate(g.owners):
         segs = np.flatnonzero(g.seg_owner == k)
@@ -184,67 +188,56 @@ def parameters(scene, particles, seed, check_every: int = CHECK_EVERY) -> str:
     gate = scene.release.wall if scene.release.kind == "gate" else None
     (xmin, ymin), (xmax, ymax) = scene.domain.bounds
     rows = [
-        f"# scene_sha256 {scene.sha256}, packing seed {int(seed)}, runout {__version__}",
-        f"NAME = {py_literal(scene.name)}",
-        f"SHAPE = {py_literal(scene.shape)}                # mass and inertia per grain are in particles.txt",
-        f"DENSITY = {_f(mat.density)}           # kg/m^3",
-        f"KN = {_f(mat.kn)}                # N/m, contact normal stiffness (every contact)",
-        f"KT = {_f(mat.kt)}                # N/m, contact tangential stiffness",
-        f"VISCOUS = {py_literal(bool(mat.viscous))}           # normal dashpot on",
-        f"ZETA = {_f(physics.damping_ratio(mat))}   "
-        f"# damping ratio, cn = 2*ZETA*sqrt(m_eff*KN): {physics.restitution_words(mat)}",
-        f"C0 = {_f(physics.dashpot(scene, 1.0))}   # kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff) = 2*ZETA*sqrt(m_eff*KN)",
-        f"NO_TENSION = {py_literal(bool(mat.no_tension))}        # clip Fn at zero",
-        f"FRICTION = {_f(mat.friction)}          # grain-grain Coulomb coefficient",
-        f"MU_R = {_f(mat.rolling_friction)}              # rolling resistance coefficient",
-        f"ROLLING_EPSD = {py_literal(bool(physics.epsd(mat)))}      # rolling law: elastic-plastic spring-dashpot (else the constant torque)",
-        f"KR_FACTOR = {_f(mat.rolling_stiffness * mat.kt)}   # N/m: the rolling spring k_r = KR_FACTOR*r_eff^2 (N m/rad)",
-        f"ETA_R = {_f(mat.rolling_damping)}             # the rolling dashpot's ratio to critical, below the cap",
-        f"LOCAL_DAMPING = {_f(mat.local_damping if mat.local else 0.0)}     # Cundall's alpha (NewtonIntegrator.damping)",
-        f"GRAVITY = ({_f(scene.gravity[0])}, {_f(scene.gravity[1])})",
-        f"BOUNDS = ({_f(xmin)}, {_f(ymin)}, {_f(xmax)}, {_f(ymax)})   # grains outside are deleted",
-        f"WALL_NAMES = {py_literal(list(g.owners))}",
-        f"WALL_FRICTION = {py_literal([float(v) for v in wall_mu])}",
-        f"GATE = {py_literal(gate)}                   # wall removed at t = 0",
-        f"WALL_HALF_THICKNESS = {_f(WALL_HALF_THICKNESS * float(r.min()))}   # m",
-        f"Z_HALF = {_f(float(r.max()))}               # m, the boxes' half depth along z",
-        f"DT = {_f(dt)}      # s: run.dt_fraction {float(spec.dt_fraction)!r} x the critical step {float(dt_crit)!r} s",
-        f"DURATION = {_f(spec.duration)}",
-        f"TOTAL_STEPS = {total}",
-        f"OUT_EVERY = {out_every}              # steps between frames",
-        f"SAMPLE = {sample}                 # steps between kinetic-energy samples and rest checks",
-        f"CHECK = {min(sample, check_every)}                  # steps between NaN / overlap / leak checks",
-        f"DROP_STEP = {drop}               # friction drop after this step (-1: none)",
-        f"DROP_FRICTION = {py_literal(scene.release.friction if drop >= 0 else None)}",
-        f"DROP_WALL_FRICTION = {py_literal(scene.release.wall_friction if drop >= 0 else None)}",
-        f"REST_FRACTION = {_f(rest.fraction)}   # at rest: KE < this x its peak since release,",
-        f"REST_SPEED = {rest_speed}   # m/s: and no grain faster,",
-        f"REST_WINDOW = {rest.window_steps}            # steps: at every check for this long ({rest.window:.6g} s)",
-        f"REST_AFTER = {rest.after_step}",
-        f"MAX_OVERLAP = {_f(MAX_OVERLAP)}",
+        ("NAME", scene.name, "the scene's name"),
+        ("SHAPE", scene.shape, "sphere | disk: the mass and inertia per grain in particles.txt are this shape's"),
+        ("DENSITY", float(mat.density), "kg/m^3"),
+        ("KN", float(mat.kn), "N/m, contact normal stiffness (every contact)"),
+        ("KT", float(mat.kt), "N/m, contact tangential stiffness"),
+        ("VISCOUS", bool(mat.viscous), "normal dashpot on"),
+        ("ZETA", float(physics.damping_ratio(mat)),
+         f"damping ratio, cn = 2*ZETA*sqrt(m_eff*KN): {physics.restitution_words(mat)}"),
+        ("C0", float(physics.dashpot(scene, 1.0)),
+         "kg^0.5/s: every contact's dashpot cn = C0*sqrt(m_eff) = 2*ZETA*sqrt(m_eff*KN)"),
+        ("NO_TENSION", bool(mat.no_tension), "clip Fn at zero"),
+        ("FRICTION", float(mat.friction), "grain-grain Coulomb coefficient"),
+        ("MU_R", float(mat.rolling_friction), "rolling resistance coefficient"),
+        ("ROLLING_EPSD", bool(physics.epsd(mat)),
+         "rolling law: elastic-plastic spring-dashpot (else the constant torque)"),
+        ("KR_FACTOR", float(mat.rolling_stiffness * mat.kt), "N/m: the rolling spring k_r = KR_FACTOR*r_eff^2 (N m/rad)"),
+        ("ETA_R", float(mat.rolling_damping), "the rolling dashpot's ratio to critical, below the cap"),
+        ("LOCAL_DAMPING", float(mat.local_damping if mat.local else 0.0), "Cundall's alpha (NewtonIntegrator.damping)"),
+        ("GRAVITY", [float(scene.gravity[0]), float(scene.gravity[1])], "m/s^2"),
+        ("BOUNDS", [float(xmin), float(ymin), float(xmax), float(ymax)], "m, xmin ymin xmax ymax: grains outside are deleted"),
+        ("WALL_NAMES", list(g.owners), "the walls, in the order of walls.txt's first column"),
+        ("WALL_FRICTION", [float(v) for v in wall_mu], "each wall's grain-wall Coulomb coefficient"),
+        ("GATE", gate, "the wall removed at t = 0 (null: none)"),
+        ("WALL_HALF_THICKNESS", float(WALL_HALF_THICKNESS * float(r.min())), "m, the wall boxes' half thickness"),
+        ("Z_HALF", float(r.max()), "m, the boxes' half depth along z"),
+        ("DT", float(dt), f"s: run.dt_fraction {float(spec.dt_fraction)!r} x the critical step {float(dt_crit)!r} s"),
+        ("DURATION", float(spec.duration), "s"),
+        ("TOTAL_STEPS", int(plan.total), "steps"),
+        ("OUT_EVERY", int(plan.out_every), "steps between frames"),
+        ("SAMPLE", int(sample), "steps between kinetic-energy samples and rest checks"),
+        ("DROP_STEP", int(drop), "friction drop after this step (-1: none)"),
+        ("DROP_FRICTION", scene.release.friction if drop >= 0 else None, "grain-grain coefficient after the drop"),
+        ("DROP_WALL_FRICTION", scene.release.wall_friction if drop >= 0 else None,
+         "grain-wall coefficient after the drop (null: unchanged)"),
+        ("REST_FRACTION", float(rest.fraction), "at rest: KE below this x its peak since release,"),
+        ("REST_SPEED", float(rest.speed) if math.isfinite(rest.speed) else None,
+         "m/s: and no grain faster (null: no limit),"),
+        ("REST_WINDOW", int(rest.window_steps), f"steps: at every check for this long ({rest.window:.6g} s)"),
+        ("REST_AFTER", int(rest.after_step), "steps: the rest rule starts after this step"),
+        ("MAX_OVERLAP", float(MAX_OVERLAP), "largest overlap / mean radius before the run stops as unstable"),
     ]
-    return "\n".join(rows) + "\n"
-
-
-def script_text(scene, particles, seed) -> str:
-    text = TEMPLATE.read_text()
-    head, rest = text.split("# @PARAMETERS@", 1)
-    _, tail = rest.split("# @END-PARAMETERS@\n", 1)
-    # the template's own preamble (its first comment lines) is for runout's maintainers
-    body = head[head.index("# The model is"):]
-    intro = (f"# A quasi-2D granular flow for YADE (the scene's name: NAME below), written by runout {__version__}.\n"
-             f"#\n#     yade -n -x {SCRIPT} [OUTDIR]          (OUTDIR defaults to ./out; -j1 repeats bit for bit)\n"
-             f"#\n# particles.txt and walls.txt beside this script hold the grains and the wall segments.\n#\n")
-    return intro + body + "# ---- scene parameters (written by runout; SI units) ----\n" + \
-        parameters(scene, particles, seed) + "# ---- end of parameters ----\n" + tail
-
-
-def native_script_text(scene, particles, seed) -> str:
-    """The native model's script (:mod:`toolkit.engines.yade_native`): the exact model's parameter block
-    (its checks every yade_native.CHECK_EVERY steps at most) and the native model's own."""
-    block = parameters(scene, particles, seed, check_every=yade_native.CHECK_EVERY) + \
-        yade_native.parameters(scene, particles)
-    return yade_native.script_text(TEMPLATE.read_text(), block)
+    native, native_about = yade_native.parameters(scene, particles)
+    check = "steps between NaN / overlap / leak checks"
+    about = {key: what for key, _, what in rows} | {"CHECK": check} | native_about
+    return {"format": FORMAT, "written_by": f"runout {__version__}", "scene_sha256": scene.sha256,
+            "packing_seed": int(seed),
+            "scene": {key: value for key, value, _ in rows},
+            "exact": {"CHECK": min(sample, CHECK_EVERY)},
+            "native": {"CHECK": min(sample, yade_native.CHECK_EVERY)} | native,
+            "about": about}
 
 
 def check_model(model) -> str:
@@ -257,9 +250,16 @@ def check_model(model) -> str:
     return model
 
 
-def write(scene, particles, case_dir, seed, model: str | None = None) -> Path:
-    """Write the YADE case into ``case_dir``: both models' scripts (runout_yade.py: exact,
-    runout_yade_native.py: native), their data and a README; returns the path of ``model``'s script."""
+def runner_files() -> dict[str, str]:
+    """The runners (file name -> text): the same for every scene, committed once in yade_scripts/."""
+    return {name: (RUNNERS / name).read_text() for name in (SCRIPT, yade_native.SCRIPT, COMMON)}
+
+
+def write(scene, particles, case_dir, seed, model: str | None = None, bundle: bool = True) -> Path:
+    """Write the YADE scene folder into ``case_dir`` -- parameters.json, particles.txt, walls.txt and a
+    README -- and, with ``bundle``, the two runners and their shared module beside them (runout_yade.py:
+    exact, runout_yade_native.py: native); returns the path of ``model``'s runner (in ``case_dir`` when
+    bundled, else the one the folder is given to, one level up, as in yade_scripts/)."""
     from ..geometry import build
     from ..fileio import atomic_write_text
 
@@ -275,35 +275,50 @@ def write(scene, particles, case_dir, seed, model: str | None = None) -> Path:
         lines.append(" ".join(_f(v) for v in row))
     atomic_write_text(case / "particles.txt", "\n".join(lines) + "\n")
     g = build(scene)
-    lines = ["# wall x0 y0 x1 y1   (wall: index into WALL_NAMES of runout_yade.py)"]
+    lines = ["# wall x0 y0 x1 y1   (wall: index into WALL_NAMES of parameters.json)"]
     for s, o in zip(g.seg, g.seg_owner):
         lines.append(" ".join([str(int(o))] + [_f(v) for v in s]))
     atomic_write_text(case / "walls.txt", "\n".join(lines) + "\n")
+    atomic_write_text(case / "parameters.json", json_text(parameters(scene, particles, seed)))
+    atomic_write_text(case / "README.md", _readme(scene, particles, seed, model, bundle))
+    if bundle:
+        for name, text in runner_files().items():
+            atomic_write_text(case / name, text)
     native = yade_native.SCRIPT
-    readme = ["# YADE case of a runout scene", "",
-              f"Written by runout {__version__} (packing seed {int(seed)}); the scene's name is `NAME` in the "
-              f"scripts. Two models of the same scene, on the same data:", "",
+    script = native if model == "native" else SCRIPT
+    return case / script if bundle else case.parent / script
+
+
+def _readme(scene, particles, seed, model, bundle) -> str:
+    native = yade_native.SCRIPT
+    if bundle:
+        where, runs = "beside these files", [f"yade -n -x -j 1 {SCRIPT}", f"yade -n -x -j 1 {native}"]
+    else:
+        where, runs = "in the folder above", [f"yade -n -x -j 1 ../{SCRIPT} .", f"yade -n -x -j 1 ../{native} ."]
+    readme = ["# YADE scene folder of a runout scene", "",
+              f"Written by runout {__version__} (packing seed {int(seed)}); the scene's name is `NAME` in "
+              "`parameters.json`. This folder is data only: `parameters.json` (the scene's numbers, SI units, "
+              "with what each one is under `about`), `particles.txt` (x y r vx vy omega mass inertia per grain) "
+              f"and `walls.txt` (wall x0 y0 x1 y1 per segment). Two runners {where} read it, two models of "
+              "the same scene:", "",
               f"- `{SCRIPT}`, the **exact** model: the reference DEM term by term; the per-contact dashpot, the "
-              "constant rolling torque and the checks run in Python every step (10-20x slower than YADE alone);",
+              "rolling law and the checks run in Python every step (10-20x slower than YADE alone);",
               f"- `{native}`, the **native** model: YADE's own C++ engines only (ViscoelasticPM, one material per "
               "grain, a viscous rolling law); runs at YADE's speed, with -jN threads, O.trackEnergy and VTK output "
               "(`--vtk`).", "",
-              f"runout wrote this case for the {model} model (`runout run|emit --yade-model exact|native` picks). "
-              "Run either by hand (one thread repeats bit for bit):", "", "```", f"yade -n -x -j 1 {SCRIPT}",
-              f"yade -n -x -j 1 {native}",
-              "```", "",
-              "Outputs go to `out/` (or the folder given after the script): `frame_NNNNN.txt` (id x y r vx vy omega), "
-              "`contacts_NNNNN.txt` (the contact parameters YADE uses), `energy.txt`, `summary.json`; the native "
-              "model adds `yade_energy.txt` (O.energy and the unbalanced force per frame) and `vtk/` with `--vtk`.", ""]
+              f"runout wrote this folder for the {model} model (`runout run|emit --yade-model exact|native` picks). "
+              "Run either by hand (one thread repeats bit for bit; the runner takes the scene folder, then an "
+              "output folder):", "", "```"] + runs + ["```", "",
+              "Outputs go to `out/` in the scene folder (or the output folder given after it): `frame_NNNNN.txt` "
+              "(id x y r vx vy omega), `contacts_NNNNN.txt` (the contact parameters YADE uses), `energy.txt`, "
+              "`summary.json`; the native model adds `yade_energy.txt` (O.energy and the unbalanced force per "
+              "frame) and `vtk/` with `--vtk`.", ""]
     for name, what in (("exact", SCRIPT), ("native", native)):
         diffs = differences(scene, particles, name)
         if diffs:
             readme += [f"Where the {name} model (`{what}`) differs from runout's reference DEM:", ""] + \
                 [f"- {d}" for d in diffs] + [""]
-    atomic_write_text(case / "README.md", "\n".join(readme))
-    atomic_write_text(case / SCRIPT, script_text(scene, particles, seed))
-    atomic_write_text(case / native, native_script_text(scene, particles, seed))
-    return case / (native if model == "native" else SCRIPT)
+    return "\n".join(readme)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -343,8 +358,12 @@ def read_contacts(path: Path) -> list[dict]:
 class Yade(ExternalEngine):
     name = "yade"
     inputs_folder = "yade_scripts"
-    inputs_title = "YADE scripts"
+    inputs_title = "YADE runners and scene folders"
     rerun = "cd {dir} && yade -n -x -j 1 {input}"
+    inputs_rerun = "yade -n -x -j 1 {input} {dir}"
+    inputs_notes = ("Many at once, the yade-batch way: a table whose first line names the columns `scene` and, "
+                    "optionally, `out`, and one line per job with quoted folder names (`'column-collapse' 'cc-out'`), "
+                    "then `yade-batch --job-threads=1 TABLE runout_yade.py` here.")
     options = ("threads", "model")
     write_options = ("model",)
     program = PROGRAM
@@ -352,8 +371,11 @@ class Yade(ExternalEngine):
     def differences(self, scene, particles=None, model=None) -> list[str]:
         return differences(scene, particles, check_model(model))
 
-    def write(self, scene, particles, case_dir, seed, model=None) -> Path:
-        return write(scene, particles, case_dir, seed, model)
+    def write(self, scene, particles, case_dir, seed, model=None, bundle=True) -> Path:
+        return write(scene, particles, case_dir, seed, model, bundle)
+
+    def shared_inputs(self) -> dict[str, str]:
+        return runner_files()
 
     def accepts(self, options: dict) -> dict:
         out = super().accepts(options)

@@ -1,8 +1,8 @@
 """The native YADE model: the reference's physics in YADE's own C++ engines (no per-step Python).
 
-Its script is :mod:`toolkit.engines.yade_native_script` (the model is described in its header), composed
-with the exact model's monitor and run sections (:mod:`toolkit.engines.yade_script`), so both models write
-and stop alike. This module derives what YADE is given -- the restitution that YADE's own dashpot solve
+Its runner is yade_runner/runout_yade_native.py (the model is described in its header); it shares the
+monitor, the run and the summary with the exact model's runner (yade_runner/runout_yade_common.py), so
+both models write and stop alike. This module derives what YADE is given -- the restitution that YADE's own dashpot solve
 turns into the reference's dashpot, the radius classes of the wall boxes, the rolling coefficient -- and
 :func:`differences`, what the native model does not reproduce, each with its size.
 
@@ -13,24 +13,19 @@ from __future__ import annotations
 
 import functools
 import math
-from pathlib import Path
 
 import numpy as np
 
-from .. import __version__, physics
+from .. import physics
 from ..errors import EngineError
 
 SCRIPT = "runout_yade_native.py"
-TEMPLATE = Path(__file__).with_name("yade_native_script.py")
 CHECK_EVERY = 500        # steps between the monitor's NaN / overlap / leak checks (at most)
 WALL_KN_TOLERANCE = 0.01  # largest relative error of a grain-wall kn the radius classes allow
 MAX_CLASSES = 30          # radius classes (one groupMask bit each, bit 0 is for grain pairs)
 SPIN_FRACTION = 0.1       # the viscous rolling law's reference spin, in units of v_fall / d_mean (see omega_c)
 STABLE_SPIN = 1.95        # largest mR*|Fn|*dt*(1/I1 + 1/I2) of the explicit viscous torque allowed (2: unstable)
 
-# the exact template's sections the native script takes word for word (start, end; None: to the end)
-MONITOR = ("# outputs, guards and the rest criterion", "\ndef friction_drop():")
-RUN = ("# release: the gate's boxes go at t = 0", None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,57 +257,16 @@ def differences(scene, particles) -> list[str]:
 # the script
 
 
-def parameters(scene, particles) -> str:
-    """The native model's own parameters, after the exact model's block."""
-    from .codegen import py_literal
-
-    mat = scene.material
+def parameters(scene, particles) -> tuple[dict, dict]:
+    """The native model's own numbers for parameters.json, and what each one is."""
     r = np.asarray(particles.r, float)
-    zeta = physics.damping_ratio(mat)
+    zeta = physics.damping_ratio(scene.material)
     en, err = en_for_zeta(zeta)
     classes, kn_err = radius_classes(r)
-    wc = omega_c(scene, particles)
-    rows = [
-        "# the native model (YADE's own engines)",
-        f"EN = {py_literal(float(en))}   # ViscElMat.en: YADE's solve of cn from it gives ZETA "
-        f"(relative error {err:.2g})",
-        f"WALL_CLASSES = {py_literal([(float(a), float(b)) for a, b in classes])}   "
-        f"# m, radius classes of the wall boxes (grain-wall kn within {100 * kn_err:.2g} %)",
-        f"OMEGA_C = {py_literal(float(wc))}   # rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin",
-    ]
-    return "\n".join(rows) + "\n"
-
-
-def _section(text: str, bounds, what: str) -> str:
-    start, end = bounds
-    i = text.find(start)
-    if i < 0 or text.count(start) != 1:
-        raise EngineError(f"YADE native model: the exact template has no single '{start}' ({what})")
-    i = text.rfind("\n", 0, i) + 1
-    if end is None:
-        return text[i:]
-    j = text.find(end, i)
-    if j < 0:
-        raise EngineError(f"YADE native model: the exact template has no '{end.strip()}' after '{start}' ({what})")
-    return text[i:j].rstrip("\n") + "\n"
-
-
-def script_text(exact_template: str, block: str) -> str:
-    """The native script: its template with ``block`` (the parameters) and the exact template's
-    monitor and run sections in place of its markers."""
-    text = TEMPLATE.read_text()
-    head, rest = text.split("# @PARAMETERS@", 1)
-    _, tail = rest.split("# @END-PARAMETERS@\n", 1)
-    mid, rest = tail.split("# @MONITOR@", 1)
-    rest = rest.split("\n", 1)[1]
-    engines_part, rest = rest.split("# @RUN@", 1)
-    after = rest.split("\n", 1)[1]
-    monitor = _section(exact_template, MONITOR, "monitor")
-    run = _section(exact_template, RUN, "run")
-    body = head[head.index("# The model is"):]
-    intro = (f"# A quasi-2D granular flow for YADE (the scene's name: NAME below), written by runout {__version__}:\n"
-             f"# the NATIVE model (YADE's own C++ engines; runout_yade.py beside it is the exact model).\n"
-             f"#\n#     yade -n -x -j 1 {SCRIPT} [OUTDIR] [--vtk]     (OUTDIR defaults to ./out)\n"
-             f"#\n# particles.txt and walls.txt beside this script hold the grains and the wall segments.\n#\n")
-    return (intro + body + "# ---- scene parameters (written by runout; SI units) ----\n" + block +
-            "# ---- end of parameters ----\n" + mid + monitor + engines_part + run + after)
+    values = {"EN": float(en), "WALL_CLASSES": [[float(a), float(b)] for a, b in classes],
+              "OMEGA_C": float(omega_c(scene, particles))}
+    about = {"EN": f"ViscElMat.en: YADE's solve of cn from it gives ZETA (relative error {err:.2g})",
+             "WALL_CLASSES": f"m, radius classes [r_lo, r_hi] of the wall boxes (grain-wall kn within "
+                             f"{100 * kn_err:.2g} %)",
+             "OMEGA_C": "rad/s: the viscous rolling torque equals mu_r*r_eff*|Fn| at this spin"}
+    return values, about
