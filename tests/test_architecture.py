@@ -1,4 +1,5 @@
-"""How the package is put together: no import cycles, and an engine is one module plus one registry line."""
+"""How the package is put together: layers that import only downwards, no import cycles, and an engine is
+one module plus one registry line."""
 from __future__ import annotations
 
 import ast
@@ -38,7 +39,7 @@ def _imports(path: Path, module: str) -> set[str]:
 def _graph():
     mods = {}
     for f in PKG.rglob("*.py"):
-        if f.name == "yade_script.py":      # text for YADE, never imported
+        if f.parent.name == "yade_runner":      # text for YADE, never imported
             continue
         rel = f.relative_to(PKG.parent).with_suffix("")
         name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
@@ -70,6 +71,45 @@ def test_no_import_cycles_in_the_package():
         if m not in state:
             visit(m)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles[:5])
+
+
+# The layers, lowest first (docs/architecture.md): a module may import its own layer and those below,
+# never one above. The longest matching prefix places a module; `toolkit` itself (the version) is below all.
+LAYERS = (
+    ("foundation", ("errors", "fileio", "machine", "progress", "workers", "runfolder", "studyfolder", "templates",
+                    "plot", "physics", "stats", "metrics", "engines.codegen")),
+    ("scene", ("scene", "particles")),
+    ("geometry and packing", ("geometry", "dem", "packing", "budget")),
+    ("results", ("results", "guards")),
+    ("engines", ("engines", "inputs")),
+    ("analysis", ("compare",)),
+    ("studies", ("sweep", "validate", "calibrate")),
+    ("cli", ("cli", "__main__")),
+)
+
+
+def layer_of(module: str) -> int:
+    name = module.removeprefix("toolkit").removeprefix(".")
+    if not name:
+        return -1
+    best = None
+    for k, (_, prefixes) in enumerate(LAYERS):
+        for p in prefixes:
+            if (name == p or name.startswith(p + ".")) and (best is None or len(p) > len(best[1])):
+                best = (k, p)
+    assert best is not None, f"{module} is in no layer: add it to LAYERS (and to docs/architecture.md)"
+    return best[0]
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    # data flows scene -> geometry/packing -> engines -> results -> analysis -> studies -> cli; an import
+    # against that flow ties a lower layer to a higher one, so neither can change alone
+    upward = []
+    for m, deps in _graph().items():
+        for d in deps:
+            if layer_of(d) > layer_of(m):
+                upward.append(f"{m} ({LAYERS[layer_of(m)][0]}) imports {d} ({LAYERS[layer_of(d)][0]})")
+    assert not upward, "\n".join(sorted(upward))
 
 
 def test_dem_writes_no_files():

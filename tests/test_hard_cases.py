@@ -5,7 +5,7 @@ Each case is a scene with its expected outcome. An engine must either run it cor
 engine cannot represent exactly (it lists the relevant line under result.json "differences") may be
 skipped for that engine, saying so.
 
-What is expected where (README, "The model"): an isolated pair is stable up to dt_fraction
+What is expected where (docs/model.md): an isolated pair is stable up to dt_fraction
 1/sqrt(2) ~ 0.7, dense packings are run at 0.1-0.3 and the scene warns above 0.5.
 
 Two guards every engine shares (toolkit.physics, applied by the reference as it runs and to the

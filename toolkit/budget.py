@@ -243,5 +243,5 @@ def enforce(scene, out_dir=None, seed: int | None = None, allow_large: bool = Fa
     found = problems(est, out_dir)
     if found and not allow_large:
         raise BudgetError(f"{scene.label}: refused before starting: " + "; ".join(found)
-                          + f" ({OVERRIDE} runs it anyway; README, \"Safety\", lists the limits)")
+                          + f" ({OVERRIDE} runs it anyway; docs/safety.md lists the limits)")
     return est

@@ -29,7 +29,7 @@ RELEASES = ("gate", "friction_drop", "none")
 RESTITUTION_MODELS = ("exact", "linear")
 ROLLING_MODELS = ("constant", "epsd")
 
-# What the strings of a scene may hold (README, "Safety"). A scene file is data shared like a document:
+# What the strings of a scene may hold (docs/safety.md). A scene file is data shared like a document:
 # its strings reach file names, engine inputs and terminals, so they are held to what is harmless in all.
 ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"   # slope/wall ids, release.wall: they name files
 ID_RULE = ("1 to 64 characters from A-Z a-z 0-9 _ . -, starting with a letter or a digit (ids name files "

@@ -19,7 +19,7 @@ def add(sub):
 
 def summary(sc) -> dict:
     """Numbers ``check`` prints (SI units): geometry, particles, time step, steps, memory, and the
-    limits ``run`` would refuse it on (``refusals``; README, "Safety")."""
+    limits ``run`` would refuse it on (``refusals``; docs/safety.md)."""
     geo = build(sc)
     if sc.packing.file is not None:  # (a generated packing too large to make is refused by generate itself)
         first = budget.estimate(sc, geometry=geo)

@@ -28,7 +28,7 @@ def add(sub):
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
                    help="a metric's tolerance: a percentage of the reference mean (front_q50=3%%) or an "
-                        "absolute value in its unit (depth_max=0.002); repeatable (defaults: README)")
+                        "absolute value in its unit (depth_max=0.002); repeatable (defaults: docs/results.md)")
     p.set_defaults(func=main)
 
 

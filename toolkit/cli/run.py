@@ -24,7 +24,7 @@ def add(sub):
                         "then keeps to one core: YADE at -j1, LIGGGHTS serial unless --np is given")
     p.add_argument("--allow-large", action="store_true",
                    help="run past the resource limits (memory, particle-steps, steps, frames, disk) that are "
-                        "otherwise refused before starting (README, \"Safety\")")
+                        "otherwise refused before starting (docs/safety.md)")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--no-progress", action="store_true")

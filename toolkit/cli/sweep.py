@@ -48,7 +48,7 @@ def add(sub):
     add_model_option(p)
     p.add_argument("--allow-large", action="store_true",
                    help="plan grid points past the resource limits (memory, particle-steps, steps, frames, "
-                        "disk) that are otherwise refused before any run (README, \"Safety\")")
+                        "disk) that are otherwise refused before any run (docs/safety.md)")
     p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
                    help="a metric's tolerance for the verdicts, as runout compare takes it: a percentage of "
                         "the reference point's mean (front_q95=3%%) or an absolute value in its unit")

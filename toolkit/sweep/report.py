@@ -224,7 +224,7 @@ def write_verdicts(path, verdicts_, meta) -> Path:
         "format": "runout-sweep-verdicts", "engine": meta["engine"], "seeds": meta["seeds"],
         "tolerances": meta.get("tolerances") or {},
         "definitions": "each point against its table's reference point: the verdicts of runout compare "
-                       "--across-scenes on the two points' runs (toolkit.compare.judge_pair; README, Metrics "
+                       "--across-scenes on the two points' runs (toolkit.compare.judge_pair; docs/results.md, Metrics "
                        "and verdicts), on each run's metrics as measured when it finished (sweep-run.json) "
                        "with the deposit profiles (deposit_area, depth_*, segregation) on the bins the pair "
                        "shares, as compare bins them (sweep.csv: each run on its own bins)",
