@@ -153,9 +153,10 @@ def _settling_code() -> str:
     """Hash of the code a settled packing comes from: a change to the model invalidates the cache."""
     here = Path(__file__).parent
     h = hashlib.sha256()
-    for f in ("packing.py", "particles.py", "physics.py", "geometry/spline.py", "geometry/segments.py",
-              "geometry/distance.py", "dem/kernels.py",
-              "dem/solver.py", "dem/settle.py", "dem/layout.py", "dem/jit.py"):
+    # the reference DEM whole (every file of dem/: a kernel module added later is covered too)
+    dem = sorted(p.relative_to(here).as_posix() for p in (here / "dem").glob("*.py"))
+    for f in ["packing.py", "particles.py", "physics.py", "geometry/spline.py", "geometry/segments.py",
+              "geometry/distance.py"] + dem:
         h.update((here / f).read_bytes())
     return h.hexdigest()
 

@@ -1,6 +1,6 @@
 """The contact law in plain NumPy, all pairs O(N^2): the oracle the numba kernels are tested against.
 
-Slow and obvious on purpose: dense pair matrices, no lists, no cells. Same model as kernels.py
+Slow and obvious on purpose: dense pair matrices, no lists, no cells. Same model as law.py
 (see toolkit.physics): linear spring-dashpot normal force (clipped at zero with no_tension),
 Cundall's incremental tangential spring capped by Coulomb friction, rolling resistance as a constant
 torque or an elastic-plastic spring-dashpot (``epsd``).

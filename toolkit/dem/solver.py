@@ -5,7 +5,8 @@
     sim.step(1000)                   # raises Unstable with the named cause if a guard trips
     p, ids = sim.particles()
 
-The kernels (``kernels.py``) hold the physics; this module only decides what to call when. A whole
+The kernels (``kernels.py``, the step loop, and the modules it calls: ``law``, ``contacts``,
+``integration``, ``lists``, ``tunnelling``) hold the physics; this module only decides what to call when. A whole
 run with its outputs is :mod:`toolkit.engines.ref`; dem/ takes arrays and returns state, it writes
 no file. The kernels keep the particles in their own (cell) order; everything this module hands out --
 :meth:`Simulation.particles`, :meth:`Simulation.contacts` -- is in the input order, with its ids.
