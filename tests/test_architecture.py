@@ -82,7 +82,7 @@ LAYERS = (
     ("geometry and packing", ("geometry", "dem", "packing", "budget")),
     ("results", ("results", "guards")),
     ("engines", ("engines", "inputs")),
-    ("analysis", ("compare",)),
+    ("analysis", ("analysis", "report", "compare")),
     ("studies", ("sweep", "validate", "calibrate")),
     ("cli", ("cli", "__main__")),
 )

@@ -17,13 +17,15 @@ import pytest
 
 from conftest import SMALL_COLUMN, in_processes, settle_packing, simulate_ref, write_scene
 from toolkit import compare, engines, fileio, metrics, results
+from toolkit.analysis import verdicts
+from toolkit.report import markdown
 from toolkit import stats as S
 from toolkit.cli import main as cli
 from toolkit.errors import RunoutError
 from toolkit.particles import Particles, write_csv
 
 PNG = b"\x89PNG\r\n\x1a\n"
-HEADLINE = [m.key for m in compare.METRICS if m.role == "headline"]
+HEADLINE = [m.key for m in verdicts.METRICS if m.role == "headline"]
 
 COLUMN = (SMALL_COLUMN.replace("[0.033, 0.1], [0.0, 0.1]]", "[0.033, 0.055], [0.0, 0.055]]")
           .replace("dt_fraction = 0.2", "dt_fraction = 0.3").replace("output_interval = 0.05", "output_interval = 0.1"))
@@ -164,7 +166,7 @@ def test_inconclusive_verdicts_name_the_packings_that_would_settle_them(same):
     assert inc, "expected an inconclusive verdict on this small scene"
     for r in inc:
         assert r["packings_needed"] is None or r["packings_needed"] > 10
-    lines = compare.headline_lines(same[1])
+    lines = markdown.headline_lines(same[1])
     assert any("packings per group would settle it" in ln for ln in lines)
     assert not any("agree" in ln for ln in lines)
 
@@ -255,7 +257,7 @@ def test_a_run_still_moving_at_its_duration_is_dropped_from_the_deposit_verdicts
     assert d["run"] == str(moving) and d["stop"] == "duration" and d["metrics"] == "deposit"
     assert data["runs"][str(moving)]["final"] is False
     assert "**not final**" in rep.read_text()
-    assert any("dropped from the deposit metrics" in ln for ln in compare.headline_lines(data))
+    assert any("dropped from the deposit metrics" in ln for ln in markdown.headline_lines(data))
 
 
 # --- hand-written result folders -------------------------------------------------------------------
@@ -462,12 +464,12 @@ def test_how_a_run_ended_is_read_from_stop_and_at_rest_alone(info, usable, final
 
 
 def test_tolerance_specs_are_percentages_or_absolute_values():
-    assert compare.parse_tolerance("front_q50=3%") == ("front_q50", ("rel", 0.03))
-    assert compare.parse_tolerance("depth_max=0.002") == ("depth_max", ("abs", 0.002))
-    assert compare.parse_tolerance("mass_fraction:bench=0.05") == ("mass_fraction:bench", ("abs", 0.05))
+    assert verdicts.parse_tolerance("front_q50=3%") == ("front_q50", ("rel", 0.03))
+    assert verdicts.parse_tolerance("depth_max=0.002") == ("depth_max", ("abs", 0.002))
+    assert verdicts.parse_tolerance("mass_fraction:bench=0.05") == ("mass_fraction:bench", ("abs", 0.05))
     for bad in ("front_q50", "front_q50=-1%", "front_q50=abc", "front_x=3%"):
         with pytest.raises(RunoutError):
-            compare.parse_tolerance(bad)
+            verdicts.parse_tolerance(bad)
 
 
 @pytest.mark.slow

@@ -146,12 +146,12 @@ def test_a_run_not_at_rest_is_counted_but_its_deposit_is_not_averaged():
 
 
 def test_sweep_cells_use_the_comparisons_group_statistics_and_flag_clusters():
-    # the same numbers and the same cluster rule as runout compare (toolkit.compare.group_stats)
-    from toolkit import compare
+    # the same numbers and the same cluster rule as runout compare (toolkit.analysis.verdicts.group_stats)
+    from toolkit.analysis import verdicts
 
     vals = [0.186, 0.187, 0.185, 0.327, 0.328]
     s = S.stats(vals)
-    g = compare.group_stats(vals)
+    g = verdicts.group_stats(vals)
     assert (s["mean"], s["std"], s["min"], s["max"], s["n"]) == (g["mean"], g["sd"], g["min"], g["max"], g["n"])
     assert s["clusters"] and S._md_cell(s).endswith("**clusters**")
     assert not S.stats([0.1, 0.11, 0.12])["clusters"]

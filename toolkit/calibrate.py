@@ -35,7 +35,7 @@ inverse variances above (a key the targets do not fix has no finite uncertainty:
 command after an interruption replays the finished rounds from the kept runs and goes on where it
 stopped. ``DIR/calibration.json`` is rewritten after every round.
 
-Metrics: the names of the comparison (:data:`toolkit.compare.METRICS`, e.g. ``front_q95``,
+Metrics: the names of the comparison (:data:`toolkit.analysis.verdicts.METRICS`, e.g. ``front_q95``,
 ``com_travel``, ``h_over_l``) and, for a gate collapse, the validation's ``collapse_runout``,
 ``collapse_height``, ``collapse_aspect`` (:data:`toolkit.validate.COLLAPSE_METRICS`).
 """
@@ -109,9 +109,10 @@ def _float(text: str, what: str, spec: str, option: str) -> float:
 
 def known_metrics() -> dict:
     """{name: (unit, what)} of every metric a target can name."""
-    from . import compare, validate
+    from . import validate
+    from .analysis import verdicts
 
-    out = {m.key: (m.unit, m.what) for m in compare.METRICS}
+    out = {m.key: (m.unit, m.what) for m in verdicts.METRICS}
     out.update({k: (u, w) for k, (_, u, w) in validate.COLLAPSE_METRICS.items()})
     return out
 
@@ -664,7 +665,8 @@ def _settle_one(raw, path, seed):
 def metric_value(row, run_dir, metric: str):
     """A run's value of a target metric, or None where it does not count: the run did not end ok, or
     (a metric of the final deposit) it did not come to rest."""
-    from . import compare, validate
+    from . import validate
+    from .analysis import verdicts
 
     if row.get("status") != "ok" or not row.get("usable", False):
         return None
@@ -675,7 +677,7 @@ def metric_value(row, run_dir, metric: str):
         v = m.get(validate.COLLAPSE_METRICS[metric][0])
         return float(v) if v is not None else None
     try:
-        deposit = compare.metric_info(metric).deposit
+        deposit = verdicts.metric_info(metric).deposit
     except (KeyError, AttributeError):
         deposit = True
     if deposit and not row.get("at_rest"):

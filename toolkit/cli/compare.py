@@ -62,17 +62,19 @@ def refuse_report_among_inputs(out: Path, runs):
 
 def main(args):
     from .. import compare
+    from ..analysis import verdicts
+    from ..report import markdown
 
     from ..runfolder import RunFolder
 
-    tolerances = dict(compare.parse_tolerance(s) for s in args.tolerance)
+    tolerances = dict(verdicts.parse_tolerance(s) for s in args.tolerance)
     scenes = [load_scene(s) for s in args.scene]
     runs = parse_runs(args.runs)
     refuse_report_among_inputs(Path(args.out), runs)
     with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
         report = compare.compare(runs, Path(args.out), across_scenes=args.across_scenes,
                                  scenes=scenes, tolerances=tolerances)
-    for line in compare.headline_lines(compare.read_metrics(report.parent)):
+    for line in markdown.headline_lines(compare.read_metrics(report.parent)):
         print(line)
     print(f"report: {report}")
     return 0

@@ -113,10 +113,11 @@ def main(args):
         worst = max(worst, {"ok": 0, "unstable": 3, "failed": 4}.get(info["status"], 4))
     if len(runs) > 1:
         from .. import compare
+        from ..report import markdown
 
         with runfolder.RunFolder(out / "report", allow_foreign=args.use_nonempty, what="report folder"):
             report = compare.compare(runs, out / "report")
-        for line in compare.headline_lines(compare.read_metrics(report.parent)):
+        for line in markdown.headline_lines(compare.read_metrics(report.parent)):
             print(line)
         print(f"comparison: {report}")
     return worst

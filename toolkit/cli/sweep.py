@@ -140,7 +140,7 @@ def main(args):
     else:
         _executor(args)
     common.check_writable(out)
-    from .. import compare
+    from ..analysis import verdicts
 
     fixed = {}
     for spec in args.set:
@@ -161,7 +161,7 @@ def main(args):
                 "seeds": args.seeds if args.seeds is not None else 2}
     grid.update(out_dir=out, engine=args.engine, first_seed=args.seed, fixed=fixed, options=options,
                 allow_large=args.allow_large, use_nonempty=args.use_nonempty,
-                tolerances=dict(compare.parse_tolerance(t) for t in args.tolerance))
+                tolerances=dict(verdicts.parse_tolerance(t) for t in args.tolerance))
     if args.plan:
         _refuse(args, "--plan (shards run it later)", "--force", "--scheduler", "--scheduler-file")
         if args.executor != "local":

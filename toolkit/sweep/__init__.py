@@ -13,7 +13,7 @@ packing.seed + K - 1), and writes
   (mean, sample std, min, max, clusters); ``OUT/plots/<metric>_vs_<key>.png``;
 * ``OUT/verdicts.json`` -- every grid point against its table's reference point (the base scene's
   point, the standard scene of a study; else the first point): the verdict rows ``runout compare``
-  writes into metrics.json for those two points' runs (toolkit.compare.judge_pair), the headline ones
+  writes into metrics.json for those two points' runs (toolkit.analysis.verdicts.judge_pair), the headline ones
   in sweep.md, with the runs missing or excluded on each side.
 
 On a cluster the three steps are apart: ``--plan DIR`` (the manifest, every packing settled once into

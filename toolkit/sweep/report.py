@@ -19,7 +19,7 @@ from .grid import SPECIAL_KEYS, format_value
 from .manifest import RUN_FIELDS
 
 # The metrics of the table and the plots: (key, unit, what), the mass-based ones first (the names
-# and definitions of toolkit.compare.METRICS). The CSV holds every metric measured.
+# and definitions of toolkit.analysis.verdicts.METRICS). The CSV holds every metric measured.
 TABLE_METRICS = (
     ("front_q95", "m", "runout: front of 95 % of the deposited mass, along the path from the release"),
     ("front_q50", "m", "front of half the deposited mass"),
@@ -39,10 +39,10 @@ TABLE_METRICS = (
 
 def stats(values) -> dict:
     """mean, std (sample standard deviation), min, max, n and the cluster flag of a grid point's
-    values: toolkit.compare.group_stats, the one implementation the comparison uses too."""
-    from .. import compare
+    values: toolkit.analysis.verdicts.group_stats, the one implementation the comparison uses too."""
+    from ..analysis import verdicts
 
-    g = compare.group_stats(values)
+    g = verdicts.group_stats(values)
     return {"mean": g["mean"], "std": g["sd"], "min": g["min"], "max": g["max"], "n": g["n"],
             "clusters": bool(g["clusters"].get("split"))}
 
@@ -85,9 +85,9 @@ def run_metrics(row, engine: str = "", scene=None, root=None):
 
 def _counts(row, key) -> bool:
     """Whether a run's value of a metric counts (toolkit.compare's rule): it ended ok with a known
-    stop, and for a metric of the final state (compare.METRICS' deposit flag; any metric not listed
+    stop, and for a metric of the final state (verdicts.METRICS' deposit flag; any metric not listed
     there) it came to rest."""
-    from .. import compare
+    from ..analysis import verdicts
 
     rm = run_metrics(row)
     if not rm.usable:
@@ -95,7 +95,7 @@ def _counts(row, key) -> bool:
     if key in RUN_FIELDS:
         return True
     try:
-        deposit = compare.metric_info(key).deposit
+        deposit = verdicts.metric_info(key).deposit
     except KeyError:
         deposit = True
     return rm.deposit_final if deposit else True
@@ -125,7 +125,7 @@ def aggregate(rows) -> dict:
 
 def verdicts(plan, row_of) -> list:
     """Every grid point against its table's reference point (Group.reference): the verdicts
-    ``runout compare --across-scenes`` gives on the two points' run folders (toolkit.compare.judge_pair:
+    ``runout compare --across-scenes`` gives on the two points' run folders (toolkit.analysis.verdicts.judge_pair:
     Welch or paired t, TOST, Holm, clusters, packings needed) over the runs of each that finished and
     can be judged, with compare's metric keys, the plan's tolerances and, as compare does, the two
     points' deposit profiles on common bins. One entry per pair: ``table``, ``reference``, ``group``
@@ -135,6 +135,7 @@ def verdicts(plan, row_of) -> list:
     import dataclasses
 
     from .. import compare, results
+    from ..analysis import verdicts as V      # this function is called verdicts too
     from .manifest import _scene_of
 
     tasks = {t.id: t for t in plan.tasks}
@@ -183,7 +184,7 @@ def verdicts(plan, row_of) -> list:
 
     def nothing(v, note):
         v.update(rows=[], descriptive=[], paired=False, paired_seeds=None, dropped=[], holm_m=0,
-                 alpha=compare.ALPHA, note=note)
+                 alpha=V.ALPHA, note=note)
 
     out = []
     for g in plan.groups:
@@ -205,8 +206,8 @@ def verdicts(plan, row_of) -> list:
                     nothing(v, f"the reference point's runs could not be read ({ref_error}): nothing to judge")
                 elif a and b:
                     ca, cb = common_binned(a, b)
-                    keys = compare.metric_keys({ref: ca, label: cb})
-                    v.update(compare.judge_pair(ca, cb, keys, tolerances))
+                    keys = V.metric_keys({ref: ca, label: cb})
+                    v.update(V.judge_pair(ca, cb, keys, tolerances))
                 else:
                     empty = ref if not a else label
                     nothing(v, f"no run of {empty} finished and ended ok: nothing to judge")
@@ -224,7 +225,7 @@ def write_verdicts(path, verdicts_, meta) -> Path:
         "format": "runout-sweep-verdicts", "engine": meta["engine"], "seeds": meta["seeds"],
         "tolerances": meta.get("tolerances") or {},
         "definitions": "each point against its table's reference point: the verdicts of runout compare "
-                       "--across-scenes on the two points' runs (toolkit.compare.judge_pair; docs/results.md, Metrics "
+                       "--across-scenes on the two points' runs (toolkit.analysis.verdicts.judge_pair; docs/results.md, Metrics "
                        "and verdicts), on each run's metrics as measured when it finished (sweep-run.json) "
                        "with the deposit profiles (deposit_area, depth_*, segregation) on the bins the pair "
                        "shares, as compare bins them (sweep.csv: each run on its own bins)",
@@ -239,8 +240,8 @@ def _pair_missing(v) -> str:
 
 
 def verdict_lines(groups, verdicts_) -> list:
-    """The headline verdicts of every pair, as ``runout compare`` prints them (compare.headline_lines)."""
-    from .. import compare
+    """The headline verdicts of every pair, as ``runout compare`` prints them (markdown.headline_lines)."""
+    from ..report import markdown
 
     out = []
     for g in groups:
@@ -252,7 +253,7 @@ def verdict_lines(groups, verdicts_) -> list:
             if not v["rows"]:
                 out.append(f"{v['group']} vs {v['reference']}: {v['note']}")
                 continue
-            out += compare.headline_lines({"verdicts": [v], "reference": v["reference"], "excluded": []})
+            out += markdown.headline_lines({"verdicts": [v], "reference": v["reference"], "excluded": []})
             note = _pair_missing(v)
             if note:
                 out.append(f"  {note}")
@@ -260,7 +261,7 @@ def verdict_lines(groups, verdicts_) -> list:
 
 
 def _verdict_markdown(g, verdicts_) -> list:
-    from .. import compare
+    from ..report import markdown
 
     vs = [v for v in verdicts_ if v["table"] == g.name]
     if not vs:
@@ -277,7 +278,7 @@ def _verdict_markdown(g, verdicts_) -> list:
         for side in ("reference", "group"):
             for e in v["excluded"][side]:
                 lines += [f"Excluded `{e['run']}` (seed {e['seed']}): stop {e['stop']} - {e['reason']}", ""]
-        lines += compare.pair_markdown(v)
+        lines += markdown.pair_markdown(v)
     return lines
 
 

@@ -38,7 +38,7 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     ``base``: a Scene, a scene path or a template name (None when an axis is template or scene);
     ``axes``: [(key, [values])] for one cartesian grid, or ``groups``: [Group] for several tables
     (a study) that share runs; ``fixed``: changes applied to every point (--set); ``tolerances``:
-    {metric: ("rel" | "abs", value)} (toolkit.compare.parse_tolerance) over compare's defaults, for the
+    {metric: ("rel" | "abs", value)} (toolkit.analysis.verdicts.parse_tolerance) over compare's defaults, for the
     verdicts of every point against its table's reference point: the point whose scene is the base
     scene (the standard one of a study), else the table's first point."""
     out = Path(out_dir)
@@ -119,12 +119,12 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
 
 def _check_tolerances(tolerances) -> dict:
     """{metric: (kind, value)} of judged metrics, or a SweepError naming the metric."""
-    from .. import compare
+    from ..analysis import verdicts
 
     out = {}
     for k, spec in dict(tolerances or {}).items():
         try:
-            role = compare.metric_info(k).role
+            role = verdicts.metric_info(k).role
         except KeyError:
             raise SweepError(f"--tolerance {k}: no such metric") from None
         if role == "descriptive":
@@ -183,7 +183,7 @@ def settle(p: Plan, jobs: int | None = None, stream=None) -> int:
 def collect(p, how: str = "", stream=None) -> dict:
     """The tables and plots of every finished run of a plan (a Plan or its folder); the runs not
     finished are listed as missing. With them the verdicts of every point against its table's
-    reference point (toolkit.compare.judge_pair on the runs that finished; OUT/verdicts.json, sweep.md).
+    reference point (toolkit.analysis.verdicts.judge_pair on the runs that finished; OUT/verdicts.json, sweep.md).
     Returns {"rows", "points", "csv", "md", "plots", "out", "missing", "verdicts", "verdicts_json"}."""
     stream = sys.stdout if stream is None else stream
     if not isinstance(p, Plan):

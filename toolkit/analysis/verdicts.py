@@ -1,0 +1,307 @@
+"""The metrics a comparison judges, and the verdicts on them.
+
+:data:`METRICS` is the catalogue: every scalar metric of a run with its unit, role (headline, verdict,
+descriptive) and default tolerance (docs/results.md lists them). :func:`judge_pair` turns two groups
+of runs into one verdict per judged metric -- equivalent, differ or inconclusive -- by the difference
+of the means and its confidence interval (Welch's t, or the paired t where both groups ran the same
+packings), two one-sided tests against the tolerance, and Holm's adjustment across the pair's metrics
+(:mod:`toolkit.stats`). :func:`group_stats` is the one implementation of a group's statistics.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import stats as S
+from ..errors import RunoutError
+
+
+@dataclass(frozen=True)
+class Metric:
+    key: str
+    unit: str
+    what: str
+    role: str                 # headline | verdict | descriptive
+    tolerance: tuple | None   # ("rel", fraction of the reference mean) | ("abs", in the unit) | None
+    deposit: bool = True      # read from the final state: final only for a run at rest
+    scale: str | None = None  # a relative tolerance is a fraction of this metric's reference mean (default: its own)
+
+
+# Every scalar metric of a run. headline: mass-based, judged and shown first; verdict: judged;
+# descriptive: shown with its difference and interval, never judged (a single grain decides it, or it
+# repeats a judged one). Tolerances are what a verification would call the same: a few per cent for
+# fronts and travel, more for depths and energies whose seed scatter is larger; absolute for fractions
+# and ratios near 1. The fronts' relative tolerance is a fraction of the runout (front_q95): measured
+# from the release, front_q50 sits near zero where half the mass stays behind a gate, and a fraction
+# of itself would demand sub-grain agreement.
+METRICS = (
+    Metric("front_q50", "m", "front of 50 % of the deposited mass, along the path from the release", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("front_q90", "m", "front of 90 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("front_q95", "m", "front of 95 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("com_travel", "m", "travel of the deposited mass's centre along the path", "headline", ("rel", 0.05)),
+    Metric("h_over_l", "-", "H/L: top of the released mass to the bed under the q95 front", "headline", ("rel", 0.05)),
+    Metric("deposit_length", "m", "extent of the central 90 % of the mass (q95 - q05 front)", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("deposit_area", "m^2", "area under the deposit's surface where it is >= half a diameter of solid thick", "headline", ("rel", 0.10)),
+    Metric("depth_max", "m", "largest deposit depth", "headline", ("rel", 0.10)),
+    Metric("depth_mean", "m", "mean deposit depth over the deposit", "headline", ("rel", 0.10)),
+    Metric("mass_behind_release", "-", "fraction of the deposited mass behind the release", "headline", ("abs", 0.03)),
+    Metric("com_h_over_l", "-", "drop of the centre of mass over its horizontal travel", "verdict", ("rel", 0.05)),
+    Metric("upper_over_lower", "-", "mean radius, upper / lower third of the deposit", "verdict", ("abs", 0.05)),
+    Metric("front_over_tail", "-", "mean radius, front / rear third of the deposit", "verdict", ("abs", 0.05)),
+    Metric("potential_released", "J", "potential energy released", "verdict", ("rel", 0.05)),
+    Metric("kinetic_peak", "J", "peak kinetic energy", "verdict", ("rel", 0.10), deposit=False),
+    Metric("t_kinetic_peak", "s", "time of the kinetic-energy peak", "verdict", ("rel", 0.10), deposit=False),
+    Metric("time_to_rest", "s", "time to rest (kinetic energy below 1 % of its peak)", "verdict", ("rel", 0.15)),
+    Metric("front_q99", "m", "front of 99 % of the mass (a handful of grains)", "descriptive", ("rel", 0.05), scale="front_q95"),
+    Metric("travel_angle", "deg", "travel angle atan(h_over_l)", "descriptive", ("rel", 0.05)),
+    Metric("front_x_deposit", "m", "x of the end of the continuous deposit (first gap)", "descriptive", None),
+    Metric("front_x_p99", "m", "x of the 99th-percentile grain edge", "descriptive", None),
+    Metric("front_x", "m", "x of the farthest grain edge", "descriptive", None),
+    Metric("front_travel", "m", "travel in x of the 99th-percentile grain edge", "descriptive", None),
+    Metric("along_path", "m", "travel along the path of the 99th-percentile grain", "descriptive", None),
+    Metric("h_over_l_deposit_end", "-", "H/L to the end of the continuous deposit", "descriptive", None),
+    Metric("com_dx", "m", "centre-of-mass displacement in x", "descriptive", None),
+    Metric("com_dy", "m", "centre-of-mass displacement in y", "descriptive", None),
+    Metric("x_head_start", "m", "start of the deposit's head (last 20 % of its area)", "descriptive", None),
+    Metric("lost", "-", "grains that left the domain", "descriptive", None),
+)
+MASS_FRACTION = "mass_fraction:"   # + a path curve's id: the deposited mass ahead of the release on it
+MASS_FRACTION_TOLERANCE = ("abs", 0.03)
+UNITS = {m.key: m.unit for m in METRICS}
+ALPHA = S.ALPHA
+
+
+def metric_info(key: str) -> Metric:
+    """The :class:`Metric` of a key, the per-curve mass fractions included."""
+    for m in METRICS:
+        if m.key == key:
+            return m
+    if key.startswith(MASS_FRACTION):
+        curve = key[len(MASS_FRACTION):]
+        return Metric(key, "-", f"fraction of the deposited mass ahead of the release on '{curve}'", "headline",
+                      MASS_FRACTION_TOLERANCE)
+    raise KeyError(key)
+
+
+def parse_tolerance(spec: str) -> tuple[str, tuple]:
+    """``METRIC=5%`` (a percentage of the reference group's mean) or ``METRIC=0.002`` (absolute, in
+    the metric's unit) -> (metric, ("rel" | "abs", value))."""
+    key, sep, val = spec.partition("=")
+    key, val = key.strip(), val.strip()
+    if not sep or not key or not val:
+        raise RunoutError(f"--tolerance {spec}: expected METRIC=VALUE (e.g. front_q50=5% or depth_max=0.002)")
+    judged = [m.key for m in METRICS if m.role != "descriptive"]
+    if key not in judged and not key.startswith(MASS_FRACTION):
+        import difflib
+
+        near = difflib.get_close_matches(key, judged, n=1)
+        raise RunoutError(f"--tolerance {spec}: '{key}' is not a judged metric"
+                          + (f" (did you mean '{near[0]}'?)" if near else "") + f"; judged: {', '.join(judged)}, "
+                          f"{MASS_FRACTION}<curve>")
+    rel = val.endswith("%")
+    try:
+        x = float(val[:-1] if rel else val)
+    except ValueError:
+        raise RunoutError(f"--tolerance {spec}: '{val}' is not a number (or a percentage like 5%)") from None
+    if not (x >= 0 and math.isfinite(x)):
+        raise RunoutError(f"--tolerance {spec}: must be a finite number >= 0")
+    return key, ("rel", x / 100.0) if rel else ("abs", x)
+
+
+def tolerance_text(tol, scale=None) -> str:
+    if tol is None:
+        return "-"
+    kind, v = tol
+    if kind == "abs":
+        return f"{v:g}"
+    return f"{100 * v:g} %" + (f" of {scale}" if scale else "")
+
+
+def tolerance_spec(key, tolerances):
+    mi = metric_info(key)
+    return tolerances.get(key, mi.tolerance), mi.scale
+
+
+# ----------------------------------------------------------------------------------------------
+# statistics and verdicts
+
+
+def group_stats(values, tol: float = 0.0) -> dict:
+    """One group's statistics of one metric: ``mean``, ``sd`` (sample standard deviation, ddof 1;
+    None for one run), ``min``, ``max``, ``n`` over the values that are numbers, the ``values`` as
+    given, and ``clusters`` (:func:`toolkit.stats.clusters` with gaps narrower than ``tol`` ignored).
+    The one implementation of group statistics: the comparison and the sweep tables use it."""
+    v = np.asarray([x for x in values if _number(x)], float)
+    out = {"mean": None, "sd": None, "min": None, "max": None, "n": int(len(v)), "values": list(values)}
+    if len(v):
+        out.update(mean=float(v.mean()), sd=float(v.std(ddof=1)) if len(v) > 1 else None,
+                   min=float(v.min()), max=float(v.max()))
+    out["clusters"] = S.clusters(v, tol)
+    return out
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def resolve_tolerance(spec, mean_a, mean_b=None):
+    """Absolute tolerance (the metric's unit) of a ("rel" | "abs", value) spec: relative ones are a
+    fraction of |mean_a| (the reference group's mean of the metric or of its scale metric; mean_b's
+    when the reference has none)."""
+    if spec is None:
+        return None
+    kind, v = spec
+    if kind == "abs":
+        return float(v)
+    scale = mean_a if mean_a is not None else mean_b
+    return None if scale is None else float(v) * abs(scale)
+
+
+def group_mean(rms, key):
+    vals, _ = metric_values(rms, key)
+    return float(np.mean(list(vals.values()))) if vals else None
+
+
+def _packing_keys(rms) -> dict:
+    """{seed: what identifies the packing a run started from} of a group's runs."""
+    from .. import packing
+
+    out = {}
+    for rm in rms:
+        try:
+            key = packing.packing_key(rm.scene, int(rm.seed)) if rm.scene is not None else None
+        except (TypeError, ValueError):
+            key = None
+        out.setdefault(rm.seed, []).append(key or f"{rm.scene_sha256}:{rm.seed}")
+    return out
+
+
+def paired_seeds(rms_a, rms_b) -> list | None:
+    """The seeds both groups ran from the same settled packing, run by run (each seed once per group,
+    the same seeds in both, the same packing cache key: the same scene apart from its run and release
+    keys), sorted; None when the groups are not paired."""
+    ka, kb = _packing_keys(rms_a), _packing_keys(rms_b)
+    if set(ka) != set(kb) or any(len(v) != 1 for v in (*ka.values(), *kb.values())):
+        return None
+    if any(ka[s] != kb[s] for s in ka):
+        return None
+    return sorted(ka, key=str)
+
+
+def metric_values(rms, key):
+    """(values, dropped) of a metric over a group: a run's value counts when it is usable and, for a
+    deposit metric, at rest."""
+    deposit = metric_info(key).deposit
+    vals, dropped = {}, []
+    for rm in rms:
+        if deposit and not rm.deposit_final:
+            dropped.append(rm)
+            continue
+        v = rm.scalars.get(key)
+        if _number(v):
+            vals[rm.seed if rm.seed is not None else str(rm.path)] = float(v)
+    return vals, dropped
+
+
+def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA) -> dict:
+    """Verdicts of group b against the reference group a on each metric of ``keys``.
+
+    Returns ``rows`` (one per judged metric, in the order of ``keys``), ``descriptive`` (the same
+    numbers without a verdict), ``paired`` (whether the paired test was used), ``dropped`` (runs left
+    out and why) and ``holm_m`` (how many p-values Holm's adjustment counted)."""
+    tolerances = dict(tolerances or {})
+    seeds = paired_seeds(rms_a, rms_b)
+    rows, desc = [], []
+    for key in keys:
+        mi = metric_info(key)
+        va, _ = metric_values(rms_a, key)
+        vb, _ = metric_values(rms_b, key)
+        paired = seeds is not None
+        if paired:
+            common = [s for s in seeds if s in va and s in vb]
+            a = np.array([va[s] for s in common])
+            b = np.array([vb[s] for s in common])
+        else:
+            a, b = np.array(list(va.values())), np.array(list(vb.values()))
+        spec, scale = tolerance_spec(key, tolerances)
+        ma = float(a.mean()) if len(a) else None
+        mb = float(b.mean()) if len(b) else None
+        if scale:
+            tol = resolve_tolerance(spec, group_mean(rms_a, scale), group_mean(rms_b, scale))
+        else:
+            tol = resolve_tolerance(spec, ma, mb)
+        ga, gb = group_stats(list(a), tol or 0.0), group_stats(list(b), tol or 0.0)
+        row = {"metric": key, "unit": mi.unit, "what": mi.what, "role": mi.role, "test": None,
+               "n_a": len(a), "n_b": len(b), "mean_a": ma, "mean_b": mb, "sd_a": ga["sd"], "sd_b": gb["sd"],
+               "difference": (mb - ma) if ma is not None and mb is not None else None,
+               "interval": None, "interval_tost": None, "tolerance": tol, "tolerance_spec": tolerance_text(spec, scale),
+               "p": None, "p_adjusted": None, "p_tost": None, "packings_needed": None, "flags": [], "note": ""}
+        for label, g in (("reference group", ga), ("compared group", gb)):
+            c = g["clusters"]
+            if c.get("split"):
+                row["flags"].append(f"clusters in the {label}: {c['note']}")
+            elif not c.get("checked") and g["n"] > 0:
+                row["flags"].append(f"{label}: {c['note']}")
+        if len(a) >= 2 and len(b) >= 2:
+            d = S.difference(a, b, paired=paired, alpha=alpha)
+            row.update(test=d["test"], difference=float(d["estimate"]), se=float(d["se"]), df=float(d["df"]),
+                       interval=[float(d["low"]), float(d["high"])], p=float(d["p"]))
+            if tol is not None:
+                e = S.tost(d["estimate"], d["se"], d["df"], tol, alpha)
+                row.update(p_tost=float(e["p"]), interval_tost=[float(e["low"]), float(e["high"])])
+            if paired:
+                row["sd_difference"] = float(np.std(b - a, ddof=1))
+        elif row["difference"] is not None:
+            row["note"] = "a group has fewer than 2 runs: no scatter to judge against (run --seeds K, K >= 2)"
+        else:
+            row["note"] = "not measured in both groups"
+        (rows if mi.role != "descriptive" else desc).append(row)
+    pv = np.array([r["p"] if r["p"] is not None else np.nan for r in rows])
+    adj = S.holm(pv) if len(pv) else pv
+    m = int(np.isfinite(pv).sum())
+    for r, pa in zip(rows, adj):
+        if np.isfinite(pa):
+            r["p_adjusted"] = float(pa)
+        split = any(f.startswith("clusters") for f in r["flags"])
+        if r["p"] is None:
+            r["verdict"] = "inconclusive"
+            continue
+        if r["tolerance"] is None:
+            r["verdict"] = "inconclusive"
+            r["note"] = ("a relative tolerance of a zero mean: give an absolute one "
+                         f"(--tolerance {r['metric']}=VALUE)")
+            continue
+        r["verdict"] = str(S.verdict(r["p_adjusted"], r["difference"], r["tolerance"],
+                                     r["p_tost"] if r["p_tost"] is not None else 1.0, alpha, split))
+        if split:
+            r["note"] = "a group falls into separate clusters: its mean is no summary, so no verdict"
+        elif r["verdict"] == "inconclusive":
+            sd_d = r.get("sd_difference")
+            r["packings_needed"] = S.packings_needed(
+                r["difference"], r["tolerance"], r["sd_a"], r["sd_b"], alpha, max(m, 1), paired=seeds is not None,
+                sd_d=sd_d, start=max(r["n_a"], r["n_b"]) + 1)
+            r["note"] = (f"about {r['packings_needed']} packings per group would settle it" if r["packings_needed"]
+                         else f"the difference sits at the tolerance: more than {S.MAX_PACKINGS} packings per group")
+    dropped = []
+    deposit_keys = [k for k in keys if metric_info(k).deposit]
+    for label, rms in (("reference", rms_a), ("group", rms_b)):
+        for rm in rms:
+            if not rm.deposit_final and deposit_keys:
+                dropped.append({"run": str(rm.path), "side": label, "engine": rm.engine, "seed": rm.seed,
+                                "stop": rm.stop, "metrics": "deposit", "reason": rm.why})
+    return {"rows": rows, "descriptive": desc, "paired": seeds is not None, "paired_seeds": seeds,
+            "dropped": dropped, "holm_m": m, "alpha": alpha}
+
+
+def metric_keys(groups) -> list:
+    """The metrics of a comparison in report order: :data:`METRICS`, with the per-curve mass
+    fractions after mass_behind_release."""
+    extra = sorted({k for rms in groups.values() for rm in rms for k in rm.scalars if k.startswith(MASS_FRACTION)})
+    out = []
+    for m in METRICS:
+        out.append(m.key)
+        if m.key == "mass_behind_release":
+            out += extra
+    return out

@@ -1,0 +1,1 @@
+"""How a comparison is shown: its Markdown report (:mod:`.markdown`) and its PNG figures (:mod:`.figures`)."""

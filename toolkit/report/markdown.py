@@ -1,0 +1,237 @@
+"""The comparison's Markdown report (report.md) and the few lines `runout compare` prints: tables of
+verdicts, group means and the runs left out, from metrics.json's data."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .. import stats as S
+
+
+# ----------------------------------------------------------------------------------------------
+# the report
+
+
+def short_value(v) -> str:
+    text = json.dumps(v) if not isinstance(v, str) else v
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _fmt(v, unit="") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (int, np.integer)) and unit == "-":
+        return str(int(v))
+    return f"{v:.4g}"
+
+
+def _cell(text) -> str:
+    """Free text (a note, an engine's message) made safe inside a Markdown table cell."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _p(v) -> str:
+    if v is None:
+        return "-"
+    return "< 0.001" if v < 0.001 else f"{v:.3f}"
+
+
+def _interval(r) -> str:
+    if r.get("interval") is None:
+        return _fmt(r.get("difference"))
+    lo, hi = r["interval"]
+    return f"{_fmt(r['difference'])} [{_fmt(lo)}, {_fmt(hi)}]"
+
+
+def _mean_sd(r, side) -> str:
+    m, sd, n = r[f"mean_{side}"], r[f"sd_{side}"], r[f"n_{side}"]
+    return f"{_fmt(m)} ± {_fmt(sd)} ({n})"
+
+
+def headline_lines(data, roles=("headline",)) -> list[str]:
+    """The verdicts of each pair in a few lines (from a comparison's metrics.json, :func:`read_metrics`):
+    what is equivalent, what differs (by how much, with its interval), what is inconclusive and how
+    many packings per group would settle it; and which runs were dropped. ``roles``: the metrics
+    shown (headline only by default; add "verdict" for every judged one). ``runout run --engine all``
+    and ``runout compare`` print these."""
+    out = []
+    if not data["verdicts"]:
+        out.append(f"one group ({data['reference']}): nothing to compare against")
+    for v in data["verdicts"]:
+        rows = [r for r in v["rows"] if r["role"] in roles]
+        by = {w: [r for r in rows if r["verdict"] == w] for w in S.VERDICTS}
+        na = max((r["n_a"] for r in rows), default=0)
+        nb = max((r["n_b"] for r in rows), default=0)
+        head = f"{v['group']} vs {v['reference']} ({'paired t' if v['paired'] else 'Welch t'}, {nb} and {na} runs):"
+        out.append(head)
+        if by["equivalent"]:
+            out.append("  equivalent: " + ", ".join(f"{r['metric']} (within {r['tolerance_spec']})" for r in by["equivalent"]))
+        if by["differ"]:
+            out.append("  differ: " + ", ".join(f"{r['metric']} by {_interval(r)} {r['unit']}" for r in by["differ"]))
+        if by["inconclusive"]:
+            parts = []
+            for r in by["inconclusive"]:
+                if any(f.startswith("clusters") for f in r["flags"]):
+                    why = "clusters"
+                elif r["packings_needed"]:
+                    why = f"~{r['packings_needed']} packings per group would settle it"
+                else:
+                    why = r["note"] or "no scatter to judge"
+                parts.append(f"{r['metric']} ({why})")
+            out.append("  inconclusive: " + ", ".join(parts))
+        if v["dropped"]:
+            out.append("  dropped from the deposit metrics: " + ", ".join(
+                f"{d['run']} ({d['stop']})" for d in v["dropped"]))
+    for e in data["excluded"]:
+        out.append(f"excluded {e['run']}: {e['reason']}")
+    return out
+
+
+def _verdict_table(L, v, rows):
+    a, b = v["reference"], v["group"]
+    L.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | tolerance | "
+             f"p (Holm) | p equiv. | verdict |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        verd = f"**{r['verdict']}**"
+        extra = [r["note"]] if r["note"] else []
+        extra += [f for f in r["flags"] if f.startswith("clusters")]
+        if extra:
+            verd += " - " + _cell("; ".join(extra))
+        tol = "-" if r["tolerance"] is None else f"±{_fmt(r['tolerance'])} ({r['tolerance_spec']})"
+        L.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | {tol} | "
+                 f"{_p(r['p'])} ({_p(r['p_adjusted'])}) | {_p(r['p_tost'])} | {verd} |")
+    L.append("")
+
+
+def pair_markdown(v, roles=("headline",)) -> list[str]:
+    """One pair's verdicts in Markdown (a verdict of :func:`judge_pair` with its ``reference`` and
+    ``group``): the counts of each verdict, the runs dropped from the deposit metrics and the table of
+    the metrics of ``roles``. The comparison's report and the sweep's tables both write them so."""
+    L = []
+    words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
+    L.append(f"**{v['group']} vs {v['reference']}** ({'paired t: the same packings, seeds ' + ', '.join(map(str, v['paired_seeds'])) if v['paired'] else 'Welch t'}; "
+             f"Holm over {v['holm_m']} p-values): "
+             + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
+                         for w in S.VERDICTS) + ".")
+    L.append("")
+    if v["dropped"]:
+        L.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
+            f"`{x['run']}` ({x['side']}, seed {x['seed']}: {x['reason']})" for x in v["dropped"]))
+        L.append("")
+    _verdict_table(L, v, [r for r in v["rows"] if r["role"] in roles])
+    return L
+
+
+def comparison_markdown(data, groups, figures) -> str:
+    d = data["definitions"]
+    L = [f"# Comparison: {', '.join(data['scene'])}", ""]
+    L.append(f"Each verdict compares the *means* of two groups of runs (packings of the same statistics), by the "
+             f"difference of the means and its {100 * (1 - d['alpha']):g} % confidence interval (Welch's t, or "
+             f"the paired t where both groups ran the same packings). **equivalent**: the difference lies within "
+             f"the metric's tolerance (two one-sided tests at {d['alpha']:g}: the "
+             f"{100 * (1 - 2 * d['alpha']):g} % interval inside ±tolerance). **differ**: the difference is "
+             f"significant (Holm-adjusted p < {d['alpha']:g} across the pair's judged metrics) and larger than "
+             f"the tolerance. **inconclusive**: neither - the packings per group that would settle it are given "
+             f"(80 % power, if the means and spreads stay as observed); also where a group splits into clusters "
+             f"({d['clusters']}) or holds one run. Headline metrics come from the deposited mass; metrics a "
+             f"single grain decides are descriptive, never judged.")
+    L.append("")
+    L.append("## Headline verdicts")
+    L.append("")
+    if not data["verdicts"]:
+        L.append(f"Only one group ({data['reference']}): nothing to compare against; its statistics are below.")
+        L.append("")
+    for v in data["verdicts"]:
+        L += pair_markdown(v)
+    if data["verdicts"]:
+        L.append("## Other judged metrics")
+        L.append("")
+        for v in data["verdicts"]:
+            L.append(f"**{v['group']} vs {v['reference']}**")
+            L.append("")
+            _verdict_table(L, v, [r for r in v["rows"] if r["role"] != "headline"])
+        L.append("## Descriptive metrics (never judged)")
+        L.append("")
+        L.append("Positions and fronts that one grain (or one bridge of grains) can decide; shown with the "
+                 "difference of the means and its interval only.")
+        L.append("")
+        for v in data["verdicts"]:
+            a, b = v["reference"], v["group"]
+            L.append(f"**{b} vs {a}**")
+            L.append("")
+            L.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | what |")
+            L.append("|---|---|---|---|---|---|")
+            for r in v["descriptive"]:
+                L.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | "
+                         f"{r['what']} |")
+            L.append("")
+    L.append("## Runs")
+    L.append("")
+    L.append("| group | engine | seed | stop | deposit | run |")
+    L.append("|---|---|---|---|---|---|")
+    for g, info in data["groups"].items():
+        for run, seed in zip(info["runs"], info["seeds"]):
+            r = data["runs"][run]
+            dep = "final (at rest)" if r["final"] else f"**not final**: {_cell(r['note'])}"
+            L.append(f"| {g} | {r['engine']} | {seed} | {r['stop']} | {dep} | `{run}` |")
+    for e in data["excluded"]:
+        L.append(f"| {e['group']} | {e['engine']} | {e['seed']} | {e['stop']} | excluded | `{e['run']}` |")
+    L.append("")
+    if data["excluded"]:
+        L.append("### Excluded runs")
+        L.append("")
+        for e in data["excluded"]:
+            L.append(f"- `{e['run']}` ({e['engine']}, seed {e['seed']}): stop **{e['stop']}** - {e['reason']}")
+        L.append("")
+    L.append("## Scenes")
+    L.append("")
+    if len(data["scene_sha256"]) == 1:
+        L.append(f"All runs are of one scene (scene_sha256 `{data['scene_sha256'][0][:16]}`).")
+    else:
+        L.append(f"Runs of {len(data['scene_sha256'])} scenes (compared with --across-scenes). Scene keys that differ:")
+        L.append("")
+        L.append("| key | " + " | ".join(f"`{s[:8]}`" for s in data["scene_sha256"]) + " |")
+        L.append("|---|" + "---|" * len(data["scene_sha256"]))
+        for k, vals in data["differing_keys"].items():
+            L.append(f"| `{k}` | " + " | ".join(short_value(vals.get(s)) for s in data["scene_sha256"]) + " |")
+        if data["scene_keys_unknown"]:
+            L.append("")
+            L.append("Scene keys unknown for " + ", ".join(f"`{s[:8]}`" for s in data["scene_keys_unknown"])
+                     + " (result.json holds no scene_raw and no scene.toml lies beside the run).")
+    L.append("")
+    L.append("## Metrics of each group")
+    L.append("")
+    L.append("Mean ± sample standard deviation (runs); deposit metrics over the runs at rest only.")
+    L.append("")
+    names = list(data["groups"])
+    L.append("| metric | unit | role | tolerance | " + " | ".join(names) + " | what |")
+    L.append("|---|---|---|---|" + "---|" * len(names) + "---|")
+    for k, mi in data["metrics"].items():
+        cells = []
+        for g in names:
+            s = data["groups"][g]["stats"][k]
+            cell = f"{_fmt(s['mean'])} ± {_fmt(s['sd'])} ({s['n']})"
+            if s["clusters"].get("split"):
+                cell += " **clusters**"
+            cells.append(cell)
+        L.append(f"| {k} | {mi['unit']} | {mi['role']} | {mi['tolerance']} | " + " | ".join(cells) + f" | {mi['what']} |")
+    L.append("")
+    L.append("## Differences the engines declared")
+    L.append("")
+    if data["declared_differences"]:
+        for eng, lst in data["declared_differences"].items():
+            for x in lst:
+                L.append(f"- {eng}: {x}")
+    else:
+        L.append("None: every engine reproduced the scene exactly.")
+    L.append("")
+    L.append("## Figures")
+    L.append("")
+    for title, name in figures.items():
+        L.append(f"### {title}")
+        L.append("")
+        L.append(f"![{title}]({name})")
+        L.append("")
+    return "\n".join(L)
