@@ -7,7 +7,7 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
 YADE_MODEL ?= native
 
-.PHONY: setup engines test test-fast test-nojit demo inputs bench study
+.PHONY: setup engines test test-fast test-nojit lint demo inputs bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test,dask]'
@@ -32,6 +32,10 @@ test: setup
 # tests that run an engine); after `make setup` once
 test-fast:
 	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider -n $(JOBS) --dist loadscope
+
+# pyflakes' and pycodestyle's checks (ruff; its config is in pyproject.toml); after `make setup` once
+lint:
+	$(PY) -m ruff check toolkit tests benchmarks
 
 # the kernels as plain Python: readable, debuggable, and covered by the same oracle tests
 test-nojit:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL_COLUMN, in_processes, settle_packing, simulate_ref, write_scene
-from toolkit import compare, engines, fileio, metrics, results
+from toolkit import compare, fileio, metrics, results
 from toolkit.analysis import verdicts
 from toolkit.report import markdown
 from toolkit import stats as S

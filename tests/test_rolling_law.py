@@ -116,7 +116,7 @@ def rocking(tmp_path, periods=6, stiffness=1.0, damping=0.0):
     bounds = [[-0.02, -0.01], [0.02, 0.02]]
     """
     probe = write_scene(tmp_path, toml_head + "[run]\nduration = 1.0\n", [(0.0, R, R)])
-    m, inertia = mass(), physics.inertia_factor(probe) * mass() * R**2
+    m = mass()
     kr = float(physics.rolling_stiffness(probe, R))
     slow, _ = physics._wall_modes(probe, R, kr)
     period = 2 * math.pi / math.sqrt(slow)

@@ -18,11 +18,11 @@ import pytest
 
 from toolkit import engines, physics, results
 from toolkit.engines import yade as yade_module
-
-Y = yade_module.ENGINE
 from toolkit.errors import EngineError
 from conftest import TEMPLATES, run, small_column, write_scene
 from test_engine_physics import KN, R, RHO
+
+Y = yade_module.ENGINE
 
 needs_yade = pytest.mark.skipif(Y.unavailable() is not None, reason=f"YADE not available: {Y.unavailable()}")
 

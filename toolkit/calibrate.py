@@ -9,8 +9,8 @@ of a parameter moves the grains onto another path. Two things keep that noise ou
 * *Common random numbers.* Every candidate runs on the same K packings: the base scene's packings are
   settled once, written to ``DIR/scenes/inputs/``, and every candidate starts from them (when a
   varied key changes the packing itself -- ``packing.*``, ``grain_scale``, walls -- or the engine is
-  not the reference, the candidates share the packing *seeds* instead, and the result says so). The packing-to-packing scatter then
-  moves every candidate alike, and the differences between candidates are the parameters' effect.
+  not the reference, the candidates share the packing *seeds* instead, and the result says so). The
+  packing-to-packing scatter then moves every candidate alike, and the differences between candidates are the parameters' effect.
 * *A fitted response surface, not a sign test.* Bisection or bracketing decides from the sign of
   (metric - target) at single points, and near the root noise flips that sign at random, so the
   bracket closes on the wrong side (with no warning). Here every evaluation enters a least-squares

@@ -22,14 +22,14 @@ import numpy as np
 
 from . import physics
 from .physics import MAX_OVERLAP
+from .geometry import build
+from .geometry.distance import distance_to_segment
+from .results import read_frame, read_pvd
 
 # Looser than the reference's 5 % of the available energy: an engine's frames may hold half-step
 # velocities beside full-step positions, so the kinetic/elastic split of a frame taken mid-contact is off
 # by O(omega*dt); a blow-up still passes this by orders of magnitude within a few frames.
 ENERGY_TOLERANCE = 0.25
-from .geometry import build
-from .geometry.distance import distance_to_segment
-from .results import read_frame, read_pvd
 
 
 def check_frames(scene, run_dir, kinetic: dict | None = None) -> str | None:

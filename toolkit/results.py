@@ -3,7 +3,8 @@
 A run folder holds:
 
 * ``result.json`` -- engine, engine_version, scene, scene_sha256, seed, status (ok | unstable |
-  failed), stop (at_rest | duration | all_lost | unstable | failed | interrupted), at_rest, message, n_particles, dt, dt_crit, steps, simulated_time, wall_seconds,
+  failed), stop (at_rest | duration | all_lost | unstable | failed | interrupted), at_rest, message,
+  n_particles, dt, dt_crit, steps, simulated_time, wall_seconds,
   particle_steps_per_second, runout {front_x, front_x_p99, front_x_deposit}, lost, energy {t,
   kinetic, max_speed} (at each check), rest {kinetic_fraction, speed, window, window_steps, quiet_since,
   last_check, ended_by | held_by} (the at-rest rule, toolkit.physics.RestRule), differences [...];

@@ -1071,10 +1071,9 @@ def effects_figures(fig_dir, rows, variants) -> dict:
         f, e = v["fit"], v["experiments_fit"]
         col = "0.4" if v["variant"] == "baseline" else "C0"
         if f:
-            ax1.errorbar([f["exponent"]], [y], xerr=[[f["exponent"] - f["exponent_ci"][0]], [f["exponent_ci"][1] - f["exponent"]]],
-                         fmt="o", color=col, capsize=3)
-            ax2.errorbar([f["prefactor"]], [y], xerr=[[f["prefactor"] - f["prefactor_ci"][0]], [f["prefactor_ci"][1] - f["prefactor"]]],
-                         fmt="o", color=col, capsize=3)
+            for ax, key in ((ax1, "exponent"), (ax2, "prefactor")):
+                lo, hi = f[key + "_ci"]
+                ax.errorbar([f[key]], [y], xerr=[[f[key] - lo], [hi - f[key]]], fmt="o", color=col, capsize=3)
         if e:
             ax1.plot([e["exponent"]], [y], "k|", ms=12)
             ax2.plot([e["prefactor"]], [y], "k|", ms=12)
@@ -1092,17 +1091,19 @@ def effects_markdown(data) -> str:
     if data.get("command"):
         L += [f"`{data['command']}`", ""]
     la, le = data.get("load_average_start"), data.get("load_average_end")
-    L += [f"- {'quick' if data['quick'] else 'full'} study: aspect ratios (nominal) {', '.join(f'{a:g}' for a in data['aspects'])}, "
+    aspects = ", ".join(f"{a:g}" for a in data["aspects"])
+    L += [f"- {'quick' if data['quick'] else 'full'} study: aspect ratios (nominal) {aspects}, "
           f"{len(data['seeds'])} packings each; {data['jobs']} processes on {data['cpu_count']} CPUs; wall time "
           f"{data['wall_seconds']:.0f} s; load average "
           + (f"{la[0]:.2f} → {le[0]:.2f}" if la and le else "unknown"),
           "- baseline: the validation's collapse (friction 0.5, wall friction 0.5, rolling resistance 0.1, "
-          f"restitution 0.5, quasi-2D spheres, {data['grains_across']} mean diameters across L0, radii ±20 %); each variant changes "
-          "one thing. Material variants (rolling resistance, friction, basal friction, shape) start from the "
-          "baseline's own settled packings, so their difference to it is paired packing by packing.",
+          f"restitution 0.5, quasi-2D spheres, {data['grains_across']} mean diameters across L0, radii ±20 %); "
+          "each variant changes one thing. Material variants (rolling resistance, friction, basal friction, shape) "
+          "start from the baseline's own settled packings, so their difference to it is paired packing by packing.",
           "- fit: (L∞ − L0)/L0 = λ a^α over the variant's runs; the experiments' law (1.2 a; 1.9 a^(2/3) above "
           "2.3) fitted the same way at the same settled a is the column 'experiments'.", ""]
-    L += ["| variant | runs | α [95 %] | λ [95 %] | small-a slope (a ≤ 2.3) | experiments α, λ | runout at each a (model / exp.; Δ vs baseline [95 %]) |",
+    L += ["| variant | runs | α [95 %] | λ [95 %] | small-a slope (a ≤ 2.3) | experiments α, λ "
+          "| runout at each a (model / exp.; Δ vs baseline [95 %]) |",
           "|---|---|---|---|---|---|---|"]
     for v in data["variants"]:
         f, e, s = v["fit"], v["experiments_fit"], v["small_linear"]

@@ -5,8 +5,8 @@ server (this process may have started OpenMP's threads, and GNU OpenMP does not 
 each worker watches the runout that started it. A worker whose runout is gone (SIGKILL, a crashed node
 daemon, a closed terminal) is sent SIGTERM at once, stopping its run the way a user's Ctrl-C does (its
 engine's watchdog stops the engine), and exits 2 s later whatever it was doing, so it never takes a new
-run from the pool's queue; nor does a worker whose run a signal stopped. On Linux the kernel also sends SIGTERM when the worker's own parent (the fork
-server) dies (PR_SET_PDEATHSIG).
+run from the pool's queue; nor does a worker whose run a signal stopped. On Linux the kernel also sends
+SIGTERM when the worker's own parent (the fork server) dies (PR_SET_PDEATHSIG).
 """
 from __future__ import annotations
 

@@ -37,13 +37,16 @@ class Metric:
 # from the release, front_q50 sits near zero where half the mass stays behind a gate, and a fraction
 # of itself would demand sub-grain agreement.
 METRICS = (
-    Metric("front_q50", "m", "front of 50 % of the deposited mass, along the path from the release", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("front_q50", "m", "front of 50 % of the deposited mass, along the path from the release", "headline",
+           ("rel", 0.05), scale="front_q95"),
     Metric("front_q90", "m", "front of 90 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
     Metric("front_q95", "m", "front of 95 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
     Metric("com_travel", "m", "travel of the deposited mass's centre along the path", "headline", ("rel", 0.05)),
     Metric("h_over_l", "-", "H/L: top of the released mass to the bed under the q95 front", "headline", ("rel", 0.05)),
-    Metric("deposit_length", "m", "extent of the central 90 % of the mass (q95 - q05 front)", "headline", ("rel", 0.05), scale="front_q95"),
-    Metric("deposit_area", "m^2", "area under the deposit's surface where it is >= half a diameter of solid thick", "headline", ("rel", 0.10)),
+    Metric("deposit_length", "m", "extent of the central 90 % of the mass (q95 - q05 front)", "headline", ("rel", 0.05),
+           scale="front_q95"),
+    Metric("deposit_area", "m^2", "area under the deposit's surface where it is >= half a diameter of solid thick",
+           "headline", ("rel", 0.10)),
     Metric("depth_max", "m", "largest deposit depth", "headline", ("rel", 0.10)),
     Metric("depth_mean", "m", "mean deposit depth over the deposit", "headline", ("rel", 0.10)),
     Metric("mass_behind_release", "-", "fraction of the deposited mass behind the release", "headline", ("abs", 0.03)),

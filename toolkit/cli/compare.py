@@ -56,7 +56,8 @@ def refuse_report_among_inputs(out: Path, runs):
     for f in folders:
         r = Path(f).resolve()
         if o == r or r in o.parents or o in r.parents:
-            raise RunoutError(f"-o {out}: the report folder would be {'one of' if o == r else 'inside' if r in o.parents else 'around'} "
+            where = "one of" if o == r else "inside" if r in o.parents else "around"
+            raise RunoutError(f"-o {out}: the report folder would be {where} "
                               f"the compared run folders ({f}); write the report elsewhere")
 
 

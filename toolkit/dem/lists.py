@@ -254,7 +254,8 @@ def fill_pairs(state, iw, prm, iprm, line_start, pp_start, pp_j):
 
 @parallel_kernel
 def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s, pp_m,
-                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side):
+                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side,
+                  wold_start, wold_f, wold_s, wold_m, wold_side):
     """Carry the tangential and rolling springs of listed pairs over from the old list, and write every rank's
     wall features (offsets pw_start already set) with the springs and face sides they had."""
     nrank = iprm[I_NRANK]
@@ -410,7 +411,8 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
         pw_start[q] = nwall
     fill_pairs(state, iw, prm, iprm, line_start, pp_start, pp_j)
     fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, pp_j, pp_s, pp_m,
-                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side)
+                  old_start, old_j, old_s, old_m, pw_start, pw_f, pw_s, pw_m, pw_side,
+                  wold_start, wold_f, wold_s, wold_m, wold_side)
     copy_into(state[X], state[X0])
     copy_into(state[Y], state[Y0])
     diag[D_NEED] = 0.0

@@ -133,7 +133,7 @@ def radius_classes(r) -> tuple[list[tuple[float, float]], float]:
         if len(classes) <= MAX_CLASSES:
             break
         tol *= 1.25
-    err = max((math.sqrt(h / l) - 1.0) / (math.sqrt(h / l) + 1.0) for l, h in classes)
+    err = max((math.sqrt(h / lo) - 1.0) / (math.sqrt(h / lo) + 1.0) for lo, h in classes)
     return classes, float(err)
 
 

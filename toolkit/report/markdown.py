@@ -111,7 +111,8 @@ def pair_markdown(v, roles=("headline",)) -> list[str]:
     the metrics of ``roles``. The comparison's report and the sweep's tables both write them so."""
     L = []
     words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
-    L.append(f"**{v['group']} vs {v['reference']}** ({'paired t: the same packings, seeds ' + ', '.join(map(str, v['paired_seeds'])) if v['paired'] else 'Welch t'}; "
+    test = "paired t: the same packings, seeds " + ", ".join(map(str, v["paired_seeds"])) if v["paired"] else "Welch t"
+    L.append(f"**{v['group']} vs {v['reference']}** ({test}; "
              f"Holm over {v['holm_m']} p-values): "
              + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
                          for w in S.VERDICTS) + ".")

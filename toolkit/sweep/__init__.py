@@ -32,14 +32,14 @@ from .executors import local as execute_tasks
 from .grid import (DEFAULT_LOCAL_DAMPING, SPECIAL_KEYS, Group, SweepError, folder_name, format_value, grid,
                    load_base, parse_assignment, parse_value, point_scene, special_changes, split_values)
 from .manifest import RUN_FIELDS, Plan, Task, run_task, settle_task
-from .manifest import kept as _kept
 from .manifest import load as load_plan
-from .report import TABLE_METRICS, _md_cell, aggregate, command_line, metric_keys, stats
+from .report import TABLE_METRICS, aggregate, command_line, metric_keys, stats
 from .studies import STUDIES, study_groups
 from .workflow import collect, execute, parse_shard, plan, run_study, settle, study_plan, sweep
 
 __all__ = ["DEFAULT_LOCAL_DAMPING", "EXECUTORS", "Group", "Plan", "RUN_FIELDS", "SPECIAL_KEYS", "STUDIES",
-           "SweepError", "TABLE_METRICS", "Task", "aggregate", "collect", "command_line", "emit_slurm", "execute", "execute_tasks",
+           "SweepError", "TABLE_METRICS", "Task", "aggregate", "collect", "command_line", "emit_slurm", "execute",
+           "execute_tasks",
            "folder_name", "format_value", "grid", "load_base", "load_plan", "metric_keys", "parse_assignment",
            "parse_shard", "parse_value", "plan", "point_scene", "run_study", "run_task", "settle",
            "settle_task", "special_changes", "split_values", "stats", "study_groups", "study_plan", "sweep"]

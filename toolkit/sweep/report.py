@@ -331,8 +331,8 @@ def write_runs_csv(path, tasks, rows, out) -> Path:
     """One row per run; its folder relative to the sweep folder ``out``."""
     mkeys = metric_keys(rows)
     header = ["point", "seed", "run_dir", "status", "stop", "at_rest", "message"] + mkeys
-    lines = [[r["label"], r["seed"], _relative(r["run_dir"], out), r["status"], r.get("stop", ""), format_value(bool(r.get("at_rest"))),
-              r["message"]] + [_cell(_value(r, m)) for m in mkeys] for r in rows]
+    lines = [[r["label"], r["seed"], _relative(r["run_dir"], out), r["status"], r.get("stop", ""),
+              format_value(bool(r.get("at_rest"))), r["message"]] + [_cell(_value(r, m)) for m in mkeys] for r in rows]
     fileio.atomic_write_text(path, _csv_text(header, lines))
     return Path(path)
 

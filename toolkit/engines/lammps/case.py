@@ -568,7 +568,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("#  1. Domain: SI units, dimension 2 (periodic z), the box is the scene's domain.bounds: a grain")
     a("#     that leaves it is removed at the next neighbour build and counted as lost.")
     a("#  2. Particles: data/particles.data is the settled packing every engine starts from; each")
-    a(f"#     atom's density gives the scene's {'disk mass pi r^2 t rho' if scene.shape == 'disk' else 'sphere mass 4/3 pi r^3 rho'}.")
+    mass_law = "disk mass pi r^2 t rho" if scene.shape == "disk" else "sphere mass 4/3 pi r^3 rho"
+    a(f"#     atom's density gives the scene's {mass_law}.")
     a("#  3. Contact law: pair granular, Hooke kn; damping tsuji with the coefficient whose alpha is")
     a(f"#     2 zeta = {2 * physics.damping_ratio(mat):.6g}: the dashpot 2 zeta sqrt(m_eff kn) of every contact")
     a(f"#     ({physics.restitution_words(mat)}); tangential linear_history kt with no damping and")
