@@ -11,6 +11,8 @@ from conftest import small_column
 from test_compare import ensure_stop
 from toolkit import engines
 from toolkit import sweep as S
+from toolkit.sweep.manifest import kept
+from toolkit.sweep.report import _md_cell
 from toolkit.cli import main as cli_main
 
 
@@ -153,7 +155,7 @@ def test_sweep_cells_use_the_comparisons_group_statistics_and_flag_clusters():
     s = S.stats(vals)
     g = verdicts.group_stats(vals)
     assert (s["mean"], s["std"], s["min"], s["max"], s["n"]) == (g["mean"], g["sd"], g["min"], g["max"], g["n"])
-    assert s["clusters"] and S._md_cell(s).endswith("**clusters**")
+    assert s["clusters"] and _md_cell(s).endswith("**clusters**")
     assert not S.stats([0.1, 0.11, 0.12])["clusters"]
 
 
@@ -164,9 +166,9 @@ def test_a_kept_record_without_a_stop_reason_is_run_again(tmp_path):
     t = S.Task(label="p", seed=1, run_dir=str(tmp_path), raw={}, path="x", engine="ref", options={})
     (tmp_path / "result.json").write_text(json.dumps({"status": "ok", "stop": "at_rest", "at_rest": True}))
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok"}))
-    assert S._kept(t) is None
+    assert kept(t) is None
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest"}))
-    assert S._kept(t)["stop"] == "at_rest"
+    assert kept(t)["stop"] == "at_rest"
 
 
 def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
@@ -178,7 +180,7 @@ def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
                                                       "message": "unstable at step 9"}))
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest",
                                                          "at_rest": True, "usable": True}))
-    row = S._kept(t)
+    row = kept(t)
     assert row["status"] == "unstable" and row["stop"] == "unstable" and not row["at_rest"] and not row["usable"]
 
 
