@@ -33,9 +33,11 @@ test: setup
 test-fast:
 	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider -n $(JOBS) --dist loadscope
 
-# pyflakes' and pycodestyle's checks (ruff; its config is in pyproject.toml); after `make setup` once
+# pyflakes' and pycodestyle's checks (ruff) and the types of physics, scene and engines (mypy); their
+# config is in pyproject.toml; after `make setup` once
 lint:
 	$(PY) -m ruff check toolkit tests benchmarks
+	$(PY) -m mypy
 
 # the kernels as plain Python: readable, debuggable, and covered by the same oracle tests
 test-nojit:

@@ -394,9 +394,9 @@ class RestWatch:
     def __init__(self, rule: RestRule):
         self.rule = rule
         self.peak = 0.0
-        self.quiet_since = None   # step of the first check of the present run of quiet checks
-        self.held_by = None       # what was not yet met at the last check: kinetic | speed | window
-        self.last = None          # (step, kinetic / peak, max speed) at the last check
+        self.quiet_since: int | None = None   # step of the first check of the present run of quiet checks
+        self.held_by: str | None = None       # what was not yet met at the last check: kinetic | speed | window
+        self.last: tuple[int, float, float] | None = None   # (step, kinetic / peak, max speed) at the last check
 
     def check(self, step: int, kinetic: float, max_speed: float) -> bool:
         """One check after ``step`` steps: kinetic energy (J) and the fastest grain's speed (m/s)."""

@@ -230,6 +230,7 @@ def launch(argv, cwd, log, *, timeout: float | None = None, on_line=None, env: d
             timer.daemon = True
             timer.start()
         try:
+            assert proc.stdout is not None      # stdout=PIPE
             for line in proc.stdout:
                 line = line.rstrip("\n")
                 fh.write(line + "\n")
@@ -281,7 +282,7 @@ class RunWriter:
         self.out = Path(out_dir)
         self.scene = scene
         self.info = base_info(scene, engine, version, seed)
-        self._frames = None
+        self._frames: FrameWriter | None = None
 
     def frame(self, t: float, particles, ids, extra: dict | None = None):
         if self._frames is None:
@@ -424,6 +425,7 @@ class ExternalEngine(Engine):
         writer.info.update(n_particles=len(particles), dt=plan.dt if plan else None,
                            dt_crit=plan.dt_crit if plan else None,
                            differences=self.differences(scene, particles, **inputs), **self.run_fields(options))
+        assert self.program is not None, f"engine '{self.name}' is external: it needs its Program"
         exe = self.program.path()
         if exe is None:
             info = writer.finish("failed", "failed", f"engine '{self.name}' is not available: {self.unavailable()}")
@@ -456,11 +458,11 @@ class ExternalEngine(Engine):
         writer.info["wall_seconds"] = launched.wall
         writer.info["log"] = log.name
         if launched.interrupted:
-            writer.finish("failed", "interrupted", launched.failure(self.name))
+            writer.finish("failed", "interrupted", launched.failure(self.name) or f"{self.name} was interrupted")
             raise Interrupted(launched.interrupted)
         if launched.timed_out:
-            return writer.finish("failed", "failed", launched.failure(self.name).replace(
-                "the timeout", f"the timeout of {options.get('timeout'):g} s"))
+            timed = launched.failure(self.name) or f"{self.name} ran past the timeout"
+            return writer.finish("failed", "failed", timed.replace("the timeout", f"the timeout of {options.get('timeout'):g} s"))
         try:
             outcome = self.read(scene, case, state, launched, writer)
         except (OSError, ValueError, KeyError, IndexError, EngineError) as exc:
@@ -473,7 +475,7 @@ class ExternalEngine(Engine):
                 outcome.message = (f"{why}; dt = {writer.info.get('dt') or 0:.4g} s = {scene.run.dt_fraction:g} "
                                    f"x dt_crit: try run.dt_fraction = {min(scene.run.dt_fraction / 2, 0.2):g} "
                                    f"(found in the frames after the run: {self.name} was not stopped)")
-        if outcome.status == "ok" and state["rest"] is not None:
+        if outcome.status == "ok" and state["rest"] is not None and plan is not None:
             outcome.fields["rest"] = rest_record(state["rest"], plan.dt, outcome.stop,
                                                  outcome.fields.get("energy", writer.info.get("energy")))
         return writer.finish(outcome.status, outcome.stop, outcome.message, outcome.final, **outcome.fields)

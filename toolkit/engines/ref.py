@@ -65,7 +65,8 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
     sim = Simulation(scene, particles) if sim is None else sim
     writer.info.update(n_particles=sim.n, dt=sim.dt, dt_crit=sim.dt_crit, differences=[], threads=sim.threads)
     plan = physics.schedule(scene, float(particles.r.min()))
-    series_t, series_ke = [], []
+    series_t: list[float] = []
+    series_ke: list[float] = []
     bar = Progress(plan.total * sim.dt, "ref", enabled=progress)
     t0 = time.perf_counter()
 

@@ -185,7 +185,7 @@ def wall_pieces(scene, geometry, particles, rmax: float, skin: float, rmin: floa
     half = SLAB * rmin
     zr = 10.0 * rmax                # prism z faces: farther than any radius from the atoms at z = 0
     pieces, dropped = [], []
-    count = {}
+    count: dict[int, int] = {}
     for k, s in enumerate(geometry.seg):
         o = int(geometry.seg_owner[k])
         mu = float(geometry.seg_friction[k])
@@ -265,7 +265,7 @@ def exit_strips(scene, geometry, particles, pieces, rmax: float):
 def joint_differences(geometry, pieces) -> list[str]:
     """Where two pieces meet at a convex joint, a grain over the vertex touches both (the reference gives
     it one contact): the largest turning angle over which that happens."""
-    by_vertex = {}
+    by_vertex: dict[int, list[tuple[int, int]]] = {}
     for pc in pieces:
         for end in (0, 1):
             by_vertex.setdefault(int(geometry.seg_vert[pc.segment, end]), []).append((pc.segment, end))
@@ -557,7 +557,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     gx, gy = scene.gravity
     g = math.hypot(gx, gy)
     stop = scene.run.stop_when_kinetic_below
-    L = []
+    L: list[str] = []
     a = L.append
     a(f"# LAMMPS (20220106, GRANULAR) case written by runout {__version__} (packing seed {int(seed)}).")
     a(f"# The scene's own names (its title, curve and wall ids) are in {NAMES_FILE}: deck ids are derived")
@@ -665,7 +665,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
             a(f"region           {st.deck}_{j} plane {num(qx)} {num(qy)} 0.0 {num(nx)} {num(ny)} 0.0 units box")
             subs.append(f"{st.deck}_{j}")
         a(f"region           {st.deck} intersect 3 {' '.join(subs)}")
-    behind = {}
+    behind: dict[int, list[str]] = {}
     for st in pl.strips:
         behind.setdefault(st.owner, []).append(st.deck)
     for o, decks in behind.items():

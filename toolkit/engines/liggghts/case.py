@@ -239,9 +239,9 @@ class Plan:
     z_half: float       # mesh extrusion half-width (m)
     z_box: float        # box half-width in z (m)
     skin: float         # m, neighbour skin (the reference DEM's: (rmin + rmax) / 4)
+    rest: physics.RestRule   # the at-rest rule
     margin: float = 0.0   # m, how far the box reaches beyond domain.bounds (see the exit checks)
     rmin: float = 0.0     # m, smallest radius
-    rest: "physics.RestRule | None" = None   # the at-rest rule
 
     def __getattr__(self, name):   # dt, dt_crit, total, out_every, sample, drop_step
         return getattr(self.sched, name)
@@ -370,7 +370,7 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     g = math.hypot(gx, gy)
     factor = physics.erotate_sphere_factor(scene)
     kin = f"c_ket+{factor:g}*c_erot" if factor != 1.0 else "c_ket+c_erot"
-    L = []
+    L: list[str] = []
     a = L.append
     a(f"# LIGGGHTS-PUBLIC 3.8 case of a runout scene (packing seed {int(seed)}; its name and wall names: {NAMES_FILE}),")
     a(f"# written by runout {__version__}. Run it from this folder:")
