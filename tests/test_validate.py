@@ -10,6 +10,8 @@ import pytest
 
 from toolkit import scene as scene_mod
 from toolkit import validate as V
+from toolkit.analysis import fits, laws
+from toolkit.report import validation as report_validation
 from toolkit.cli import main as cli_main
 
 from adversarial import strings
@@ -21,13 +23,13 @@ from adversarial import strings
 
 def test_the_experiments_runout_is_1_2_a_then_1_9_a_to_two_thirds():
     # Lube 2005 / Lajeunesse 2005 as quoted: 1.2 a up to a = 2.3, 1.9 a^(2/3) above
-    assert V.experiment_runout(2.0) == pytest.approx(2.4)
-    assert V.experiment_runout(8.0) == pytest.approx(1.9 * 4.0)
-    assert V.experiment_runout(0.5) == pytest.approx(0.6)
+    assert laws.experiment_runout(2.0) == pytest.approx(2.4)
+    assert laws.experiment_runout(8.0) == pytest.approx(1.9 * 4.0)
+    assert laws.experiment_runout(0.5) == pytest.approx(0.6)
 
 
 def test_the_experiments_height_is_a_then_a_to_two_fifths_meeting_at_one():
-    assert V.experiment_height([0.5, 1.0, 8.0]) == pytest.approx([0.5, 1.0, 8.0 ** 0.4])
+    assert laws.experiment_height([0.5, 1.0, 8.0]) == pytest.approx([0.5, 1.0, 8.0 ** 0.4])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -76,7 +78,7 @@ def test_a_power_law_fit_recovers_its_exponent_and_prefactor_within_its_interval
     rng = np.random.default_rng(4)
     a = np.repeat([0.5, 1.0, 2.0, 4.0, 8.0], 3)
     y = 1.9 * a ** (2.0 / 3.0) * np.exp(rng.normal(0.0, 0.05, a.size))
-    f = V.power_fit(a, y)
+    f = fits.power_fit(a, y)
     assert f["exponent_ci"][0] < 2.0 / 3.0 < f["exponent_ci"][1]
     assert f["prefactor_ci"][0] < 1.9 < f["prefactor_ci"][1]
     assert f["exponent_ci"][1] - f["exponent_ci"][0] < 0.1
@@ -84,18 +86,18 @@ def test_a_power_law_fit_recovers_its_exponent_and_prefactor_within_its_interval
 
 def test_an_exact_power_law_gives_zero_width_intervals():
     a = np.array([1.0, 2.0, 4.0])
-    f = V.power_fit(a, 1.2 * a)
+    f = fits.power_fit(a, 1.2 * a)
     assert f["exponent"] == pytest.approx(1.0) and f["prefactor"] == pytest.approx(1.2)
     assert f["exponent_ci"][1] - f["exponent_ci"][0] == pytest.approx(0.0, abs=1e-5)
 
 
 def test_a_fit_needs_two_aspect_ratios():
-    assert V.power_fit([2.0, 2.0, 2.0], [1.0, 1.1, 0.9]) is None
-    assert V.prefactor_fit([2.0], [2.4], 1.0) is None
+    assert fits.power_fit([2.0, 2.0, 2.0], [1.0, 1.1, 0.9]) is None
+    assert fits.prefactor_fit([2.0], [2.4], 1.0) is None
 
 
 def test_the_fixed_exponent_prefactor_is_the_mean_ratio_with_its_t_interval():
-    f = V.prefactor_fit([1.0, 2.0, 4.0], [1.1, 2.6, 4.8], 1.0)
+    f = fits.prefactor_fit([1.0, 2.0, 4.0], [1.1, 2.6, 4.8], 1.0)
     ratios = np.array([1.1, 1.3, 1.2])
     half = 4.302652729911275 * ratios.std(ddof=1) / math.sqrt(3)   # t(0.975, 2)
     assert f["prefactor"] == pytest.approx(1.2)
@@ -184,6 +186,6 @@ def test_the_effects_report_names_the_variant_runs_left_out_for_an_unsettled_bas
     data = {"quick": True, "aspects": [1.0, 4.0], "seeds": [0, 1], "jobs": 2, "cpu_count": 2, "wall_seconds": 1.0,
             "grains_across": 12, "variants": [], "points": [], "figures": {},
             "frozen_left_out": [{"aspect": 4.0, "seed": 1}]}
-    text = V.effects_markdown(data)
+    text = report_validation.effects_markdown(data)
     assert "a = 4 seed 1" in text and "did not settle" in text
-    assert "did not settle" not in V.effects_markdown(dict(data, frozen_left_out=[]))
+    assert "did not settle" not in report_validation.effects_markdown(dict(data, frozen_left_out=[]))
