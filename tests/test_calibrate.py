@@ -10,6 +10,7 @@ import pytest
 
 from toolkit import calibrate as C
 from toolkit import validate as V
+from toolkit.analysis import response as R
 from toolkit.cli import main as cli_main
 
 
@@ -99,27 +100,27 @@ def test_the_method_recovers_a_root_of_a_noisy_monotone_response_within_its_inte
     # reported 1-sd uncertainty matches the actual scatter of the answers
     hits, errors, sds = 0, [], []
     for seed in range(20):
-        r = C.calibrate_core(synthetic(seed=seed), [C.Vary("p", 0.0, 2.0)], [C.Target("m", 1.0 / 0.8)], 3)
+        r = R.calibrate_core(synthetic(seed=seed), [R.Vary("p", 0.0, 2.0)], [R.Target("m", 1.0 / 0.8)], 3)
         v = r["values"]["p"]
         hits += v["interval_95"][0] <= 0.5 <= v["interval_95"][1]
         errors.append(v["value"] - 0.5)
         sds.append(v["uncertainty"])
-        assert r["budget_used"] <= C.BUDGET
+        assert r["budget_used"] <= R.BUDGET
     assert hits >= 18
     assert 0.5 < np.sqrt(np.mean(np.square(errors))) / np.mean(sds) < 2.0
 
 
 def test_an_increasing_response_is_calibrated_as_well_as_a_decreasing_one():
-    r = C.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.02, jitter=0.01),
-                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 3.2, 0.0)], 3)
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.02, jitter=0.01),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 3.2, 0.0)], 3)
     v = r["values"]["p"]
     assert v["interval_95"][0] <= 0.4 <= v["interval_95"][1] and v["uncertainty"] < 0.02
 
 
 def test_the_uncertainty_holds_the_packings_spread_the_fit_and_the_targets_sigma():
     # sigma of the target (0.05 in m, slope 3 per unit of p) dominates: about 0.05 / 3 in p
-    r = C.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.001, jitter=0.001),
-                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 3.2, 0.05)], 3)
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.001, jitter=0.001),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 3.2, 0.05)], 3)
     b = r["error_budget"][0]["contribution"]
     assert b["target"] == pytest.approx(0.05 / 3.0, rel=0.05)
     assert r["values"]["p"]["uncertainty"] == pytest.approx(np.sqrt(sum(x * x for x in b.values())), rel=1e-6)
@@ -128,16 +129,16 @@ def test_the_uncertainty_holds_the_packings_spread_the_fit_and_the_targets_sigma
 def test_common_packings_cancel_the_packing_offsets_between_candidates():
     # a large offset per packing, no jitter: every packing's own line has the same slope, so the
     # per-packing answers differ only by their offsets over the slope, and their mean is the answer
-    r = C.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.3, jitter=0.0, seed=3),
-                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 3.2)], 3)
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.3, jitter=0.0, seed=3),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 3.2)], 3)
     per = r["per_packing"]
     assert np.mean(per) == pytest.approx(r["values"]["p"]["value"], abs=1e-6)
     assert r["error_budget"][0]["se_fit"] < 1e-6     # the candidates' means lie on one line
 
 
 def test_a_target_beyond_the_response_says_so_and_stops_at_the_range_end():
-    r = C.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.01, jitter=0.01),
-                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 9.0)], 3)
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.01, jitter=0.01),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 9.0)], 3)
     assert r["values"]["p"]["value"] == pytest.approx(1.0)
     assert r["at_bound"] == ["p"] and any("widen --vary" in n for n in r["notes"])
 
@@ -145,8 +146,8 @@ def test_a_target_beyond_the_response_says_so_and_stops_at_the_range_end():
 def test_a_target_on_a_plateau_of_the_response_is_reported_as_not_determined():
     # the response stops changing above p = 0.5 and the target sits on that plateau: every p there
     # fits it, and the result must say so rather than name one of them
-    r = C.calibrate_core(synthetic(truth=lambda x: 2.4 + 3.0 * max(0.0, 0.5 - x), offset_sd=0.03, jitter=0.05),
-                         [C.Vary("p", 0.0, 1.0)], [C.Target("m", 2.42, 0.05)], 3)
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.4 + 3.0 * max(0.0, 0.5 - x), offset_sd=0.03, jitter=0.05),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 2.42, 0.05)], 3)
     assert r["flat"] == ["m"] and any("does not determine" in n for n in r["notes"])
     lo, hi = r["consistent"]["m"]["p"]
     assert lo < 0.75 and hi > 0.9   # a range of the plateau, not a point
@@ -156,7 +157,7 @@ def test_two_keys_for_one_target_are_reported_as_not_determined():
     def evaluate(evals):
         for e in evals:
             e.values = {"m": [e.x["a"] + e.x["b"] + d for d in (-0.01, 0.0, 0.01)]}
-    r = C.calibrate_core(evaluate, [C.Vary("a", 0.0, 1.0), C.Vary("b", 0.0, 1.0)], [C.Target("m", 1.2)], 3)
+    r = R.calibrate_core(evaluate, [R.Vary("a", 0.0, 1.0), R.Vary("b", 0.0, 1.0)], [R.Target("m", 1.2)], 3)
     assert all(v["uncertainty"] is None for v in r["values"].values())
     assert r["values"]["a"]["value"] + r["values"]["b"]["value"] == pytest.approx(1.2, abs=0.02)
     assert any("do not fix every varied key" in n for n in r["notes"])
@@ -168,8 +169,8 @@ def test_two_keys_and_two_targets_are_solved_together():
             a, b = e.x["a"], e.x["b"]
             e.values = {"m1": [a + 0.5 * b + d for d in (-0.01, 0.0, 0.01)],
                         "m2": [a - b + d for d in (0.01, 0.0, -0.01)]}
-    r = C.calibrate_core(evaluate, [C.Vary("a", 0.0, 1.0), C.Vary("b", 0.0, 1.0)],
-                         [C.Target("m1", 0.6), C.Target("m2", 0.3)], 3)
+    r = R.calibrate_core(evaluate, [R.Vary("a", 0.0, 1.0), R.Vary("b", 0.0, 1.0)],
+                         [R.Target("m1", 0.6), R.Target("m2", 0.3)], 3)
     assert r["values"]["a"]["value"] == pytest.approx(0.5, abs=0.02)
     assert r["values"]["b"]["value"] == pytest.approx(0.2, abs=0.02)
 
@@ -200,7 +201,7 @@ def test_a_planted_rolling_resistance_is_recovered_within_its_uncertainty(tmp_pa
     made = sweep.sweep(str(path), [("material.rolling_friction", [PLANTED])], out_dir=tmp_path / "target",
                        seeds=3, first_seed=101, jobs=1, stream=quiet)
     values = [r["scalars"]["com_travel"] for r in made["rows"]]
-    target = C.Target("com_travel", float(np.mean(values)), float(np.std(values, ddof=1) / np.sqrt(3)))
+    target = R.Target("com_travel", float(np.mean(values)), float(np.std(values, ddof=1) / np.sqrt(3)))
     out = tmp_path / "cal"
     vary = [C.parse_vary("material.rolling_friction=0.05:0.6")]
     # one process: an earlier test's in-process run may have started OpenMP, and a fork after that aborts
@@ -227,8 +228,8 @@ def test_a_key_beyond_its_range_is_named_even_when_another_target_is_flat():
         for e in evals:
             e.values = {"m1": [3.0 * e.x["a"] + 0.1 * e.x["b"] + d for d in (-0.01, 0.0, 0.01)],
                         "m2": [1.0 + d for d in (-0.05, 0.0, 0.05)]}
-    r = C.calibrate_core(evaluate, [C.Vary("a", 0.0, 1.0), C.Vary("b", 0.0, 1.0)],
-                         [C.Target("m1", 6.0), C.Target("m2", 1.0, 0.05)], 3)
+    r = R.calibrate_core(evaluate, [R.Vary("a", 0.0, 1.0), R.Vary("b", 0.0, 1.0)],
+                         [R.Target("m1", 6.0), R.Target("m2", 1.0, 0.05)], 3)
     assert "m2" in r["flat"]
     assert "a" in r["beyond_range"]
     assert any("a" in n and "beyond the range" in n for n in r["notes"])

@@ -22,6 +22,8 @@ power against theory that way).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy import stats as st
 
@@ -194,3 +196,16 @@ def power_differ(effect: float, sd: float, n: int, alpha: float = ALPHA, paired:
     # far in that tail (nc ~ 6.5 at df 18), where the probability is below 1e-10 anyway
     lower = st.nct.sf(tc, df, -nc)
     return float(upper + (lower if np.isfinite(lower) else 0.0))
+
+
+def t975(dof) -> float:
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom (a 95 % two-sided interval's
+    half-width in standard errors); inf without a degree of freedom."""
+    return float(st.t.ppf(0.975, dof)) if dof > 0 else math.inf
+
+
+def welch_dof(parts) -> float:
+    """Welch-Satterthwaite degrees of freedom of a sum of variances [(standard error, dof)]."""
+    num = sum(se**2 for se, _ in parts) ** 2
+    den = sum(se**4 / nu for se, nu in parts if se > 0 and nu > 0 and math.isfinite(nu))
+    return num / den if den > 0 else math.inf
