@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 
 from toolkit import packing, physics
 from toolkit.cli import check as check_cli
-from toolkit.engines import yade
+from toolkit.engines import lammps_family, yade
 from toolkit.engines.liggghts import case as lcase
 from toolkit.errors import SceneError
 from toolkit.geometry import ParametricSpline, build, cut_by_tolerance, overshoot
@@ -284,7 +284,7 @@ def test_oblique_impulse_ratio_never_exceeds_mu(engine, tmp_path, tmp_path_facto
     # mu times the repulsive normal impulse (and the rebound spin at most the rigid-body bound), equal to
     # it where the sphere slides throughout; while the dashpot pulls there is no friction at all
     rows = sweep(engine, tmp_path_factory, no_tension)
-    excess = lcase.cap_excess(oblique(tmp_path, ANGLES[0], no_tension)) if engine in ("liggghts", "lammps") else 0.0
+    excess = lammps_family.cap_excess(oblique(tmp_path, ANGLES[0], no_tension)) if engine in ("liggghts", "lammps") else 0.0
     for theta, ratio, spin, bound, info in rows:
         print(f"\n{engine} {theta:g} deg: |J_t| / J_n+ = {ratio:.5f}, omega' {spin:.4f} rad/s (bound {bound:.4f})")
         if excess:   # LIGGGHTS caps at mu*|Fn|: declared, and no larger than declared
@@ -305,7 +305,8 @@ def test_oblique_sweep_agrees_with_the_reference(external_engine, tmp_path, tmp_
     # dashpot pulls: its friction impulse may differ by up to mu x the pull's impulse, and does when sliding
     ref = sweep("ref", tmp_path_factory, no_tension)
     other = sweep(external_engine, tmp_path_factory, no_tension)
-    excess = lcase.cap_excess(oblique(tmp_path, ANGLES[0], no_tension)) if external_engine in ("liggghts", "lammps") else 0.0
+    family = external_engine in ("liggghts", "lammps")
+    excess = lammps_family.cap_excess(oblique(tmp_path, ANGLES[0], no_tension)) if family else 0.0
     for (theta, r_ref, w_ref, bound, _), (_, r_x, w_x, _, info) in zip(ref, other):
         print(f"\n{external_engine} {theta:g} deg: ratio {r_x:.5f} (ref {r_ref:.5f}), omega' {w_x:.4f} "
               f"(ref {w_ref:.4f}) rad/s")
@@ -327,9 +328,9 @@ def test_liggghts_declares_its_coulomb_cap_only_with_tension(tmp_path):
     pulled = oblique(tmp_path / "a", 30.0, no_tension=False)
     clipped = oblique(tmp_path / "b", 30.0, no_tension=True)
     z = physics.zeta(E_OBLIQUE)
-    assert lcase.cap_excess(pulled) == pytest.approx(physics.pull_impulse(z) / (1 + physics.restitution_of(z, True)))
+    assert lammps_family.cap_excess(pulled) == pytest.approx(physics.pull_impulse(z) / (1 + physics.restitution_of(z, True)))
     assert any("mu*|Fn|" in d for d in lcase.differences(pulled))
-    assert lcase.cap_excess(clipped) == 0.0
+    assert lammps_family.cap_excess(clipped) == 0.0
     assert not any("mu*|Fn|" in d for d in lcase.differences(clipped))
     assert not any("tangential force" in d for d in yade.differences(pulled))   # YADE's law caps as we do
 

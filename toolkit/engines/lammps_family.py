@@ -1,4 +1,5 @@
-"""What LIGGGHTS and LAMMPS share: the ``read_data`` particle file, the thermo lines, the custom dumps.
+"""What LIGGGHTS and LAMMPS share: the ``read_data`` particle file, the thermo lines, the custom dumps,
+and the Coulomb cap of their granular pair styles (:func:`cap_excess`).
 
 Both read ``atom_style sphere`` data (``id type diameter density x y z``, then ``Velocities``), print
 thermo rows ``step atoms ...`` and ``Loop time of ...`` lines, and write ``dump custom`` snapshots.
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import physics
 from ..errors import EngineError
 from ..particles import Particles
 from .codegen import deck_number as num
@@ -19,6 +21,25 @@ from .codegen import deck_number as num
 THERMO = re.compile(r"^\s*(\d+)\s+(\d+)((?:\s+\S+)+)\s*$")
 LOOP = re.compile(r"Loop time of (\S+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 MARKER = "runout: "
+
+
+def cap_excess(scene) -> float:
+    """Size of the LAMMPS family's mu*|Fn| Coulomb cap (LIGGGHTS' and LAMMPS' alike) against the
+    reference's mu*max(Fn, 0), for a scene with tension (0 where they cannot differ), as a fraction of
+    the largest friction impulse of a head-on impact, mu*(J + P): P / (J + P), with J the net normal
+    impulse and P the pull's.
+
+    The two differ only while the dashpot pulls, at the end of a contact: the reference has no friction
+    then, LIGGGHTS and LAMMPS up to mu*|Fn|. The normal motion is the same in both, so the friction impulses differ
+    by at most mu*P (a sliding contact gets that much more; a sticking one, whose spring may have turned,
+    can get less). Per unit m*vn: J + P = 1 + e_clipped, P = e_clipped - e."""
+    mat = scene.material
+    frictional = mat.friction > 0 or mat.wall_friction > 0 or any(
+        (c.friction or 0) > 0 for c in list(scene.slope) + list(scene.walls))
+    if mat.no_tension or not mat.viscous or not frictional or mat.kt <= 0:
+        return 0.0
+    z = physics.damping_ratio(mat)
+    return physics.pull_impulse(z) / (1.0 + physics.restitution_of(z, True))
 
 
 def data_text(title: str, particles, types, rho, box) -> str:

@@ -58,7 +58,6 @@ from ... import __version__, physics
 from ...fileio import atomic_write_text
 from ...geometry import build as build_geometry
 from .. import lammps_family
-from ..liggghts.case import cap_excess   # the same mu*|Fn| cap as LIGGGHTS' (LAMMPS family)
 from ..codegen import NAMES_FILE, deck_ids
 from ..codegen import deck_number as num
 
@@ -448,11 +447,11 @@ def differences(scene, particles=None) -> list[str]:
     if mat.local:
         out.append(f"local (Cundall) damping (alpha = {mat.local_damping:g}) has no LAMMPS 20220106 equivalent: "
                    "this case runs without it" + ("" if mat.viscous else ", and with no damping at all"))
-    if cap_excess(scene) > 0.0:
+    if lammps_family.cap_excess(scene) > 0.0:
         out.append(f"no_tension = false: LAMMPS' linear_history caps the tangential force at mu*|Fn| "
                    f"(pair_granular.cpp: Fscrit = mu*fabs(Fntot)), also while the dashpot pulls (Fn < 0); the "
                    f"reference caps it at mu*max(Fn, 0). An impact's friction impulse differs by up to mu x the "
-                   f"pull's impulse: {100 * cap_excess(scene):.2g} % of the largest friction impulse at this "
+                   f"pull's impulse: {100 * lammps_family.cap_excess(scene):.2g} % of the largest friction impulse at this "
                    f"restitution (more when sliding, possibly less when sticking)")
     if physics.epsd(mat) and mat.rolling_damping > 0:
         out.append("rolling dashpot (rolling_damping > 0): rolling sds' gamma_roll is one number for every "

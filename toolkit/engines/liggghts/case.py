@@ -146,24 +146,6 @@ def restitution_range(z: float, err: float, no_tension: bool) -> tuple[float, fl
 # what the case cannot represent exactly
 
 
-def cap_excess(scene) -> float:
-    """Size of LIGGGHTS' mu*|Fn| Coulomb cap against the reference's mu*max(Fn, 0), for a scene with
-    tension (0 where they cannot differ), as a fraction of the largest friction impulse of a head-on
-    impact, mu*(J + P): P / (J + P), with J the net normal impulse and P the pull's.
-
-    The two differ only while the dashpot pulls, at the end of a contact: the reference has no friction
-    then, LIGGGHTS up to mu*|Fn|. The normal motion is the same in both, so the friction impulses differ
-    by at most mu*P (a sliding contact gets that much more; a sticking one, whose spring may have turned,
-    can get less). Per unit m*vn: J + P = 1 + e_clipped, P = e_clipped - e."""
-    mat = scene.material
-    frictional = mat.friction > 0 or mat.wall_friction > 0 or any(
-        (c.friction or 0) > 0 for c in list(scene.slope) + list(scene.walls))
-    if mat.no_tension or not mat.viscous or not frictional or mat.kt <= 0:
-        return 0.0
-    z = physics.damping_ratio(mat)
-    return physics.pull_impulse(z) / (1.0 + physics.restitution_of(z, True))
-
-
 def differences(scene, particles=None) -> list[str]:
     """What LIGGGHTS does differently from the reference DEM for this scene (and these radii)."""
     mat = scene.material
@@ -187,11 +169,11 @@ def differences(scene, particles=None) -> list[str]:
             out.append("normal dashpot: LIGGGHTS sets gamman per atom-type pair, so particles are binned by "
                        f"radius (bins at most {100 * (BIN_RATIO - 1):.2g} % wide in radius, up to {MAX_TYPES} "
                        "types); a contact's dashpot is within about 1 % of 2*zeta*sqrt(m_eff*kn)")
-    if cap_excess(scene) > 0.0:
+    if lammps_family.cap_excess(scene) > 0.0:
         out.append(f"no_tension = false: LIGGGHTS' tangential history model caps the spring at mu*|Fn| "
                    f"(tangential_model_history.h), also while the dashpot pulls (Fn < 0); the reference and YADE "
                    f"cap it at mu*max(Fn, 0). An impact's friction impulse differs from the reference's by up "
-                   f"to mu x the pull's impulse: {100 * cap_excess(scene):.2g} % of the largest friction impulse "
+                   f"to mu x the pull's impulse: {100 * lammps_family.cap_excess(scene):.2g} % of the largest friction impulse "
                    f"at this restitution (more when sliding, possibly less when sticking)")
     if mat.local:
         out.append(f"local (Cundall) damping (material.damping = \"{mat.damping}\", alpha = {mat.local_damping:g}) "
