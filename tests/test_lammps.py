@@ -21,7 +21,7 @@ import test_codegen_safety as safety
 from toolkit import engines, packing, physics
 from toolkit import scene as scene_mod
 from toolkit.engines import codegen
-from toolkit.engines.lammps import case
+from toolkit.engines.lammps import case, walls
 from toolkit.geometry import build
 
 lm = engines.get("lammps")
@@ -183,7 +183,7 @@ def test_wall_pieces_fit_the_segments(tmp_path):
             assert (xlo + xhi) / 2 == pytest.approx(lo_x, abs=1e-15)
             assert (xlo + xhi) / 2 + xy == pytest.approx(hi_x, abs=1e-15)
             across = (xhi - xlo) * abs(y1 - y0) / math.hypot(x1 - x0, y1 - y0)
-            assert across == pytest.approx(2 * case.SLAB * float(grains.r.min()), rel=1e-6)
+            assert across == pytest.approx(2 * walls.SLAB * float(grains.r.min()), rel=1e-6)
         elif pc.style == "block":
             assert v[0] == min(x0, x1) and v[1] == max(x0, x1) and v[2] == min(y0, y1) and v[3] == max(y0, y1)
     assert any("wall joints" in d for d in lm.differences(sc, grains))
@@ -470,7 +470,7 @@ def test_near_groups_change_no_number(tmp_path, monkeypatch):
     # testing only the grains near each wall region is an optimisation: the frames must be bit-identical
     sc = small_column(tmp_path, 1).with_changes({"run.duration": 0.15})
     a = run("lammps", sc, tmp_path / "near")
-    monkeypatch.setattr(case, "MAX_NEAR", 0)
+    monkeypatch.setattr(walls, "MAX_NEAR", 0)
     b = run("lammps", sc, tmp_path / "all")
     assert a.status == b.status == "ok"
     assert len(a.frames) == len(b.frames) > 2
