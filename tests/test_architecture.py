@@ -76,9 +76,10 @@ def test_no_import_cycles_in_the_package():
 # The layers, lowest first (docs/architecture.md): a module may import its own layer and those below,
 # never one above. The longest matching prefix places a module; `toolkit` itself (the version) is below all.
 LAYERS = (
+    # geometry.crossing is plane geometry on plain arrays: the scene's validation uses it
     ("foundation", ("errors", "fileio", "machine", "progress", "workers", "runfolder", "studyfolder", "templates",
-                    "plot", "physics", "stats", "metrics", "engines.codegen")),
-    ("scene", ("scene", "particles")),
+                    "plot", "physics", "stats", "metrics", "engines.codegen", "geometry.crossing")),
+    ("scene", ("scene", "scene_values", "particles")),
     ("geometry and packing", ("geometry", "dem", "packing", "budget")),
     ("results", ("results", "guards")),
     ("engines", ("engines", "inputs")),

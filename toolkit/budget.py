@@ -129,9 +129,9 @@ def estimate(scene, seed: int | None = None, particles=None, geometry=None) -> E
         sites = packing.grid_sites(spec.region, rmax)
         (x0, y0), (x1, y1) = _bbox(spec.region)
         box = (x1 - x0) * (y1 - y0)
-        from .scene import _polygon_area
+        from .geometry.crossing import polygon_area
 
-        n = max(int(round(sites * _polygon_area(spec.region) / box)) if box > 0 else 0, 1)
+        n = max(int(round(sites * polygon_area(spec.region) / box)) if box > 0 else 0, 1)
         exact = False
 
     if math.isnan(rmin):  # a file too large to read: the budget refuses it on memory alone

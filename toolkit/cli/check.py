@@ -7,7 +7,7 @@ import numpy as np
 
 from .. import budget, packing, particles, physics
 from ..geometry import build
-from ..scene import polyline_crossing
+from ..geometry.crossing import polyline_crossing
 from .common import load_scene
 
 
