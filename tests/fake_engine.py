@@ -12,7 +12,7 @@ from pathlib import Path
 
 
 def _engine():
-    from toolkit.engines.base import ExternalEngine, Outcome, Program, stop_message
+    from toolkit.engines.base import ExternalEngine, Outcome, Program, RunOption, stop_message
     from toolkit.fileio import atomic_write_text
     from toolkit.particles import Particles
 
@@ -21,7 +21,8 @@ def _engine():
         inputs_folder = "fake_inputs"
         inputs_title = "Fake cases"
         rerun = "cd {dir} && python fake_engine.py {input}"
-        options = ()
+        options = ("speed",)
+        option_specs = (RunOption("speed", "--fake-speed", "count", "how fast the fake engine pretends to be"),)
         program = Program("fake", "RUNOUT_FAKE", (Path(sys.executable).name,), "it is Python",
                           ("--version",), lambda text: "fake 1.0")
 

@@ -161,3 +161,31 @@ def test_the_version_has_one_source():
     pyproject = tomllib.loads((Path(toolkit.__file__).parents[1] / "pyproject.toml").read_text())
     assert "version" not in pyproject["project"] and "version" in pyproject["project"]["dynamic"]
     assert pyproject["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "toolkit.__version__"}
+
+
+def test_an_engines_own_option_becomes_a_flag_of_run_and_reaches_the_engine(fake_engine):
+    # the CLI builds its engine flags from what the engines declare: a new engine's option needs no CLI edit
+    from toolkit.cli import parser
+    from toolkit.cli.run import engine_options
+
+    args = parser().parse_args(["run", "s.toml", "--engine", "fake", "-o", "x", "--fake-speed", "3"])
+    assert engine_options(args)["speed"] == 3
+    assert engines.check_options("fake", engine_options(args)) == {"speed": 3}
+    # emit takes only the options that change the inputs written
+    emitted = parser().parse_args(["emit", "s.toml", "--engine", "yade", "-o", "x", "--yade-model", "native"])
+    assert emitted.yade_model == "native" and not hasattr(emitted, "fake_speed") and not hasattr(emitted, "np")
+
+
+def test_every_declared_run_option_is_a_flag_naming_its_engines():
+    # an engine option the CLI cannot reach is an option no user can set (LAMMPS' balance was one)
+    specs = {spec.key: takers for spec, takers in engines.run_options()}
+    for name in engines.names():
+        for key in engines.get(name).options:
+            assert name in specs.get(key, []), f"{name}'s option {key} has no flag"
+    assert specs["balance"] == ["lammps"] and specs["model"] == ["yade"]
+    from toolkit.cli import parser
+    from toolkit.cli.run import engine_options
+
+    args = parser().parse_args(["run", "s.toml", "--engine", "lammps", "-o", "x", "--np", "2", "--no-balance"])
+    assert engines.check_options("lammps", engine_options(args)) == {"np": 2, "balance": False}
+

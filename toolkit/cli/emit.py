@@ -4,11 +4,12 @@ from __future__ import annotations
 from .. import engines
 from . import common
 from .common import load_scene, progress_flag
-from .run import add_model_option
+from .run import add_engine_options, engine_options
 
 
 def add(sub):
-    p = sub.add_parser("emit", help="write the inputs of an external engine (YADE script, LIGGGHTS case)")
+    p = sub.add_parser("emit", help="write the inputs of an external engine (YADE scene folder, LIGGGHTS or "
+                                    "LAMMPS case)")
     p.add_argument("scene")
     p.add_argument("--engine", required=True, choices=engines.with_inputs())
     p.add_argument("-o", "--out", required=True, help="case folder to write")
@@ -16,14 +17,14 @@ def add(sub):
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--no-progress", action="store_true")
-    add_model_option(p)
+    add_engine_options(p, inputs_only=True)
     p.set_defaults(func=main)
 
 
 def main(args):
     sc = load_scene(args.scene)
     common.preflight(sc, [args.out], args.seed, allow_large=True)  # writable folders; the budget is run's
-    options = {"model": args.yade_model}
+    options = {k: v for k, v in engine_options(args).items() if v is not None}
     path = engines.emit(args.engine, sc, args.out, args.seed, progress=progress_flag(args),
                         use_nonempty=args.use_nonempty, **options)
     engine = engines.get(args.engine)

@@ -31,31 +31,26 @@ def add(sub):
     p.set_defaults(func=main)
 
 
-def add_engine_options(p):
-    """The run options engines take (each engine uses those it declares; see `engines.check_options`)."""
-    p.add_argument("--np", type=common.processes, default=None, help="MPI processes (LIGGGHTS; default 1)")
-    p.add_argument("--mpirun", type=common.launcher, default=None,
-                   help='launcher template for LIGGGHTS under MPI, e.g. "srun -n {np}" (default: mpirun)')
-    p.add_argument("--threads", type=common.processes, default=None,
-                   help="threads of one run: the reference's kernel threads (default: the free cores, one below "
-                        "4000 grains; results identical bit for bit) and YADE's -j (default 1); LIGGGHTS and "
-                        "LAMMPS run --np MPI ranks instead. With --jobs J the default is the free cores / J")
-    p.add_argument("--timeout", type=common.timeout, default=None, help="seconds an external engine may run")
-    add_model_option(p)
-
-
-def add_model_option(p):
-    """--yade-model: which YADE model runs (or is written); see toolkit.engines.yade."""
-    from ..engines import yade
-
-    p.add_argument("--yade-model", choices=yade.MODELS, default=None,
-                   help=f"YADE's model: exact (the reference's terms, per-step Python) or native (YADE's C++ "
-                        f"engines only, a viscous rolling law); default {yade.DEFAULT_MODEL}")
+def add_engine_options(p, keys=None, inputs_only: bool = False):
+    """The engines' run options as flags, built from what each engine declares
+    (:func:`toolkit.engines.run_options`), each help naming the engines that take it. ``keys``: only
+    these options; ``inputs_only``: only those that change the inputs written (emit)."""
+    kinds = {"count": common.processes, "launcher": common.launcher, "seconds": common.timeout}
+    for spec, takers in engines.run_options():
+        if (keys is not None and spec.key not in keys) or (inputs_only and not spec.for_inputs):
+            continue
+        text = f"{spec.help} [{', '.join(takers)}]"
+        if spec.kind == "off":
+            p.add_argument(spec.flag, dest=spec.dest, action="store_const", const=False, default=None, help=text)
+        elif spec.kind == "choice":
+            p.add_argument(spec.flag, dest=spec.dest, choices=spec.choices, default=None, help=text)
+        else:
+            p.add_argument(spec.flag, dest=spec.dest, type=kinds[spec.kind], default=None, help=text)
 
 
 def engine_options(args) -> dict:
-    return {"np": args.np, "mpirun": args.mpirun, "threads": args.threads, "timeout": args.timeout,
-            "model": args.yade_model}
+    """{option key: value} of the engine flags given (None: not given)."""
+    return {spec.key: getattr(args, spec.dest, None) for spec, _ in engines.run_options()}
 
 
 def run_dirs(scene, out: Path, names, seeds: int, first_seed):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from .. import engines, sweep
 from ..errors import RunoutError
 from . import common
-from .run import add_model_option
+from .run import add_engine_options, engine_options
 
 
 def add(sub):
@@ -40,12 +40,11 @@ def add(sub):
     p.add_argument("--seed", type=common.seed, default=None, help="the first packing seed")
     p.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
                    help="worker processes of the local executor (default: the number of CPUs)")
-    p.add_argument("--timeout", type=common.timeout, default=None, help="seconds an external engine may run")
     p.add_argument("--force", action="store_true", help="rerun runs already in OUT (default: keep them)")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a folder that is not a runout sweep, beside its files (none of the "
                         "names the sweep writes may be taken)")
-    add_model_option(p)
+    add_engine_options(p, keys=("timeout", "model"))   # one process per run: no MPI or threads here
     p.add_argument("--allow-large", action="store_true",
                    help="plan grid points past the resource limits (memory, particle-steps, steps, frames, "
                         "disk) that are otherwise refused before any run (docs/safety.md)")
@@ -146,7 +145,7 @@ def main(args):
     for spec in args.set:
         k, (v,) = sweep.parse_assignment(spec, "--set", single=True)
         fixed[k] = v
-    options = {k: v for k, v in (("timeout", args.timeout), ("model", args.yade_model)) if v is not None}
+    options = {k: v for k, v in engine_options(args).items() if v is not None}
     if args.study:
         if args.vary or args.scene:
             raise RunoutError("--study runs its own grid around its own scene: give no SCENE and no --vary")

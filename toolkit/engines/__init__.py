@@ -28,6 +28,24 @@ def names() -> list[str]:
     return list(REGISTRY)
 
 
+def run_options() -> list:
+    """[(RunOption, [the engines that take it])] over every engine's declared options, common ones first:
+    what the CLI builds its engine flags from. ``timeout`` is every external engine's."""
+    from .base import COMMON_OPTIONS, ExternalEngine
+
+    specs = {o.key: o for o in COMMON_OPTIONS}
+    for n in names():
+        for o in get(n).option_specs:
+            specs.setdefault(o.key, o)
+    out = []
+    for key, spec in specs.items():
+        takers = [n for n in names() if key in get(n).options
+                  or (key == "timeout" and isinstance(get(n), ExternalEngine))]
+        if takers:
+            out.append((spec, takers))
+    return out
+
+
 def get(name: str):
     """The engine called ``name``."""
     if name not in REGISTRY:

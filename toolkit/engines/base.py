@@ -329,6 +329,36 @@ def stop_message(scene, stop: str, rule: "physics.RestRule | None" = None) -> st
 # engines
 
 
+@dataclass(frozen=True)
+class RunOption:
+    """A run option an engine may declare (its key in ``Engine.options``) and how a user gives it: the
+    CLI builds its flags from these, naming the engines that take each one."""
+
+    key: str                   # the option's name in the options dict an engine is run with
+    flag: str                  # its command-line flag
+    kind: str                  # count (a whole number >= 1) | launcher ({np} template) | seconds | choice | off
+    help: str
+    choices: tuple = ()        # kind choice: the values allowed
+    for_inputs: bool = False   # it changes the inputs written (emit takes it too)
+
+    @property
+    def dest(self) -> str:
+        """The attribute argparse stores it under."""
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+# options more than one engine takes; an engine adds its own in ``Engine.option_specs``
+COMMON_OPTIONS = (
+    RunOption("np", "--np", "count", "MPI processes (default 1)"),
+    RunOption("mpirun", "--mpirun", "launcher", 'launcher template under MPI, e.g. "srun -n {np}" (default: mpirun)'),
+    RunOption("threads", "--threads", "count",
+              "threads of one run: the reference's kernel threads (default: the free cores, one below 4000 "
+              "grains; results identical bit for bit) and YADE's -j (default 1); with --jobs J the default is "
+              "the free cores / J"),
+    RunOption("timeout", "--timeout", "seconds", "seconds an external engine may run"),
+)
+
+
 class Engine:
     """An engine's facts and its three verbs. Subclasses set the class attributes and override what
     they do differently.
@@ -339,7 +369,8 @@ class Engine:
     * ``rerun`` -- how to run an emitted case by hand (``{dir}`` and ``{input}`` are filled in);
       ``inputs_rerun`` -- how to run one scene of the committed inputs, from their folder (default:
       ``rerun``); ``inputs_notes`` -- more on that, for their index README;
-    * ``options`` -- the run options it accepts, beyond the common ``timeout``;
+    * ``options`` -- the run options it accepts, beyond the common ``timeout`` (keys of
+      :data:`COMMON_OPTIONS` or of its own ``option_specs``, :class:`RunOption`);
     * ``write_options`` -- those of them that change the inputs it writes (a model choice): passed to
       ``write`` and ``differences`` as keywords;
     * ``program`` -- its :class:`Program` (None: runs in-process).
@@ -352,6 +383,7 @@ class Engine:
     inputs_rerun = ""
     inputs_notes = ""
     options: tuple[str, ...] = ()
+    option_specs: tuple[RunOption, ...] = ()
     write_options: tuple[str, ...] = ()
     program: Program | None = None
 

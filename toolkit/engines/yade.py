@@ -38,7 +38,7 @@ from .. import __version__, physics
 from ..errors import EngineError
 from ..physics import MAX_OVERLAP
 from . import yade_native
-from .base import ExternalEngine, Outcome, Program, stop_message
+from .base import ExternalEngine, Outcome, Program, RunOption, stop_message
 from .codegen import deck_number, json_text
 
 SCRIPT = "runout_yade.py"
@@ -365,6 +365,10 @@ class Yade(ExternalEngine):
                     "optionally, `out`, and one line per job with quoted folder names (`'column-collapse' 'cc-out'`), "
                     "then `yade-batch --job-threads=1 TABLE runout_yade.py` here.")
     options = ("threads", "model")
+    option_specs = (RunOption("model", "--yade-model", "choice",
+                              f"YADE's model: exact (the reference's terms, per-step Python) or native (YADE's C++ "
+                              f"engines only, a viscous rolling law); default {DEFAULT_MODEL}", choices=MODELS,
+                              for_inputs=True),)
     write_options = ("model",)
     program = PROGRAM
 

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from .. import lammps_family as lf
-from ..base import ExternalEngine, Outcome, Program, mpi_command, stop_message
+from ..base import ExternalEngine, Outcome, Program, RunOption, mpi_command, stop_message
 from . import case as _case
 
 TUNNEL = re.compile(r"tunnelling: (\d+) particles behind wall (\w+) at step (\d+)")
@@ -35,6 +35,8 @@ class Lammps(ExternalEngine):
     inputs_title = "LAMMPS cases"
     rerun = "cd {dir} && lmp -in {input}    (or mpirun -np 4 lmp -in {input})"
     options = ("np", "mpirun", "balance")
+    option_specs = (RunOption("balance", "--no-balance", "off",
+                              "under MPI, no `fix balance`: LAMMPS' static decomposition (default: balanced)"),)
     program = Program("LAMMPS", "RUNOUT_LAMMPS", ("lmp",),
                       "install LAMMPS with its GRANULAR package, e.g. apt-get install lammps", ("-h",),
                       _parse_version)
