@@ -88,11 +88,11 @@ def headline_lines(data, roles=("headline",)) -> list[str]:
     return out
 
 
-def _verdict_table(L, v, rows):
+def _verdict_table(page, v, rows):
     a, b = v["reference"], v["group"]
-    L.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | tolerance | "
+    page.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | tolerance | "
              f"p (Holm) | p equiv. | verdict |")
-    L.append("|---|---|---|---|---|---|---|---|---|")
+    page.append("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         verd = f"**{r['verdict']}**"
         extra = [r["note"]] if r["note"] else []
@@ -100,35 +100,35 @@ def _verdict_table(L, v, rows):
         if extra:
             verd += " - " + _cell("; ".join(extra))
         tol = "-" if r["tolerance"] is None else f"±{_fmt(r['tolerance'])} ({r['tolerance_spec']})"
-        L.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | {tol} | "
+        page.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | {tol} | "
                  f"{_p(r['p'])} ({_p(r['p_adjusted'])}) | {_p(r['p_tost'])} | {verd} |")
-    L.append("")
+    page.append("")
 
 
 def pair_markdown(v, roles=("headline",)) -> list[str]:
     """One pair's verdicts in Markdown (a verdict of :func:`judge_pair` with its ``reference`` and
     ``group``): the counts of each verdict, the runs dropped from the deposit metrics and the table of
     the metrics of ``roles``. The comparison's report and the sweep's tables both write them so."""
-    L = []
+    page = []
     words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
     test = "paired t: the same packings, seeds " + ", ".join(map(str, v["paired_seeds"])) if v["paired"] else "Welch t"
-    L.append(f"**{v['group']} vs {v['reference']}** ({test}; "
+    page.append(f"**{v['group']} vs {v['reference']}** ({test}; "
              f"Holm over {v['holm_m']} p-values): "
              + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
                          for w in S.VERDICTS) + ".")
-    L.append("")
+    page.append("")
     if v["dropped"]:
-        L.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
+        page.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
             f"`{x['run']}` ({x['side']}, seed {x['seed']}: {x['reason']})" for x in v["dropped"]))
-        L.append("")
-    _verdict_table(L, v, [r for r in v["rows"] if r["role"] in roles])
-    return L
+        page.append("")
+    _verdict_table(page, v, [r for r in v["rows"] if r["role"] in roles])
+    return page
 
 
 def comparison_markdown(data, groups, figures) -> str:
     d = data["definitions"]
-    L = [f"# Comparison: {', '.join(data['scene'])}", ""]
-    L.append(f"Each verdict compares the *means* of two groups of runs (packings of the same statistics), by the "
+    page = [f"# Comparison: {', '.join(data['scene'])}", ""]
+    page.append(f"Each verdict compares the *means* of two groups of runs (packings of the same statistics), by the "
              f"difference of the means and its {100 * (1 - d['alpha']):g} % confidence interval (Welch's t, or "
              f"the paired t where both groups ran the same packings). **equivalent**: the difference lies within "
              f"the metric's tolerance (two one-sided tests at {d['alpha']:g}: the "
@@ -138,77 +138,77 @@ def comparison_markdown(data, groups, figures) -> str:
              f"(80 % power, if the means and spreads stay as observed); also where a group splits into clusters "
              f"({d['clusters']}) or holds one run. Headline metrics come from the deposited mass; metrics a "
              f"single grain decides are descriptive, never judged.")
-    L.append("")
-    L.append("## Headline verdicts")
-    L.append("")
+    page.append("")
+    page.append("## Headline verdicts")
+    page.append("")
     if not data["verdicts"]:
-        L.append(f"Only one group ({data['reference']}): nothing to compare against; its statistics are below.")
-        L.append("")
+        page.append(f"Only one group ({data['reference']}): nothing to compare against; its statistics are below.")
+        page.append("")
     for v in data["verdicts"]:
-        L += pair_markdown(v)
+        page += pair_markdown(v)
     if data["verdicts"]:
-        L.append("## Other judged metrics")
-        L.append("")
+        page.append("## Other judged metrics")
+        page.append("")
         for v in data["verdicts"]:
-            L.append(f"**{v['group']} vs {v['reference']}**")
-            L.append("")
-            _verdict_table(L, v, [r for r in v["rows"] if r["role"] != "headline"])
-        L.append("## Descriptive metrics (never judged)")
-        L.append("")
-        L.append("Positions and fronts that one grain (or one bridge of grains) can decide; shown with the "
+            page.append(f"**{v['group']} vs {v['reference']}**")
+            page.append("")
+            _verdict_table(page, v, [r for r in v["rows"] if r["role"] != "headline"])
+        page.append("## Descriptive metrics (never judged)")
+        page.append("")
+        page.append("Positions and fronts that one grain (or one bridge of grains) can decide; shown with the "
                  "difference of the means and its interval only.")
-        L.append("")
+        page.append("")
         for v in data["verdicts"]:
             a, b = v["reference"], v["group"]
-            L.append(f"**{b} vs {a}**")
-            L.append("")
-            L.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | what |")
-            L.append("|---|---|---|---|---|---|")
+            page.append(f"**{b} vs {a}**")
+            page.append("")
+            page.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | what |")
+            page.append("|---|---|---|---|---|---|")
             for r in v["descriptive"]:
-                L.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | "
+                page.append(f"| {r['metric']} | {r['unit']} | {_mean_sd(r, 'a')} | {_mean_sd(r, 'b')} | {_interval(r)} | "
                          f"{r['what']} |")
-            L.append("")
-    L.append("## Runs")
-    L.append("")
-    L.append("| group | engine | seed | stop | deposit | run |")
-    L.append("|---|---|---|---|---|---|")
+            page.append("")
+    page.append("## Runs")
+    page.append("")
+    page.append("| group | engine | seed | stop | deposit | run |")
+    page.append("|---|---|---|---|---|---|")
     for g, info in data["groups"].items():
         for run, seed in zip(info["runs"], info["seeds"]):
             r = data["runs"][run]
             dep = "final (at rest)" if r["final"] else f"**not final**: {_cell(r['note'])}"
-            L.append(f"| {g} | {r['engine']} | {seed} | {r['stop']} | {dep} | `{run}` |")
+            page.append(f"| {g} | {r['engine']} | {seed} | {r['stop']} | {dep} | `{run}` |")
     for e in data["excluded"]:
-        L.append(f"| {e['group']} | {e['engine']} | {e['seed']} | {e['stop']} | excluded | `{e['run']}` |")
-    L.append("")
+        page.append(f"| {e['group']} | {e['engine']} | {e['seed']} | {e['stop']} | excluded | `{e['run']}` |")
+    page.append("")
     if data["excluded"]:
-        L.append("### Excluded runs")
-        L.append("")
+        page.append("### Excluded runs")
+        page.append("")
         for e in data["excluded"]:
-            L.append(f"- `{e['run']}` ({e['engine']}, seed {e['seed']}): stop **{e['stop']}** - {e['reason']}")
-        L.append("")
-    L.append("## Scenes")
-    L.append("")
+            page.append(f"- `{e['run']}` ({e['engine']}, seed {e['seed']}): stop **{e['stop']}** - {e['reason']}")
+        page.append("")
+    page.append("## Scenes")
+    page.append("")
     if len(data["scene_sha256"]) == 1:
-        L.append(f"All runs are of one scene (scene_sha256 `{data['scene_sha256'][0][:16]}`).")
+        page.append(f"All runs are of one scene (scene_sha256 `{data['scene_sha256'][0][:16]}`).")
     else:
-        L.append(f"Runs of {len(data['scene_sha256'])} scenes (compared with --across-scenes). Scene keys that differ:")
-        L.append("")
-        L.append("| key | " + " | ".join(f"`{s[:8]}`" for s in data["scene_sha256"]) + " |")
-        L.append("|---|" + "---|" * len(data["scene_sha256"]))
+        page.append(f"Runs of {len(data['scene_sha256'])} scenes (compared with --across-scenes). Scene keys that differ:")
+        page.append("")
+        page.append("| key | " + " | ".join(f"`{s[:8]}`" for s in data["scene_sha256"]) + " |")
+        page.append("|---|" + "---|" * len(data["scene_sha256"]))
         for k, vals in data["differing_keys"].items():
-            L.append(f"| `{k}` | " + " | ".join(short_value(vals.get(s)) for s in data["scene_sha256"]) + " |")
+            page.append(f"| `{k}` | " + " | ".join(short_value(vals.get(s)) for s in data["scene_sha256"]) + " |")
         if data["scene_keys_unknown"]:
-            L.append("")
-            L.append("Scene keys unknown for " + ", ".join(f"`{s[:8]}`" for s in data["scene_keys_unknown"])
+            page.append("")
+            page.append("Scene keys unknown for " + ", ".join(f"`{s[:8]}`" for s in data["scene_keys_unknown"])
                      + " (result.json holds no scene_raw and no scene.toml lies beside the run).")
-    L.append("")
-    L.append("## Metrics of each group")
-    L.append("")
-    L.append("Mean ± sample standard deviation (runs); deposit metrics over the runs at rest only.")
-    L.append("")
+    page.append("")
+    page.append("## Metrics of each group")
+    page.append("")
+    page.append("Mean ± sample standard deviation (runs); deposit metrics over the runs at rest only.")
+    page.append("")
     names = list(data["groups"])
-    L.append("| metric | unit | role | tolerance | " + " | ".join(names) + " | what |")
-    L.append("|---|---|---|---|" + "---|" * len(names) + "---|")
+    page.append("| metric | unit | role | tolerance | " + " | ".join(names) + " | what |")
+    page.append("|---|---|---|---|" + "---|" * len(names) + "---|")
     for k, mi in data["metrics"].items():
         cells = []
         for g in names:
@@ -217,22 +217,22 @@ def comparison_markdown(data, groups, figures) -> str:
             if s["clusters"].get("split"):
                 cell += " **clusters**"
             cells.append(cell)
-        L.append(f"| {k} | {mi['unit']} | {mi['role']} | {mi['tolerance']} | " + " | ".join(cells) + f" | {mi['what']} |")
-    L.append("")
-    L.append("## Differences the engines declared")
-    L.append("")
+        page.append(f"| {k} | {mi['unit']} | {mi['role']} | {mi['tolerance']} | " + " | ".join(cells) + f" | {mi['what']} |")
+    page.append("")
+    page.append("## Differences the engines declared")
+    page.append("")
     if data["declared_differences"]:
         for eng, lst in data["declared_differences"].items():
             for x in lst:
-                L.append(f"- {eng}: {x}")
+                page.append(f"- {eng}: {x}")
     else:
-        L.append("None: every engine reproduced the scene exactly.")
-    L.append("")
-    L.append("## Figures")
-    L.append("")
+        page.append("None: every engine reproduced the scene exactly.")
+    page.append("")
+    page.append("## Figures")
+    page.append("")
     for title, name in figures.items():
-        L.append(f"### {title}")
-        L.append("")
-        L.append(f"![{title}]({name})")
-        L.append("")
-    return "\n".join(L)
+        page.append(f"### {title}")
+        page.append("")
+        page.append(f"![{title}]({name})")
+        page.append("")
+    return "\n".join(page)

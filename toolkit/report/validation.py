@@ -161,11 +161,11 @@ def _save(fig, path, plt):
 
 def collapse_markdown(data) -> str:
     fits, points = data["fits"], data["points"]
-    L = ["# Validation: 2D granular column collapse against experiments", ""]
+    page = ["# Validation: 2D granular column collapse against experiments", ""]
     if data.get("command"):
-        L += [f"`{data['command']}`", ""]
+        page += [f"`{data['command']}`", ""]
     la, le = data.get("load_average_start"), data.get("load_average_end")
-    L += [f"- {'quick study' if data['quick'] else 'full study'}: {len(points)} columns x {len(data['seeds'])} "
+    page += [f"- {'quick study' if data['quick'] else 'full study'}: {len(points)} columns x {len(data['seeds'])} "
           f"packings (seeds {', '.join(map(str, data['seeds']))}), reference DEM, {data['jobs']} processes on "
           f"{data['cpu_count']} CPUs; wall time {data['wall_seconds']:.0f} s; load average "
           + (f"{la[0]:.2f} at the start, {le[0]:.2f} at the end" if la and le else "unknown"),
@@ -173,7 +173,7 @@ def collapse_markdown(data) -> str:
                                            if data["fixed"] else "none (the column-collapse template's material: "
                                            "friction 0.5, wall friction 0.5, rolling resistance 0.1, restitution "
                                            "0.5, quasi-2D spheres)"), ""]
-    L += ["## How it is measured", "",
+    page += ["## How it is measured", "",
           "- a = H0/L0 **after settling**: H0 the mean height of the settled column's top (top of the highest "
           "grain per bin of one mean diameter across the column), L0 the gate minus the rear of the column.",
           "- L∞: the front of the **continuous deposit**, from the deposit's mass: a window of 3 mean diameters "
@@ -185,7 +185,7 @@ def collapse_markdown(data) -> str:
           "holding at least half a diameter of solid: the metrics' `depth_max`).",
           "- Also shown: the q95 mass front (`front_q95`/L0, grain centres): 95 % of the deposited mass lies "
           "behind it. It sits behind L∞ by the deposit's thin tip.", ""]
-    L += ["## Runout and height against the experiments", "",
+    page += ["## Runout and height against the experiments", "",
           "| a nominal | a settled | grains across L0 | N | runs | (L∞−L0)/L0 | q95 front / L0 | experiments | "
           "model / exp. | H∞/L0 | exp. (a, a^(2/5)) | t_rest / √(2H0/g) |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -193,19 +193,19 @@ def collapse_markdown(data) -> str:
         am = e["aspect"]["mean"]
         R = e["runout"]["mean"]
         ex = float(experiment_runout(am)) if am is not None else None
-        L.append("| " + " | ".join([
+        page.append("| " + " | ".join([
             f"{e['nominal']:g}" + (" (resolution)" if e["role"] == "resolution" else ""),
             _pm(e["aspect"]), _fmt(e["grains_across"]["mean"]), _fmt(e["n_particles"]["mean"], 4),
             f"{e['measured']}/{e['runs']}", _pm(e["runout"]), _pm(e["runout_q95"]), _fmt(ex),
             _fmt(R / ex if R is not None and ex else None), _pm(e["height"]),
             _fmt(float(experiment_height(am)) if am is not None else None), _pm(e["t_rest_scaled"])]) + " |")
-    L += ["", "Each cell: mean ± sample sd over the packings. Experiments: 1.2 a up to a = 2.3, 1.9 a^(2/3) above "
+    page += ["", "Each cell: mean ± sample sd over the packings. Experiments: 1.2 a up to a = 2.3, 1.9 a^(2/3) above "
           "(Lube et al. 2005; Lajeunesse et al. 2005). t_rest: kinetic energy below 1 % of its peak (Staron & Hinch "
           "2005: the flow stops at about 2.5 √(2H0/g)).", ""]
     bad = [f"- {e['label']}: {m}" for e in points for m in e["not_measured"]]
     if bad:
-        L += ["Runs not measured (not ok or not at rest):", *bad, ""]
-    L += ["## Fitted laws (95 % confidence intervals, scipy.stats)", "",
+        page += ["Runs not measured (not ok or not at rest):", *bad, ""]
+    page += ["## Fitted laws (95 % confidence intervals, scipy.stats)", "",
           "| fit | over | runs | exponent | prefactor | experiments |", "|---|---|---|---|---|---|"]
     rows_ = (("all", "power law, every a", "1 to 2/3 (piecewise); Balmforth & Kerswell 0.9 wide, 0.65 narrow",
               "exponent", "prefactor"),
@@ -217,32 +217,32 @@ def collapse_markdown(data) -> str:
     for key, over, exp, ek, pk in rows_:
         f = fits.get(key)
         if not f:
-            L.append(f"| {key} | {over} | – | – | – | {exp} |")
+            page.append(f"| {key} | {over} | – | – | – | {exp} |")
             continue
-        L.append(f"| {key} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
+        page.append(f"| {key} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
                  f"{_ci(f, 'exponent') if ek else _fixed(f)} | {_ci(f, 'prefactor')} | {exp} |")
     fq = data.get("fits_runout_q95", {}).get("all")
     if fq:
-        L += ["", f"With the q95 mass front instead of L∞: exponent {_ci(fq, 'exponent')}, prefactor "
+        page += ["", f"With the q95 mass front instead of L∞: exponent {_ci(fq, 'exponent')}, prefactor "
               f"{_ci(fq, 'prefactor')}."]
-    L += ["", "## Does the result depend on the grain count?", ""]
+    page += ["", "## Does the result depend on the grain count?", ""]
     if data["resolution"]:
         for r in data["resolution"]:
             c, f = r["runout"], r["height"]
-            L.append(f"- a = {r['nominal']:g} (nominal): {_fmt(r['grains_across'][0])} → {_fmt(r['grains_across'][1])} grains "
+            page.append(f"- a = {r['nominal']:g} (nominal): {_fmt(r['grains_across'][0])} → {_fmt(r['grains_across'][1])} grains "
                      f"across L0: runout {_fmt(c[0])} → {_fmt(c[1])}"
                      + (f" ({100 * (c[1] - c[0]) / c[0]:+.0f} %)" if None not in c else "")
                      + f", H∞/L0 {_fmt(f[0])} → {_fmt(f[1])}, settled a {_fmt(r['aspect'][0])} → {_fmt(r['aspect'][1])}"
                      + _resolution_verdict(data, r))
     else:
-        L.append("- no resolution point in this study")
-    L += ["", "## Sources", ""] + [f"- **{x['id']}** ({x['what']}): {x['law']}. {x['source']}."
+        page.append("- no resolution point in this study")
+    page += ["", "## Sources", ""] + [f"- **{x['id']}** ({x['what']}): {x['law']}. {x['source']}."
                                    + (f" {x['note'][0].upper() + x['note'][1:]}." if x["note"] else "") for x in LAWS]
-    L += ["", "## Caveat", "", CAVEAT, ""]
-    L += ["## Figures", ""] + [f"![{k}]({v})" for k, v in data.get("figures", {}).items()] + [""]
-    L += ["Every run: runs.csv (and validation.json); each run's folder under runs/ is kept, so a second call "
+    page += ["", "## Caveat", "", CAVEAT, ""]
+    page += ["## Figures", ""] + [f"![{k}]({v})" for k, v in data.get("figures", {}).items()] + [""]
+    page += ["Every run: runs.csv (and validation.json); each run's folder under runs/ is kept, so a second call "
           "reuses it.", ""]
-    return "\n".join(L)
+    return "\n".join(page)
 
 
 def _resolution_verdict(data, r) -> str:
@@ -329,12 +329,12 @@ def effects_figures(fig_dir, rows, variants) -> dict:
 
 
 def effects_markdown(data) -> str:
-    L = ["# Why the model runs long: each modelling choice against the prefactor and the exponent", ""]
+    page = ["# Why the model runs long: each modelling choice against the prefactor and the exponent", ""]
     if data.get("command"):
-        L += [f"`{data['command']}`", ""]
+        page += [f"`{data['command']}`", ""]
     la, le = data.get("load_average_start"), data.get("load_average_end")
     aspects = ", ".join(f"{a:g}" for a in data["aspects"])
-    L += [f"- {'quick' if data['quick'] else 'full'} study: aspect ratios (nominal) {aspects}, "
+    page += [f"- {'quick' if data['quick'] else 'full'} study: aspect ratios (nominal) {aspects}, "
           f"{len(data['seeds'])} packings each; {data['jobs']} processes on {data['cpu_count']} CPUs; wall time "
           f"{data['wall_seconds']:.0f} s; load average "
           + (f"{la[0]:.2f} → {le[0]:.2f}" if la and le else "unknown"),
@@ -344,7 +344,7 @@ def effects_markdown(data) -> str:
           "start from the baseline's own settled packings, so their difference to it is paired packing by packing.",
           "- fit: (L∞ − L0)/L0 = λ a^α over the variant's runs; the experiments' law (1.2 a; 1.9 a^(2/3) above "
           "2.3) fitted the same way at the same settled a is the column 'experiments'.", ""]
-    L += ["| variant | runs | α [95 %] | λ [95 %] | small-a slope (a ≤ 2.3) | experiments α, λ "
+    page += ["| variant | runs | α [95 %] | λ [95 %] | small-a slope (a ≤ 2.3) | experiments α, λ "
           "| runout at each a (model / exp.; Δ vs baseline [95 %]) |",
           "|---|---|---|---|---|---|---|"]
     for v in data["variants"]:
@@ -356,23 +356,23 @@ def effects_markdown(data) -> str:
                 d = b["vs_baseline"]
                 c += f"; Δ {d['difference']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]"
             cells.append(c)
-        L.append(f"| {v['variant']} | {v['runs']} | {_ci(f, 'exponent')} | {_ci(f, 'prefactor')} | "
+        page.append(f"| {v['variant']} | {v['runs']} | {_ci(f, 'exponent')} | {_ci(f, 'prefactor')} | "
                  f"{_ci(s, 'prefactor') if s else '–'} | "
                  + (f"{e['exponent']:.3g}, {e['prefactor']:.3g}" if e else "–") + " | " + "<br>".join(cells) + " |")
-    L += ["", "Δ: the variant's runout minus the baseline's. Material variants: at the same nominal a on the "
+    page += ["", "Δ: the variant's runout minus the baseline's. Material variants: at the same nominal a on the "
           "same packings (paired t). Packing variants (grains across, polydispersity) settle to another a: "
           "against the baseline's fitted law at each run's own settled a (paired t). With 2 packings the "
           "interval uses t(0.975, 1) = 12.7: only large effects come out significant.", ""]
     bad = [f"- {e['label']}: {m}" for e in data["points"] for m in e["not_measured"]]
     if bad:
-        L += ["Runs not measured (not ok, or still moving at run.duration):", *bad, ""]
+        page += ["Runs not measured (not ok, or still moving at run.duration):", *bad, ""]
     gone = data.get("frozen_left_out") or []
     if gone:
-        L += ["Material variants not run, at every value, because the baseline's run did not settle their "
+        page += ["Material variants not run, at every value, because the baseline's run did not settle their "
               f"packing: {runs_text(gone)}.", ""]
-    L += ["## Figures", ""] + [f"![{k}]({v})" for k, v in data.get("figures", {}).items()] + [""]
-    L += ["## Caveat", "", CAVEAT, ""]
-    return "\n".join(L)
+    page += ["## Figures", ""] + [f"![{k}]({v})" for k, v in data.get("figures", {}).items()] + [""]
+    page += ["## Caveat", "", CAVEAT, ""]
+    return "\n".join(page)
 
 
 def overlay_figure(studies, path, title: str = "") -> Path:

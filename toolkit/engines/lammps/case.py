@@ -305,8 +305,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     gx, gy = scene.gravity
     g = math.hypot(gx, gy)
     stop = scene.run.stop_when_kinetic_below
-    L: list[str] = []
-    a = L.append
+    deck_lines: list[str] = []
+    a = deck_lines.append
     a(f"# LAMMPS (20220106, GRANULAR) case written by runout {__version__} (packing seed {int(seed)}).")
     a(f"# The scene's own names (its title, curve and wall ids) are in {NAMES_FILE}: deck ids are derived")
     a("# from them and hold only letters, digits and underscores. Run it from this folder:")
@@ -504,18 +504,18 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         lead = min((-first) % pl.sample, steps)
         if lead:
             a(f"run              {lead} pre no post no")
-            L.extend(checks)
+            deck_lines.extend(checks)
         nch, rem = divmod(steps - lead, pl.sample)
         if nch > 0:
             a(f"variable         {tag} loop {nch}")
             a(f"label            {tag}_next")
             a("run              ${sample} pre no post no")
-            L.extend(checks)
+            deck_lines.extend(checks)
             a(f"next             {tag}")
             a(f"jump             SELF {tag}_next")
         if rem > 0:
             a(f"run              {rem} pre no post no")
-            L.extend(checks)
+            deck_lines.extend(checks)
 
     if pl.drop_step >= 0:
         chunked(0, pl.drop_step, "before")
@@ -533,7 +533,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("label            done")
     a("write_dump       all custom post/final.txt id type radius x y vx vy omegaz modify sort id format float %.17g")
     a("print            \"runout: finished at step ${now}\"")
-    text = "\n".join(L) + "\n"
+    text = "\n".join(deck_lines) + "\n"
     return text
 
 

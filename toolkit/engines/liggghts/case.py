@@ -352,8 +352,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     g = math.hypot(gx, gy)
     factor = physics.erotate_sphere_factor(scene)
     kin = f"c_ket+{factor:g}*c_erot" if factor != 1.0 else "c_ket+c_erot"
-    L: list[str] = []
-    a = L.append
+    deck_lines: list[str] = []
+    a = deck_lines.append
     a(f"# LIGGGHTS-PUBLIC 3.8 case of a runout scene (packing seed {int(seed)}; its name and wall names: {NAMES_FILE}),")
     a(f"# written by runout {__version__}. Run it from this folder:")
     a(f"#     liggghts -in {stem}            (or: mpirun -np 4 liggghts -in {stem})")
@@ -369,7 +369,7 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("#     settled packing every engine starts from; each density is chosen so the mass is the")
     a(f"#     scene's {'disk (pi r^2 t rho)' if scene.shape == 'disk' else 'sphere (4/3 pi r^3 rho)'}.")
     a("#     Atom types are radius bins (see data/properties.in) plus one type per wall mesh:")
-    L.extend(type_table(scene, pl, geometry))
+    deck_lines.extend(type_table(scene, pl, geometry))
     a("#  3. Contact law: hooke/stiffness, kn and kt constant; normal dashpot gamman per unit")
     a("#     effective mass (absolute_damping off) = 2 zeta sqrt(kn/m_eff) for each type pair, with")
     a(f"#     zeta = {physics.damping_ratio(mat):.6g} ({physics.restitution_words(mat)});")
@@ -465,9 +465,9 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
         a("unfix            gatewall")
         a(f"unfix            mesh_{pl.ids[gate]}")
     a("")
-    L.extend(exits.deck_lines(scene, pl))
-    L.extend(run_block(scene, pl))
-    return "\n".join(L) + "\n"
+    deck_lines.extend(exits.deck_lines(scene, pl))
+    deck_lines.extend(run_block(scene, pl))
+    return "\n".join(deck_lines) + "\n"
 
 
 def run_block(scene, pl: Plan) -> list[str]:
@@ -476,9 +476,9 @@ def run_block(scene, pl: Plan) -> list[str]:
     drop = pl.drop_step
     fast2 = (exits.FAST_STEP * pl.rmin / pl.dt) ** 2
     dump = "id x y vx vy f_lastx f_lasty modify sort id format \"%d %.17g %.17g %.17g %.17g %.17g %.17g\""
-    L = ["# ---- 9. run",
+    deck_lines = ["# ---- 9. run",
          f"timestep         {num(pl.dt)}"]
-    a = L.append
+    a = deck_lines.append
     a(f"variable         total equal {pl.total}")
     a(f"variable         sample equal {pl.sample}")
     a(f"variable         every equal {pl.out_every}")
@@ -593,7 +593,7 @@ def run_block(scene, pl: Plan) -> list[str]:
     a("label            done")
     a("write_dump       all custom post/final.txt id type radius x y vx vy omegaz modify sort id")
     a("print            \"runout: finished at step ${now}\"")
-    return L
+    return deck_lines
 
 
 def readme_text(stem) -> str:
