@@ -177,15 +177,20 @@ def test_committed_exact_runner_runs_a_scene_folder_from_inside_it(tmp_path):
 
 @needs_yade
 @pytest.mark.skipif(shutil.which("yade-batch") is None, reason="yade-batch not installed beside yade")
-def test_yade_batch_runs_scene_folders_from_a_table(tmp_path):
-    # the yade-batch way the index README gives: one runner, a table of scene folders, one job each
+def test_yade_batch_sweeps_a_coefficient_of_a_scene_folder_from_a_table(tmp_path):
+    # the yade-batch way the index README gives: one runner, a two-line table, one job each; the table's
+    # friction reaches YADE's contacts (their tan(phi)), the rest stays as parameters.json says
     _committed_layout(tmp_path)
-    (tmp_path / "scenes.table").write_text("scene out\n'column-collapse' 'cc-out'\n")
-    proc = subprocess.run(["yade-batch", "--job-threads=1", "--jobs=1", "scenes.table", "runout_yade.py"], cwd=tmp_path,
+    (tmp_path / "mu.table").write_text("scene out FRICTION\n'column-collapse' 'mu02' 0.2\n'column-collapse' 'mu08' 0.8\n")
+    proc = subprocess.run(["yade-batch", "--job-threads=1", "--jobs=1", "mu.table", "runout_yade.py"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0 and "FAILED" not in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
-    summary = json.loads((tmp_path / "cc-out" / "summary.json").read_text())
-    assert summary["status"] == "ok" and summary["steps"] == 200
+    for out, mu in (("mu02", 0.2), ("mu08", 0.8)):
+        summary = json.loads((tmp_path / out / "summary.json").read_text())
+        assert summary["status"] == "ok" and summary["steps"] == 200 and summary["table"] == {"FRICTION": mu}
+        rows = [ln.split() for ln in (tmp_path / out / "contacts_00001.txt").read_text().splitlines()[1:]]
+        pairs = [float(r[6]) for r in rows if r[2] == "-"]          # grain-grain contacts: tan(phi) = mu
+        assert pairs and all(t == pytest.approx(mu, rel=1e-12) for t in pairs)
 
 
 @needs_yade

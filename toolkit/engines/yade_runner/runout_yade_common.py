@@ -12,7 +12,8 @@
 #
 # and a runner is given one:  yade -n -x -j 1 RUNNER [SCENE_FOLDER [OUTDIR]]   (the folder defaults to the
 # runner's own, OUTDIR to SCENE_FOLDER/out), or many, by yade-batch:  yade-batch TABLE RUNNER, where TABLE
-# has a column `scene` (quoted folder names, e.g. 'column-collapse') and optionally `out`.
+# has a column `scene` (quoted folder names, e.g. 'column-collapse'), optionally `out`, and optionally
+# FRICTION, WALL_FRICTION, MU_R to sweep those coefficients over one scene folder (TABLE_KEYS).
 import json
 import math
 import os
@@ -40,6 +41,10 @@ SCENE_KEYS = ("NAME", "SHAPE", "DENSITY", "KN", "KT", "VISCOUS", "ZETA", "C0", "
               "SAMPLE", "DROP_STEP", "DROP_FRICTION", "DROP_WALL_FRICTION", "REST_FRACTION", "REST_SPEED",
               "REST_WINDOW", "REST_AFTER", "MAX_OVERLAP")
 MODEL_KEYS = {"exact": ("CHECK",), "native": ("CHECK", "EN", "WALL_CLASSES", "OMEGA_C")}
+# what a yade-batch table may set beside `scene` and `out`: the coefficients that change no derived number
+# (the time step, the dashpots and the masses follow from the others, so those stay as runout wrote them)
+TABLE_KEYS = ("FRICTION", "WALL_FRICTION", "MU_R")
+TABLE = {}          # the values a yade-batch table gave (key -> value), for the summary
 
 
 def fail(message):
@@ -60,11 +65,18 @@ def arguments(model, flags=()):
     here = os.path.dirname(os.path.abspath(sys.argv[0]))
     case = os.path.abspath(args[0]) if args else here
     if os.environ.get("YADE_BATCH") and not args:
-        # a job of yade-batch: its table's columns `scene` (a quoted folder) and, optionally, `out`
-        utils.readParamsFromTable(scene=case, out="", noTableOk=True)
+        # a job of yade-batch: its table's columns `scene` (a quoted folder), optionally `out`, and any of
+        # TABLE_KEYS (a number; WALL_FRICTION is every wall's); YADE evaluates each cell, so no `*` cells
+        utils.readParamsFromTable(noTableOk=True, scene=case, out="", **{k: None for k in TABLE_KEYS})
         from yade.params import table
         case = os.path.abspath(str(table.scene))
         args = [case] + ([str(table.out)] if table.out else [])
+        for key in TABLE_KEYS:
+            value = getattr(table, key)
+            if value is not None:
+                if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                    fail("the yade-batch table's %s = %r: must be a number >= 0" % (key, value))
+                TABLE[key] = float(value)
     if not os.path.isfile(os.path.join(case, "parameters.json")):
         fail("%s holds no parameters.json: give a scene folder, e.g. yade -n -x -j 1 %s column-collapse"
              % (case, os.path.basename(sys.argv[0])))
@@ -128,6 +140,9 @@ def open_scene(model, flags=()):
     global CASE, OUT, FLAGS, P, GRAINS, SEGMENTS, N, ACTIVE_SEGMENTS, SEGMENT_WALL
     CASE, OUT, FLAGS = arguments(model, flags)
     P = parameters(CASE, model)
+    for key, value in TABLE.items():
+        setattr(P, key, [value] * len(P.WALL_NAMES) if key == "WALL_FRICTION" else value)
+        print("RUNOUT-TABLE %s = %r (from the yade-batch table, over parameters.json)" % (key, value))
     GRAINS = read_table(CASE, "particles.txt")     # x y r vx vy omega mass inertia
     SEGMENTS = read_table(CASE, "walls.txt")       # wall x0 y0 x1 y1
     N = len(GRAINS)
@@ -397,7 +412,7 @@ def run(friction_drop):
     summary = {"status": STATE["status"], "stop": STATE["stop"], "message": STATE["message"], "steps": steps,
                "simulated_time": steps * DT,
                "n_particles": N, "lost": N - len(STATE["alive"]), "wall_seconds": wall_seconds,
-               "yade_version": yade.config.version, "frames": STATE["frames"]}
+               "yade_version": yade.config.version, "frames": STATE["frames"], "table": dict(TABLE)}
     atomic_write("summary.json", json.dumps(summary, indent=1) + "\n")
     print("RUNOUT-END %s: %s (%d steps in %.3f s)" % (STATE["status"], STATE["message"], steps, wall_seconds))
     sys.stdout.flush()
