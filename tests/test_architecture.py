@@ -189,3 +189,14 @@ def test_every_declared_run_option_is_a_flag_naming_its_engines():
     args = parser().parse_args(["run", "s.toml", "--engine", "lammps", "-o", "x", "--np", "2", "--no-balance"])
     assert engines.check_options("lammps", engine_options(args)) == {"np": 2, "balance": False}
 
+
+
+def test_the_lammps_family_shares_one_runner():
+    # LIGGGHTS and LAMMPS run, report progress and are read back by one class: an engine of the family
+    # holds only its deck and its hooks, so a fix to the read loop reaches both
+    from toolkit.engines.family import FamilyEngine
+
+    for name in ("liggghts", "lammps"):
+        cls = type(engines.get(name))
+        assert issubclass(cls, FamilyEngine)
+        assert not {"read", "command", "parse_line"} & set(vars(cls)), f"{name} redefines the family's runner"

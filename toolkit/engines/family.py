@@ -1,0 +1,138 @@
+"""The LAMMPS family as engines: what running LIGGGHTS and running LAMMPS share, once.
+
+Both run ``ENGINE -in DECK -log LOG`` (under MPI with ``--np``), print the thermo rows and markers of
+:mod:`toolkit.engines.lammps_family`, and leave custom dumps in ``post/``. :class:`FamilyEngine` holds
+the command, the progress parsing and the read loop (energy series, the named failures, the frames,
+the lost grains, how the run stopped); an engine of the family supplies its deck (``write``,
+``differences``), its names and two hooks: :meth:`FamilyEngine.halted` (a stop its own deck makes, read
+first) and :meth:`FamilyEngine.exits` (what the frames may hold and how a grain that went through a
+wall is told).
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import time
+
+from . import lammps_family as lf
+from .base import ExternalEngine, Outcome, mpi_command, stop_message
+
+
+class Exits:
+    """An engine's reading of grains at the walls: ``inside(p, ids)`` keeps the grains a frame may hold;
+    ``keep_final`` whether post/final.txt is a frame; ``unstable(post, thermo, last)`` why the run went
+    unstable at a wall (None: it did not)."""
+
+    keep_final = True
+    add_hint = False      # unstable()'s message is followed by the time-step hint
+
+    def inside(self, p, ids):
+        return p, ids
+
+    def unstable(self, post, thermo, last) -> str | None:
+        return None
+
+
+class FamilyEngine(ExternalEngine):
+    """LIGGGHTS or LAMMPS: set ``label`` (the program's name in messages), ``log_name``, ``deck_word``
+    (what its input is called), ``loop_field`` (result.json's key for its own loop time); override
+    :meth:`extra_args`, :meth:`max_speed`, :meth:`halted` and :meth:`exits` where it differs."""
+
+    label = "?"
+    log_name = "log.lammps"
+    deck_word = "input"
+    loop_field = "loop_seconds"
+
+    def engine_dirs(self):
+        return ("post",)
+
+    def run_fields(self, options):
+        return {"np": int(options.get("np") or 1)}
+
+    def extra_args(self, options) -> list[str]:
+        """Command-line arguments after ``-in DECK -log LOG`` (e.g. ``-var`` switches)."""
+        return []
+
+    def command(self, exe, script, options):
+        core = [exe, "-in", script.name, "-log", self.log_name] + self.extra_args(options)
+        if shutil.which("stdbuf"):    # line-buffered output, so progress and errors arrive as they happen
+            core = ["stdbuf", "-oL", "-eL"] + core
+        return mpi_command(core, int(options.get("np") or 1), options.get("mpirun"))
+
+    def parse_line(self, state, line):
+        thermo = state.setdefault("thermo", lf.Thermo())
+        step = thermo.feed(line)
+        if step is None:
+            return None
+        el = time.perf_counter() - state["t0"]
+        return step * state["dt"], step * state["n"] / max(el, 1e-9)
+
+    def max_speed(self, value: float) -> float:
+        """The fastest grain's speed (m/s) from the thermo row's column."""
+        return value
+
+    def halted(self, scene, case, thermo, dt: float, last: int, unstable: str, fields: dict) -> Outcome | None:
+        """A stop the deck itself made, read before the named failures (None: none)."""
+        return None
+
+    def exits(self, scene, case, thermo, dt: float) -> Exits:
+        return Exits()
+
+    def read(self, scene, case, state, launched, writer) -> Outcome:
+        from .. import physics
+
+        thermo = state.get("thermo", lf.Thermo())
+        steps = thermo.steps()
+        dt = state["dt"]
+        # kinetic energy: translation + rotation (erotate/sphere assumes 0.4 m r^2; see the case)
+        factor = physics.erotate_sphere_factor(scene)
+        writer.info["energy"] = {"t": [s * dt for s in steps],
+                                 "kinetic": [thermo.rows[s][0] + factor * thermo.rows[s][1] for s in steps],
+                                 "max_speed": [self.max_speed(thermo.rows[s][2]) if len(thermo.rows[s]) > 2
+                                               else math.nan for s in steps]}
+        loop_s, rate = thermo.loop_rate()
+        last = steps[-1] if steps else 0
+        fields = {"steps": last, "simulated_time": last * dt, self.loop_field: loop_s,
+                  "particle_steps_per_second": rate}
+        unstable = f"dt = {dt:.4g} s = {scene.run.dt_fraction:g} x dt_crit: try a smaller run.dt_fraction"
+        early = self.halted(scene, case, thermo, dt, last, unstable, fields)
+        if early is not None:
+            return early
+        bad = [s for s in steps if not all(math.isfinite(v) for v in thermo.rows[s])]
+        if thermo.errors:
+            return Outcome("failed", "failed", f"{self.label} stopped with: {thermo.errors[0]} (log: {launched.log})",
+                           fields=fields)
+        if bad:
+            return Outcome("unstable", "unstable",
+                           f"unstable: the kinetic energy became NaN/inf at step {bad[0]} (t = {bad[0] * dt:.6g} s); "
+                           f"{unstable}", fields=fields)
+        failure = launched.failure(self.label)
+        if failure:
+            return Outcome("failed", "failed", failure, fields=fields)
+        if thermo.marker("finished") is None:
+            return Outcome("failed", "failed", f"{self.label} ended before the end of its {self.deck_word} "
+                                               f"(log: {launched.log})", fields=fields)
+        post = case / "post"
+        walls = self.exits(scene, case, thermo, dt)
+        final = post / "final.txt"
+        p_final = None
+        last_written = None
+        entries = lf.dumps(post) + ([(None, final)] if final.is_file() and walls.keep_final else [])
+        for _, path in entries:
+            s, cols = lf.read_dump(path)
+            p, ids = walls.inside(*lf.dump_particles(cols))
+            if path == final:
+                p_final = (p, ids)
+                if s == last_written:
+                    continue
+            writer.frame(s * dt, p, ids)
+            last_written = s
+        n_final = len(p_final[1]) if p_final is not None else (thermo.atoms[last] if steps else writer.info["n_particles"])
+        lost = int(writer.info["n_particles"] - n_final)
+        fields = dict(fields, lost=lost)
+        why = walls.unstable(post, thermo, last)
+        if why:
+            return Outcome("unstable", "unstable", f"{why}; {unstable}" if walls.add_hint else why, fields=fields)
+        stop = "at_rest" if thermo.marker("at rest") else "all_lost" if thermo.marker("left the domain") else "duration"
+        message = stop_message(scene, stop, state.get("rest")) + (f"; {lost} particles left the domain (lost)" if lost else "")
+        return Outcome("ok", stop, message, final=p_final, fields=fields)
