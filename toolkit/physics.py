@@ -126,6 +126,12 @@ def restitution_words(material) -> str:
     return f"head-on restitution {e:.4g} {clip}"
 
 
+def effective_mass(m1, m2):
+    """The reduced mass m1*m2/(m1 + m2) (kg) of a contact between two grains; against a wall (infinitely
+    heavy) a contact's effective mass is the grain's own, m1."""
+    return m1 * m2 / (m1 + m2)
+
+
 def dashpot(scene, m_eff):
     """Normal dashpot coefficient cn (kg/s) for a contact of effective mass m_eff (kg)."""
     return 2.0 * damping_ratio(scene.material) * np.sqrt(np.asarray(m_eff, dtype=float) * scene.material.kn)
@@ -197,6 +203,13 @@ def pull_impulse(z: float) -> float:
 def epsd(material) -> bool:
     """Whether the scene's rolling resistance is the elastic-plastic spring-dashpot (and acts)."""
     return material.rolling_model == "epsd" and material.rolling_friction > 0 and material.kt > 0
+
+
+def rolling_dashpot(material, kr, rocking_inertia_pair):
+    """The epsd rolling dashpot (N m s/rad) below the cap: rolling_damping x its critical value
+    2*sqrt(I_r*k_r) for the torque spring k_r (N m/rad) and the pair's rocking inertia I_r (kg m^2,
+    [sum of 1/(I + m r^2)]^-1; a grain on a wall: its own I + m r^2)."""
+    return material.rolling_damping * 2.0 * math.sqrt(rocking_inertia_pair * kr)
 
 
 def rolling_stiffness(scene, reff):
@@ -281,6 +294,9 @@ def time_step(scene, rmin: float) -> tuple[float, float]:
 
 
 MAX_OVERLAP = 0.5           # overlap / smaller radius that stops a run as unstable (every engine)
+# Engines without segment walls (YADE's boxes, LAMMPS' prisms) stand a thin solid on each segment: its
+# half-thickness, in units of the smallest radius, so that its face is the segment to round-off
+WALL_SLAB = 1e-9
 MULTI_CONTACT_BOUND = 0.5   # dt_fraction above which grains with several contacts go unstable
 DASHPOT_RESOLUTION = 0.25   # largest zeta*omega*dt of the lightest pair before restitution is badly off
 

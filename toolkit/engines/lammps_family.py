@@ -23,6 +23,15 @@ LOOP = re.compile(r"Loop time of (\S+) on (\d+) procs for (\d+) steps with (\d+)
 MARKER = "runout: "
 
 
+def density_for_mass(scene, r, law: str):
+    """Per-grain densities (kg/m^3) that make a read_data file give each grain the scene's mass
+    (:func:`toolkit.physics.mass`) under the engine's mass law: ``sphere`` 4/3 pi r^3 rho (LAMMPS in
+    every dimension, LIGGGHTS in 3D), ``disk`` pi r^2 rho (LIGGGHTS in 2D)."""
+    r = np.asarray(r, float)
+    volume = math.pi * r**2 if law == "disk" else 4.0 / 3.0 * math.pi * r**3
+    return physics.mass(scene, r) / volume
+
+
 def cap_excess(scene) -> float:
     """Size of the LAMMPS family's mu*|Fn| Coulomb cap (LIGGGHTS' and LAMMPS' alike) against the
     reference's mu*max(Fn, 0), for a scene with tension (0 where they cannot differ), as a fraction of

@@ -46,7 +46,7 @@ MODELS = ("exact", "native")  # exact: the reference's model term by term (per-s
 DEFAULT_MODEL = "exact"
 RUNNERS = Path(__file__).with_name("yade_runner")   # the runners, the same text for every scene
 COMMON = "runout_yade_common.py"
-WALL_HALF_THICKNESS = 1e-9   # x rmin: the wall boxes' half thickness (their faces sit this far off the line)
+WALL_HALF_THICKNESS = physics.WALL_SLAB   # x rmin: the wall boxes' half thickness (their faces sit this far off the line)
 CHECK_EVERY = 100            # steps between the script's NaN / overlap / leak checks (at most)
 
 

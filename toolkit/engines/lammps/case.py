@@ -152,7 +152,7 @@ def rolling_parameters(scene, particles, wall: bool = False) -> tuple:
         m = float(physics.mass(scene, r))
         reff = r if wall else 0.5 * r
         ir = (1.0 if wall else 0.5) * float(physics.rocking_inertia(scene, r, m))  # [sum 1/(I + m r^2)]^-1
-        cr = mat.rolling_damping * 2.0 * math.sqrt(ir * kr * reff * reff)
+        cr = physics.rolling_dashpot(mat, kr * reff * reff, ir)
         return kr, cr / (reff * reff), mat.rolling_friction
     kr = ROLL_STIFFNESS * (mat.kt if mat.kt > 0 else mat.kn)
     m = float(np.median(physics.mass(scene, np.asarray(particles.r, float))))
@@ -272,7 +272,7 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
     """read_data file (atom_style sphere): id type diameter density x y z; velocities and spins."""
     (xmin, ymin), (xmax, ymax) = scene.domain.bounds
     r = np.asarray(particles.r, float)
-    rho = physics.mass(scene, r) / (4.0 / 3.0 * math.pi * r**3)   # read_data's mass is 4/3 pi r^3 rho in 2D too
+    rho = lammps_family.density_for_mass(scene, r, "sphere")   # read_data's mass is 4/3 pi r^3 rho in 2D too
     title = (f"LAMMPS data: {pl.n} particles (packing seed {int(seed)}), runout {__version__}; "
              "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz")
     return lammps_family.data_text(title, particles, _OneType(pl.n), rho,

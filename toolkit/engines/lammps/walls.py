@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ... import physics
 from ..codegen import deck_ids
 from ..codegen import deck_number as num
 
-SLAB = 1.0e-9                     # half-thickness of a tilted wall's prism, in units of the smallest radius
+SLAB = physics.WALL_SLAB          # half-thickness of a tilted wall's prism, in units of the smallest radius
 MAX_NEAR = 24                     # near groups at most (LAMMPS allows 32 groups, `all` included)
 SPEED_FACTOR = 4.0                # near-box margin: this many times (fastest grain + gravity's gain) x interval
 

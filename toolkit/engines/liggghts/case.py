@@ -101,7 +101,7 @@ def pair_tables(scene, types: Types, geometry, friction=None, wall_friction=None
     m = types.rep_mass
     for a in range(k):
         for b in range(k):
-            meff = m[a] * m[b] / (m[a] + m[b])
+            meff = physics.effective_mass(m[a], m[b])
             gn[a, b] = physics.dashpot(scene, meff) / meff   # gamman is per unit effective mass
             fr[a, b] = mu
             rf[a, b] = mat.rolling_friction
@@ -129,10 +129,10 @@ def dashpot_error(scene, types: Types) -> float:
         for ma in (lo[a], hi[a]):
             worst = max(worst, abs(math.sqrt(ma / m[a]) - 1))
         for b in range(types.k):
-            rep = m[a] * m[b] / (m[a] + m[b])
+            rep = physics.effective_mass(m[a], m[b])
             for ma in (lo[a], hi[a]):
                 for mb in (lo[b], hi[b]):
-                    worst = max(worst, abs(math.sqrt(ma * mb / (ma + mb) / rep) - 1))
+                    worst = max(worst, abs(math.sqrt(physics.effective_mass(ma, mb) / rep) - 1))
     return worst
 
 
@@ -249,13 +249,12 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
     """read_data file: id type diameter density x y z; velocities and spins."""
     (xmin, ymin), (xmax, ymax) = scene.domain.bounds
     r = np.asarray(particles.r, float)
-    m = physics.mass(scene, r)
     # LIGGGHTS' mass from the density: 4/3 pi r^3 rho in 3D, pi r^2 rho in 2D
-    vol = math.pi * r**2 if pl.dim == 2 else 4.0 / 3.0 * math.pi * r**3
+    rho = lammps_family.density_for_mass(scene, r, "disk" if pl.dim == 2 else "sphere")
     title = (f"LIGGGHTS data: {pl.n} particles (packing seed {int(seed)}), runout {__version__}; "
              "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz")
     e = pl.margin
-    return lammps_family.data_text(title, particles, pl.types, m / vol,
+    return lammps_family.data_text(title, particles, pl.types, rho,
                                    ((xmin - e, xmax + e), (ymin - e, ymax + e), (-pl.z_box, pl.z_box)))
 
 
