@@ -296,8 +296,7 @@ def metric_value(row, run_dir, metric: str):
 
 
 def _label(x: dict) -> str:
-    text = ",".join(f"{k}={v:.8g}" for k, v in x.items())
-    return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:200]
+    return fileio.folder_name(",".join(f"{k}={v:.8g}" for k, v in x.items()))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -20,6 +20,14 @@ from . import runfolder
 
 
 @contextlib.contextmanager
+def folder_name(text: str, limit: int = 200) -> str:
+    """``text`` as one folder or file name: every character outside [A-Za-z0-9._=,+-] becomes '_', cut
+    to ``limit`` characters (sweep points, calibration candidates and validation runs are named so)."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:limit]
+
+
 def atomic_path(path, suffix: str | None = None):
     """A temporary file name beside ``path`` for writers that want a name (meshio, matplotlib);
     renamed onto ``path`` only if the block succeeds."""

@@ -373,7 +373,7 @@ def _scene_for(point: Point, out: Path, fixed: dict, seed: int, packing_file=Non
     if packing_file is not None:
         raw["packing"] = {"file": packing_file, "settle": False}
     name = point.label + (f",seed={seed}" if packing_file is not None else "")
-    path = out / "scenes" / (_safe(name) + ".toml")
+    path = out / "scenes" / (fileio.folder_name(name, 180) + ".toml")
     try:
         sc = scene_mod.from_dict(raw, path)
         if fixed:
@@ -382,12 +382,6 @@ def _scene_for(point: Point, out: Path, fixed: dict, seed: int, packing_file=Non
         raise RunoutError(f"validate: point {point.label}: {exc}") from None
     write_scene(sc.raw, path, header=f"# validation column collapse, point {point.label} (toolkit.validate)")
     return scene_mod.load(path)
-
-
-def _safe(text):
-    import re
-
-    return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:180]
 
 
 def _tasks(points, out: Path, seeds, fixed, force, frozen_files=None):
@@ -400,7 +394,8 @@ def _tasks(points, out: Path, seeds, fixed, force, frozen_files=None):
             if pt.frozen and pf is None:
                 continue
             sc = _scene_for(pt, out, fixed, s, pf)
-            tasks.append((pt, s, Task(label=pt.label, seed=s, run_dir=str(out / "runs" / _safe(pt.label) / f"seed-{s}"),
+            run_dir = out / "runs" / fileio.folder_name(pt.label, 180) / f"seed-{s}"
+            tasks.append((pt, s, Task(label=pt.label, seed=s, run_dir=str(run_dir),
                                       raw=sc.raw, path=str(sc.path), engine="ref", options={}, force=force)))
     return tasks
 
@@ -421,7 +416,7 @@ def _freeze(base_points, out: Path, seeds, fixed) -> dict:
                 continue        # the baseline's run did not settle it: its variants are left out (named)
             # "inputs/...": the reference engine copies the file into the run's inputs/, where the
             # scene of the run folder (scene_raw, placed in the run folder) finds it again
-            rel = f"inputs/packing-{_safe(pt.label)}-seed-{s}.csv"
+            rel = f"inputs/packing-{fileio.folder_name(pt.label, 180)}-seed-{s}.csv"
             dest = out / "scenes" / rel
             text = particles.csv_text(p)
             if not dest.is_file() or dest.read_text() != text:

@@ -214,8 +214,7 @@ def folder_name(point) -> str:
     """``key=value,key=value`` with characters outside [A-Za-z0-9._=,+-] as '_'."""
     if not point:
         return "base"
-    text = ",".join(f"{k}={format_value(v)}" for k, v in point)
-    return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:200]
+    return fileio.folder_name(",".join(f"{k}={format_value(v)}" for k, v in point))
 
 
 # groups of grid points
