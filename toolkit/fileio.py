@@ -19,7 +19,6 @@ import numpy as np
 from . import runfolder
 
 
-@contextlib.contextmanager
 def folder_name(text: str, limit: int = 200) -> str:
     """``text`` as one folder or file name: every character outside [A-Za-z0-9._=,+-] becomes '_', cut
     to ``limit`` characters (sweep points, calibration candidates and validation runs are named so)."""
@@ -28,6 +27,7 @@ def folder_name(text: str, limit: int = 200) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)[:limit]
 
 
+@contextlib.contextmanager
 def atomic_path(path, suffix: str | None = None):
     """A temporary file name beside ``path`` for writers that want a name (meshio, matplotlib);
     renamed onto ``path`` only if the block succeeds."""
