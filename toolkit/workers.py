@@ -74,7 +74,7 @@ def _watch(parent: int):
     os._exit(1)
 
 
-def alive(pid: int) -> bool:
+def alive(pid: object) -> bool:
     """Whether process ``pid`` runs on this machine (a zombie counts as gone: its runout has ended; a pid
     that no process can have, as a forged lock may hold, is not running)."""
     if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
