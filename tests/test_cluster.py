@@ -90,6 +90,7 @@ def test_plan_writes_one_entry_per_run_and_settles_each_packing_once(local, tmp_
     assert not (plan / "runs").exists()      # planning runs nothing
 
 
+@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
 def test_shards_in_two_processes_then_collect_give_the_local_sweeps_tables(local, tmp_path):
     plan = _plan(local, tmp_path)
     # the shards must use the plan's packings: a cache anywhere else staying empty shows no one settled
@@ -216,6 +217,7 @@ def dask_cluster(tmp_path):
             log.close()
 
 
+@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
 def test_a_sweep_on_a_dask_cluster_matches_the_local_pool(local, tmp_path, dask_cluster):
     out = tmp_path / "dask"
     argv = ["sweep", local["scene"], *VARY, "--executor", "dask", "--scheduler-file", str(dask_cluster),
