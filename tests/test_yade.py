@@ -194,6 +194,22 @@ def test_yade_batch_sweeps_a_coefficient_of_a_scene_folder_from_a_table(tmp_path
 
 
 @needs_yade
+@pytest.mark.skipif(shutil.which("yade-batch") is None, reason="yade-batch not installed beside yade")
+@pytest.mark.parametrize("table", ["scene out MU_R\n'column-collapse' 'o' 0.4\n",
+                                   "scene out FRICTION\n'column-collapse' 'o' *\n"])
+def test_a_yade_batch_table_that_would_break_the_model_is_refused(tmp_path, table):
+    # rolling resistance sets the native model's stability bound and the exact model's law, so a table may
+    # not change it; a `*` cell YADE cannot evaluate: each job stops naming the table, never a traceback
+    _committed_layout(tmp_path)
+    (tmp_path / "bad.table").write_text(table)
+    subprocess.run(["yade-batch", "--job-threads=1", "--jobs=1", "bad.table", "runout_yade.py"], cwd=tmp_path,
+                   capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    logs = "".join(p.read_text() for p in tmp_path.glob("runout_yade.py.*.log"))
+    assert "RUNOUT-ERROR the yade-batch table" in logs and "Traceback" not in logs, logs[-2000:]
+    assert not (tmp_path / "o").exists()
+
+
+@needs_yade
 @pytest.mark.parametrize("damage, said", [("drop KN", "'scene' has no KN"), ("not json", "is not JSON"),
                                           ("no folder", "holds no parameters.json")])
 def test_a_broken_scene_folder_stops_the_runner_with_what_is_wrong(tmp_path, damage, said):

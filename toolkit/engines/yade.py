@@ -362,8 +362,8 @@ class Yade(ExternalEngine):
     rerun = "cd {dir} && yade -n -x -j 1 {input}"
     inputs_rerun = "yade -n -x -j 1 {input} {dir}"
     inputs_notes = ("Many at once, the yade-batch way: a table whose first line names the columns `scene` and, "
-                    "optionally, `out` and any of `FRICTION`, `WALL_FRICTION`, `MU_R` (the coefficients that change "
-                    "no time step, dashpot or mass), and one line per job (`'column-collapse' 'cc-mu03' 0.3`), "
+                    "optionally, `out` and `FRICTION`, `WALL_FRICTION` (the coefficients that change no time step, "
+                    "dashpot, mass or stability bound), and one line per job (`'column-collapse' 'cc-mu03' 0.3`), "
                     "then `yade-batch --job-threads=1 TABLE runout_yade.py` here.")
     options = ("threads", "model")
     option_specs = (RunOption("model", "--yade-model", "choice",

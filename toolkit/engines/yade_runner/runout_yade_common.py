@@ -13,7 +13,7 @@
 # and a runner is given one:  yade -n -x -j 1 RUNNER [SCENE_FOLDER [OUTDIR]]   (the folder defaults to the
 # runner's own, OUTDIR to SCENE_FOLDER/out), or many, by yade-batch:  yade-batch TABLE RUNNER, where TABLE
 # has a column `scene` (quoted folder names, e.g. 'column-collapse'), optionally `out`, and optionally
-# FRICTION, WALL_FRICTION, MU_R to sweep those coefficients over one scene folder (TABLE_KEYS).
+# FRICTION, WALL_FRICTION to sweep those coefficients over one scene folder (TABLE_KEYS).
 import json
 import math
 import os
@@ -42,8 +42,10 @@ SCENE_KEYS = ("NAME", "SHAPE", "DENSITY", "KN", "KT", "VISCOUS", "ZETA", "C0", "
               "REST_WINDOW", "REST_AFTER", "MAX_OVERLAP")
 MODEL_KEYS = {"exact": ("CHECK",), "native": ("CHECK", "EN", "WALL_CLASSES", "OMEGA_C")}
 # what a yade-batch table may set beside `scene` and `out`: the coefficients that change no derived number
-# (the time step, the dashpots and the masses follow from the others, so those stay as runout wrote them)
-TABLE_KEYS = ("FRICTION", "WALL_FRICTION", "MU_R")
+# (the time step, the dashpots and the masses follow from the others). MU_R is not one: the native model's
+# OMEGA_C keeps its viscous rolling torque stable for the scene's own mu_r only, and the exact model's
+# rolling law and time step follow from it.
+TABLE_KEYS = ("FRICTION", "WALL_FRICTION")
 TABLE = {}          # the values a yade-batch table gave (key -> value), for the summary
 
 
@@ -67,7 +69,11 @@ def arguments(model, flags=()):
     if os.environ.get("YADE_BATCH") and not args:
         # a job of yade-batch: its table's columns `scene` (a quoted folder), optionally `out`, and any of
         # TABLE_KEYS (a number; WALL_FRICTION is every wall's); YADE evaluates each cell, so no `*` cells
-        utils.readParamsFromTable(noTableOk=True, scene=case, out="", **{k: None for k in TABLE_KEYS})
+        try:
+            utils.readParamsFromTable(noTableOk=True, scene=case, out="", **{k: None for k in TABLE_KEYS})
+        except Exception as exc:    # YADE evaluates every cell: a `*`, an unquoted name, a column it does not know
+            fail("the yade-batch table %s: %s: %s (columns: scene, out, %s; folder names quoted; no `*` cells)"
+                 % (os.environ.get("YADE_BATCH"), type(exc).__name__, exc, ", ".join(TABLE_KEYS)))
         from yade.params import table
         case = os.path.abspath(str(table.scene))
         args = [case] + ([str(table.out)] if table.out else [])
@@ -390,8 +396,8 @@ def run(friction_drop):
     if P.DROP_STEP == 0:
         friction_drop()
     DT = P.DT
-    print("RUNOUT-START yade %s, %d grains, %d wall boxes, dt = %r s, up to %d steps"
-          % (yade.config.version, N, sum(len(ids) for ids in WALL_BODIES), DT, P.TOTAL_STEPS))
+    print("RUNOUT-START yade %s, %d grains, %d wall segments (%d boxes), dt = %r s, up to %d steps"
+          % (yade.config.version, N, len(SEGMENTS), sum(len(ids) for ids in WALL_BODIES), DT, P.TOTAL_STEPS))
     sys.stdout.flush()
     STATE["last_pos"] = positions(STATE["alive"])     # where the leak check starts from
     t0 = time.time()
