@@ -163,6 +163,15 @@ def test_the_version_has_one_source():
     assert pyproject["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "toolkit.__version__"}
 
 
+def test_runout_says_its_version(capsys):
+    # the first thing a bug report needs; the same number as the package's
+    import toolkit
+
+    with pytest.raises(SystemExit) as stop:
+        cli(["--version"])
+    assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"runout {toolkit.__version__}"
+
+
 def test_an_engines_own_option_becomes_a_flag_of_run_and_reaches_the_engine(fake_engine):
     # the CLI builds its engine flags from what the engines declare: a new engine's option needs no CLI edit
     from toolkit.cli import parser

@@ -14,6 +14,9 @@ COMMANDS = ("new", "check", "build", "emit", "run", "compare", "animate", "sweep
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="runout", description="Granular runout with DEM: one scene, four engines "
                                 "(reference 2D DEM, YADE, LIGGGHTS, LAMMPS).")
+    from .. import __version__
+
+    p.add_argument("--version", action="version", version=f"runout {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"{__name__}.{name}").add(sub)
