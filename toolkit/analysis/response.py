@@ -15,8 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import stats as S
-
 BUDGET = 12            # evaluations (candidates), each on K packings
 GRID = 1e-4            # candidates are rounded to this fraction of each range: clean, reproducible folders
 MIN_STENCIL = 0.04     # half-width of a round's stencil, as a fraction of the range: at least ...
@@ -158,6 +156,8 @@ def packing_sd(evals, metric: str) -> float:
 def solve(evals, targets, centre, radius: float, k: int) -> dict:
     """The Gauss-Newton estimate from local linear surfaces at ``centre``: {u, step, cov_u, per
     target: value at centre, slope, its error budget}."""
+    from .. import stats as S     # scipy.stats: 0.4 s, paid here, not by every `runout` command's start
+
     d = len(centre)
     J, r, s, parts = [], [], [], []
     for t in targets:
