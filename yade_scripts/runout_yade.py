@@ -230,16 +230,10 @@ def friction_drop():
 # engines
 
 O.dt = P.DT
-O.engines = [
-    ForceResetter(),
-    InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Box_Aabb()]),
-    InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Box_Sphere_ScGeom()],
-                    [Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=friction_table(P.FRICTION, P.WALL_FRICTION),
-                                                         label="ip2")],
-                    [Law2_ScGeom_ViscElPhys_Basic()]),
+O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION)) + [
     PyRunner(command="contact_model()", iterPeriod=1, initRun=True, dead=not (P.VISCOUS or P.MU_R > 0.0),
              label="contacts"),
-    NewtonIntegrator(gravity=(P.GRAVITY[0], P.GRAVITY[1], 0.0), damping=P.LOCAL_DAMPING, label="newton"),
+    common.motion_engine(),
 ] + common.after_motion_engines()
 
 common.run(friction_drop)

@@ -367,6 +367,24 @@ def monitor(k=None):
             STATE["quiet_since"] = None
 
 
+def contact_engines(friction):
+    """The engines both models run before the motion: forces reset, the collider, and ViscoelasticPM's
+    interaction loop; ``friction``: the runner's frictAngle MatchMaker (Ip2, labelled ip2, is what the
+    friction drop changes)."""
+    return [
+        ForceResetter(),
+        InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Box_Aabb()]),
+        InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Box_Sphere_ScGeom()],
+                        [Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=friction, label="ip2")],
+                        [Law2_ScGeom_ViscElPhys_Basic()]),
+    ]
+
+
+def motion_engine():
+    """Leapfrog under gravity, with Cundall's local damping when the scene asks for it."""
+    return NewtonIntegrator(gravity=(P.GRAVITY[0], P.GRAVITY[1], 0.0), damping=P.LOCAL_DAMPING, label="newton")
+
+
 def after_motion_engines():
     """The engines both models run after NewtonIntegrator: the domain's limits, the friction drop (the
     runner's friction_drop()) and the monitor."""

@@ -144,14 +144,8 @@ def yade_energy():
 # engines
 
 O.dt = P.DT
-O.engines = [
-    ForceResetter(),
-    InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Box_Aabb()]),
-    InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Box_Sphere_ScGeom()],
-                    [Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=friction_table(P.FRICTION, P.WALL_FRICTION),
-                                                         label="ip2")],
-                    [Law2_ScGeom_ViscElPhys_Basic()]),
-    NewtonIntegrator(gravity=(P.GRAVITY[0], P.GRAVITY[1], 0.0), damping=P.LOCAL_DAMPING, label="newton"),
+O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION)) + [
+    common.motion_engine(),
 ] + common.after_motion_engines() + [
     PyRunner(command="yade_energy()", iterPeriod=P.OUT_EVERY, firstIterRun=P.OUT_EVERY - 1, label="energy"),
 ]

@@ -14,6 +14,7 @@ import math
 import shutil
 import time
 
+from .. import physics
 from . import lammps_family as lf
 from .base import ExternalEngine, Outcome, mpi_command, stop_message
 
@@ -79,8 +80,6 @@ class FamilyEngine(ExternalEngine):
         return Exits()
 
     def read(self, scene, case, state, launched, writer) -> Outcome:
-        from .. import physics
-
         thermo = state.get("thermo", lf.Thermo())
         steps = thermo.steps()
         dt = state["dt"]
