@@ -77,7 +77,7 @@ def test_no_import_cycles_in_the_package():
 # never one above. The longest matching prefix places a module; `toolkit` itself (the version) is below all.
 LAYERS = (
     # geometry.crossing is plane geometry on plain arrays: the scene's validation uses it
-    ("foundation", ("errors", "fileio", "machine", "progress", "workers", "runfolder", "studyfolder", "templates",
+    ("foundation", ("errors", "fileio", "machine", "progress", "provenance", "workers", "runfolder", "studyfolder", "templates",
                     "plot", "physics", "stats", "metrics", "engines.codegen", "geometry.crossing")),
     ("scene", ("scene", "scene_values", "particles")),
     ("geometry and packing", ("geometry", "dem", "packing", "budget")),
@@ -209,3 +209,16 @@ def test_the_lammps_family_shares_one_runner():
         cls = type(engines.get(name))
         assert issubclass(cls, FamilyEngine)
         assert not {"read", "command", "parse_line"} & set(vars(cls)), f"{name} redefines the family's runner"
+
+
+def test_the_exit_statuses_are_one_table_in_help_and_readme(capsys):
+    # a script branches on them: README, `runout --help` and the code must say the same
+    from toolkit.cli import common
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for code, text in common.EXIT_CODES:
+        assert f"| {code} | {text} |" in readme
+    with pytest.raises(SystemExit):
+        cli(["--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    assert all(f"{code} {text}" in shown for code, text in common.EXIT_CODES)

@@ -136,11 +136,25 @@ def test_common_packings_cancel_the_packing_offsets_between_candidates():
     assert r["error_budget"][0]["se_fit"] < 1e-6     # the candidates' means lie on one line
 
 
-def test_a_target_beyond_the_response_says_so_and_stops_at_the_range_end():
+def test_a_target_beyond_the_whole_response_is_unreachable_with_the_range_it_reached():
+    # 2 + 3p reaches 2 to 5 over p in [0, 1]: 9 is no calibration, and the range's end is no answer
     r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.01, jitter=0.01),
                          [R.Vary("p", 0.0, 1.0)], [R.Target("m", 9.0)], 3)
-    assert r["values"]["p"]["value"] == pytest.approx(1.0)
-    assert r["at_bound"] == ["p"] and any("widen --vary" in n for n in r["notes"])
+    assert r["status"] == "unreachable" and r["values"] is None
+    assert r["reached"]["m"]["lo"] == pytest.approx(2.0, abs=0.05)
+    assert r["reached"]["m"]["hi"] == pytest.approx(5.0, abs=0.05) and r["reached"]["m"]["side"] == "above"
+    assert r["nearest"]["p"] == pytest.approx(1.0)
+    assert r["budget_used"] == 4             # both ends measured: no round spent at the end
+    assert r["notes"][0].startswith("unreachable: m = 9") and any("widen --vary" in n for n in r["notes"])
+    assert not any(line.startswith("p = ") for line in C.summary_lines(r))
+
+
+def test_a_target_just_beyond_the_range_within_its_noise_is_still_calibrated():
+    # 5.02 against a reach of 5 with packings' spread 0.05: within 2 standard errors, so the method
+    # goes on and gives the range's end with the usual warning rather than calling it unreachable
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.05, jitter=0.01),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 5.02)], 3)
+    assert r["status"] != "unreachable" and r["values"]["p"]["value"] == pytest.approx(1.0, abs=0.05)
 
 
 def test_a_target_on_a_plateau_of_the_response_is_reported_as_not_determined():

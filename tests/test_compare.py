@@ -481,3 +481,35 @@ def test_animate_writes_a_gif_with_a_frame_per_output(runs):
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     with Image.open(gif) as im:
         assert im.n_frames == len(results.read(runs["base"][0]).frames)
+
+
+def test_two_models_of_one_engine_are_two_groups_never_pooled(runs):
+    # YADE's exact and native models are different physics: pooled into one "yade" group their
+    # spread would be the models' difference, and each model's declared differences its own
+    groups = []
+    for k, model in enumerate(("exact", "native", "exact", "native")):
+        d = runs["root"] / f"model-{k}"
+        shutil.copytree(runs["base"][k], d, dirs_exist_ok=True)
+        info = json.loads((d / "result.json").read_text())
+        info.update(engine="yade", engine_model=model, differences=[f"the {model} model's difference"])
+        fileio.write_json(d / "result.json", info)
+        groups.append(d)
+    rep, data = report(groups, "models", runs["root"])
+    assert set(data["groups"]) == {"yade exact", "yade native"}
+    assert data["declared_differences"]["yade native"] == ["the native model's difference"]
+    assert "| yade native | yade native | " in rep.read_text()
+
+
+def test_the_report_and_metrics_json_say_what_made_them(same, runs):
+    # a number in a report traces to the code, the command and the engines that made it
+    import toolkit
+
+    rep, data = same
+    assert data["format"] == "runout-metrics 1"
+    assert data["provenance"]["runout_version"] == toolkit.__version__ and data["provenance"]["command"]
+    run = next(iter(data["runs"].values()))
+    assert run["provenance"]["runout_version"] == toolkit.__version__ and run["engine_version"]
+    assert data["groups"]["packings 1-10"]["scene_sha256"] == [runs["scene"].sha256]
+    text = rep.read_text()
+    assert "## Provenance" in text and f"This report: runout {toolkit.__version__}, command `" in text
+    assert f"`{runs['scene'].sha256[:16]}`" in text

@@ -481,7 +481,7 @@ def test_huge_domain_is_estimated_and_refused_by_run(tmp_path, capsys, no_settli
     scene = write(tmp_path, text)
     rc = cli.main(["check", str(scene)])
     out = capsys.readouterr().out
-    assert rc == 0 and "cell lists" in out and "limit: runout run refuses" in out
+    assert rc == 2 and "cell lists" in out and "limit: runout run refuses" in out   # run's status too
     mib = float(out.split("memory: about ")[1].split(" MiB")[0])
     assert mib > 100 * 1024
     rc, err = run_cli(["run", scene, "-o", tmp_path / "out"], capsys)
@@ -547,6 +547,37 @@ def test_check_prints_the_estimate_run_enforces(tmp_path):
     again = budget.estimate(sc, particles=s["particles"])
     assert s["memory_bytes"] == again.memory_bytes and s["estimate"].steps == again.steps
     assert s["refusals"] == []
+
+
+def test_check_and_run_refuse_a_too_coarse_dashpot_alike_before_settling(tmp_path, capsys, no_settling):
+    # dt_fraction 0.69 under-resolves the dashpot of e = 0.5 (zeta*omega*dt 0.38 > 0.25): check used to
+    # call it valid while run settled for seconds and then stopped at step 0; one list serves both now
+    text = BASE.replace("settle = false", "settle = true").replace("duration = 0.05", "duration = 0.05\ndt_fraction = 0.69")
+    scene = write(tmp_path, text)
+    rc = cli.main(["check", str(scene)])
+    out = capsys.readouterr().out
+    assert rc == 2 and "limit: runout run refuses this scene: time step too coarse for the dashpot" in out
+    assert "no flag lifts it" in out
+    rc, err = run_cli(["run", scene, "-o", tmp_path / "out", "--allow-large"], capsys)
+    assert rc == 2 and "refused before starting: time step too coarse for the dashpot" in err
+    assert "try run.dt_fraction" in err and not (tmp_path / "out").exists()
+
+
+def test_check_and_run_share_one_list_of_refusals(tmp_path):
+    # every refusal check prints is one run makes, and the reverse: both read budget.refusals
+    from toolkit.cli import common
+    from toolkit.cli.check import summary
+
+    sc = load_with(tmp_path, lambda raw: raw["run"].update(output_interval=1e-9, duration=1.0, dt_fraction=0.69))
+    shown = [r.text for r in summary(sc)["refusals"]]
+    assert len(shown) == 2 and "frames" in shown[0] and "dashpot" in shown[1]
+    with pytest.raises(budget.BudgetError) as err:
+        common.preflight(sc, [tmp_path / "out"])
+    # (check counts the frames of the packing it drew, run's estimate those of the scene's radii)
+    assert "frames, more than the budget" in str(err.value) and shown[1] in str(err.value)
+    with pytest.raises(budget.BudgetError) as err:      # --allow-large lifts the cost, not the time step
+        common.preflight(sc, [tmp_path / "out"], allow_large=True)
+    assert "dashpot" in str(err.value) and "frames" not in str(err.value)
 
 
 def test_allow_large_lifts_the_budget(tmp_path):

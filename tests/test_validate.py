@@ -10,6 +10,7 @@ import pytest
 
 from toolkit import scene as scene_mod
 from toolkit import validate as V
+from toolkit.engines import codegen
 from toolkit.analysis import fits, laws
 from toolkit.report import validation as report_validation
 from toolkit.cli import main as cli_main
@@ -122,7 +123,7 @@ def test_the_collapse_scene_is_a_valid_scene_with_the_asked_column():
 def test_scene_text_reads_back_as_the_scene_for_hostile_names(text):
     raw = V.collapse_raw(1.0)
     raw["scene"]["name"] = text
-    assert tomllib.loads(V.scene_toml(raw))["scene"]["name"] == text
+    assert tomllib.loads(codegen.toml_text(raw))["scene"]["name"] == text
 
 
 def test_the_validate_scene_command_writes_a_scene_that_loads(tmp_path):

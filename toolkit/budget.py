@@ -236,6 +236,34 @@ def problems(est: Estimate, out_dir=None, memory_limit: int | None = None) -> li
     return out
 
 
+@dataclass
+class Refusal:
+    """One reason ``runout run`` will not start a scene; ``lifted_by``: the flag that runs it anyway,
+    None where nothing does (the answer would be wrong, not just costly)."""
+    text: str
+    lifted_by: str | None
+
+    def words(self) -> str:
+        return self.text + (f" ({self.lifted_by} runs it anyway)" if self.lifted_by else " (no flag lifts it)")
+
+
+def refusals(scene, est: Estimate, out_dir=None, memory_limit: int | None = None) -> list[Refusal]:
+    """Every refusal ``runout run`` makes before anything starts: the costs of :func:`problems` and
+    the time steps no engine can run right (:func:`toolkit.physics.step_problem`, for the scene's
+    smallest grain: a packing holds it or, generated, may). ``runout check`` prints the same list."""
+    from . import physics
+
+    out = [Refusal(text, OVERRIDE) for text in problems(est, out_dir, memory_limit)]
+    # a generated packing is judged by the smallest radius the scene allows, whatever one seed drew,
+    # so that `check` (which draws one) and `run` (which has not yet) say the same
+    rmin = scene.packing.rmin if scene.packing.file is None else est.rmin
+    if math.isfinite(rmin):
+        step = physics.step_problem(scene, rmin)
+        if step:
+            out.append(Refusal(step, None))
+    return out
+
+
 def enforce(scene, out_dir=None, seed: int | None = None, allow_large: bool = False, particles=None,
             geometry=None) -> Estimate:
     """Refuse (BudgetError) a run past any limit of :func:`problems`, unless ``allow_large``."""

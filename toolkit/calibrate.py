@@ -383,6 +383,8 @@ def summary_lines(result) -> list:
         u = v["uncertainty"]
         lines.append(f"{k} = {v['value']:.4g}" + (f" ± {u:.2g} (1 sd; 95 %: {v['interval_95'][0]:.4g} to "
                                                   f"{v['interval_95'][1]:.4g})" if u is not None else " (not determined)"))
+    for k, v in (result.get("nearest") or {}).items() if result.get("status") == "unreachable" else ():
+        lines.append(f"{k}: no value (nearest the target: {v:.4g}, where the search stopped)")
     for n in result.get("notes", []):
         lines.append(f"note: {n}")
     return lines

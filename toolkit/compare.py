@@ -38,6 +38,7 @@ import numpy as np
 
 from . import metrics as M
 from . import stats as S
+from .provenance import METRICS_FORMAT, engine_label, here, run_model
 from . import fileio, results
 from .analysis.verdicts import (ALPHA, group_mean, group_stats, judge_pair, metric_info, metric_keys, metric_values,
                                 resolve_tolerance, tolerance_spec, tolerance_text)
@@ -161,6 +162,14 @@ class RunMetrics:
     series: dict = field(default_factory=dict)
     final: object = None
     scene: object = None
+    engine_version: str = ""
+    engine_model: str | None = None   # of an engine with several (YADE's exact | native)
+    provenance: dict = field(default_factory=dict)   # result.json's: runout version, command, machine
+
+    @property
+    def engine_label(self) -> str:
+        """The engine with its model: runs of two YADE models are two groups, never one."""
+        return engine_label(self.engine, self.engine_model)
 
     @property
     def deposit_final(self) -> bool:
@@ -263,7 +272,8 @@ def run_metrics(res, scenes=(), bin_width=None, origin=None) -> RunMetrics:
     rm = RunMetrics(path=res.path, engine=res.engine, seed=info.get("seed"), status=res.status,
                     message=info.get("message", ""), scene_sha256=info.get("scene_sha256", ""),
                     scene_name=info.get("scene", "?"), raw=raw, scene=sc, stop=stop, at_rest=at_rest,
-                    usable=usable, why=why)
+                    usable=usable, why=why, engine_version=str(info.get("engine_version") or ""),
+                    engine_model=run_model(info), provenance=dict(info.get("provenance") or {}))
     if not usable:
         return rm
     s = {"lost": info.get("lost", 0)}
@@ -390,15 +400,15 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
     groups: dict[str, list] = {}
     excluded = []
     multi_scene = len(by_sha) > 1
-    engines_seen = sorted({rm.engine for _, rm in runs})
+    engines_seen = sorted({rm.engine_label for _, rm in runs})
     for label, rm in runs:
         if label is None:
-            label = rm.engine
+            label = rm.engine_label
             if multi_scene:
                 tag = scene_tag(rm.scene_sha256)
-                label = tag if len(engines_seen) == 1 else f"{rm.engine} [{tag}]"
+                label = tag if len(engines_seen) == 1 else f"{rm.engine_label} [{tag}]"
         if not rm.usable:
-            excluded.append({"run": str(rm.path), "group": label, "engine": rm.engine, "seed": rm.seed,
+            excluded.append({"run": str(rm.path), "group": label, "engine": rm.engine_label, "seed": rm.seed,
                              "status": rm.status, "stop": rm.stop, "reason": rm.why})
             continue
         groups.setdefault(label, []).append(rm)
@@ -439,11 +449,13 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
         for rm in rms:
             info = results.read(rm.path).info
             for d in info.get("differences", []) or []:
-                lst = declared.setdefault(rm.engine, [])
+                lst = declared.setdefault(rm.engine_label, [])
                 if d not in lst:
                     lst.append(d)
 
     data = {
+        "format": METRICS_FORMAT,
+        "provenance": here(),
         "scene": sorted({rm.scene_name for _, rm in runs}),
         "scene_sha256": sha_order,
         "across_scenes": bool(across_scenes),
@@ -466,9 +478,14 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
         "metrics": {k: {"unit": metric_info(k).unit, "what": metric_info(k).what, "role": metric_info(k).role,
                         "deposit": metric_info(k).deposit,
                         "tolerance": tolerance_text(*tolerance_spec(k, tolerances))} for k in keys},
-        "groups": {g: {"runs": [str(rm.path) for rm in rms], "engine": sorted({rm.engine for rm in rms}),
+        "groups": {g: {"runs": [str(rm.path) for rm in rms], "engine": sorted({rm.engine_label for rm in rms}),
+                       "engine_version": sorted({rm.engine_version for rm in rms}),
+                       "runout_version": sorted({str(rm.provenance.get("runout_version", "?")) for rm in rms}),
+                       "scene_sha256": sorted({rm.scene_sha256 for rm in rms}),
                        "seeds": [rm.seed for rm in rms], "stats": stats[g]} for g, rms in groups.items()},
-        "runs": {str(rm.path): {"group": g, "engine": rm.engine, "seed": rm.seed, "status": rm.status,
+        "runs": {str(rm.path): {"group": g, "engine": rm.engine, "engine_model": rm.engine_model,
+                                "engine_version": rm.engine_version, "provenance": rm.provenance,
+                                "seed": rm.seed, "status": rm.status,
                                 "stop": rm.stop, "at_rest": rm.at_rest, "final": rm.deposit_final,
                                 "note": rm.why, "scene_sha256": rm.scene_sha256, "metrics": rm.scalars,
                                 "series": rm.series}

@@ -2,7 +2,9 @@
 
 A run folder holds:
 
-* ``result.json`` -- engine, engine_version, scene, scene_sha256, seed, status (ok | unstable |
+* ``result.json`` -- format (``runout-result 1``), provenance {runout_version, command, python,
+  platform, machine, cpus}, engine, engine_version, engine_model (YADE's exact | native, else null),
+  scene, scene_sha256, seed, status (ok | unstable |
   failed), stop (at_rest | duration | all_lost | unstable | failed | interrupted), at_rest, message,
   n_particles, dt, dt_crit, steps, simulated_time, wall_seconds,
   particle_steps_per_second, runout {front_x, front_x_p99, front_x_deposit}, lost, energy {t,
@@ -159,7 +161,7 @@ def read(run_dir) -> Result:
     return Result(path=run_dir, info=info, final=final, ids=ids, frames=read_pvd(run_dir))
 
 
-_TEXT = ("engine", "engine_version", "scene", "scene_sha256", "status", "stop", "message")
+_TEXT = ("engine", "engine_version", "engine_model", "format", "scene", "scene_sha256", "status", "stop", "message")
 _NUMBER = ("n_particles", "dt", "dt_crit", "steps", "simulated_time", "wall_seconds", "particle_steps_per_second",
            "lost")
 
@@ -182,7 +184,7 @@ def info_problem(info: dict) -> str | None:
             return f"'{k}' must be a number, not {type(info[k]).__name__}"
     if "at_rest" in info and not isinstance(info["at_rest"], bool):
         return "'at_rest' must be true or false"
-    for k in ("runout", "energy", "rest"):
+    for k in ("runout", "energy", "rest", "provenance"):
         if k in info and info[k] is not None and not isinstance(info[k], dict):
             return f"'{k}' must be a table"
     if isinstance(info.get("runout"), dict) and not all(_number(v) for v in info["runout"].values()):
@@ -202,8 +204,13 @@ def info_problem(info: dict) -> str | None:
 
 
 def base_info(scene, engine: str, engine_version: str, seed: int) -> dict:
-    """The fields of result.json every engine fills the same way."""
-    return {"engine": engine, "engine_version": engine_version, "scene": scene.name,
+    """The fields of result.json every engine fills the same way; ``provenance``: runout's version,
+    the command and the machine (:func:`toolkit.provenance.here`); ``engine_model``: the model of an
+    engine that has several (YADE's exact or native), set by the engine."""
+    from .provenance import RESULT_FORMAT, here
+
+    return {"format": RESULT_FORMAT, "provenance": here(),
+            "engine": engine, "engine_version": engine_version, "engine_model": None, "scene": scene.name,
             "scene_sha256": scene.sha256, "seed": int(seed), "status": "failed", "stop": "failed",
             "at_rest": False, "message": "",
             "n_particles": 0, "dt": None, "dt_crit": None, "steps": 0, "simulated_time": 0.0,

@@ -39,18 +39,17 @@ How a run is measured (SI units, then divided by L0):
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import fileio, studyfolder
+from .engines import codegen
 from . import scene as scene_mod
 from .analysis.fits import law_fits, power_fit, prefactor_fit
 from .analysis.laws import CAVEAT, LAWS, SMALL_A, experiment_runout
@@ -71,65 +70,10 @@ SPREAD = 0.2              # radii uniform in r_mean x [1 - SPREAD, 1 + SPREAD] (
 # scenes
 
 
-def scene_toml(raw: dict) -> str:
-    """TOML text of a scene's raw tables (numbers, booleans, strings, arrays, inline tables, arrays of
-    tables), checked by reading it back: the text always parses to exactly ``raw``."""
-    def value(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int):
-            return str(v)
-        if isinstance(v, float):
-            if math.isnan(v):
-                return "nan"
-            if math.isinf(v):
-                return "inf" if v > 0 else "-inf"
-            return repr(v)
-        if isinstance(v, str):
-            out = ['"']
-            for ch in v:
-                if ch in '"\\':
-                    out.append("\\" + ch)
-                elif ord(ch) < 0x20 or ord(ch) == 0x7F or 0xD800 <= ord(ch) <= 0xDFFF:
-                    if 0xD800 <= ord(ch) <= 0xDFFF:
-                        raise RunoutError(f"scene text: a lone surrogate {ch!r} cannot be written as TOML")
-                    out.append(f"\\u{ord(ch):04X}")
-                else:
-                    out.append(ch)
-            return "".join(out) + '"'
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + "}"
-        raise RunoutError(f"scene text: cannot write a {type(v).__name__} as TOML")
-
-    def key(k):
-        k = str(k)
-        return k if k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k) else value(k)
-
-    lines = []
-    for name, table in raw.items():
-        if isinstance(table, list) and all(isinstance(t, dict) for t in table):
-            for t in table:
-                lines.append(f"[[{key(name)}]]")
-                lines += [f"{key(k)} = {value(v)}" for k, v in t.items()]
-                lines.append("")
-        elif isinstance(table, dict):
-            lines.append(f"[{key(name)}]")
-            lines += [f"{key(k)} = {value(v)}" for k, v in table.items()]
-            lines.append("")
-        else:
-            raise RunoutError(f"scene text: top-level '{name}' is not a table")
-    text = "\n".join(lines)
-    if tomllib.loads(text) != json.loads(json.dumps(raw)):
-        raise RunoutError("scene text: the TOML written does not read back as the scene (a bug)")
-    return text
-
-
 def write_scene(raw: dict, path, header: str = "") -> Path:
     """Write a scene file (atomically) if its content changed; returns its path."""
     path = Path(path)
-    text = (header + "\n" if header else "") + scene_toml(raw)
+    text = (header + "\n" if header else "") + codegen.toml_text(raw)
     if not path.is_file() or path.read_text() != text:
         fileio.atomic_write_text(path, text)
     return path

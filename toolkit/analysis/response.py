@@ -237,6 +237,12 @@ def calibrate_core(evaluate, keys, targets, k: int, budget: int = BUDGET, log=No
             return sum(((e.mean(t.metric) - t.value) / (abs(t.value) + 1e-300)) ** 2 for t in targets)
         centre = min(_usable(evals, targets), key=miss).u.copy()
     sol = solve(evals, targets, centre, np.inf, k)
+    if d == 1 and not bracketed and unreachable(evals, targets, sol["parts"], d, []):
+        # both ends of the range are measured and the target is beyond them both by more than its
+        # noise: more rounds at the end would spend the budget on a known answer
+        log("the target lies beyond every candidate's mean by more than its noise: unreachable over this range")
+        final = dict(sol, radius_u=np.inf)
+        return result_dict(evals, rounds, final, keys, targets, k, "unreachable")
     if bracketed:
         # the bracket's crossing is the first estimate: a line through the whole coarse design would
         # step by the response's curvature; the stencil around the crossing measures the slope there
@@ -388,5 +394,39 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
     if wide:
         notes.append(f"the 95 % interval of {', '.join(wide)} reaches beyond the range searched: the surface there "
                      "is extrapolated")
+    missed = unreachable(evals, targets, final["parts"], d, at_bound)
+    if missed:
+        # no value to give: the range's end is where the search stopped, not an answer
+        out["status"] = "unreachable"
+        out["reached"] = missed
+        out["nearest"] = {v.key: vals[v.key]["value"] for v in keys}
+        out["values"] = None
+        searched = ", ".join(f"{v.key} {v.lo:.4g} to {v.hi:.4g}" for v in keys)
+        # the other notes are about a value; there is none
+        notes = [f"unreachable: {m} = {r['target']:.4g} lies {r['side']} every candidate's mean over {searched} "
+                 f"(reached {r['lo']:.4g} to {r['hi']:.4g}, each the mean of {k} packings; the target is farther "
+                 f"than 2 standard errors, {r['margin']:.2g}); no value is given" for m, r in missed.items()]
+        notes.append("widen --vary, vary another key, or check the target against what this scene can produce")
     out["notes"] = notes
+    return out
+
+
+def unreachable(evals, targets, parts, d: int, at_bound) -> dict:
+    """The targets no candidate came near: {metric: {target, lo, hi, side, margin}}. A target lies
+    beyond every candidate's mean by more than twice its standard error (the packings' spread over
+    sqrt(K) and the target's own sigma). In one dimension the design holds both ends of the range, so
+    that is what the range reaches; in more, only face centres are sampled, so the fit must also put
+    the solution beyond the range."""
+    if d > 1 and not at_bound:
+        return {}
+    out = {}
+    for t, p in zip(targets, parts):
+        means = [e.mean(t.metric) for e in evals if e.mean(t.metric) is not None]
+        if not means:
+            continue
+        lo, hi = min(means), max(means)
+        margin = 2.0 * math.sqrt(p["se_packings"] ** 2 + t.sigma ** 2)
+        if t.value < lo - margin or t.value > hi + margin:
+            out[t.metric] = {"target": t.value, "sigma": t.sigma, "lo": lo, "hi": hi, "margin": margin,
+                             "side": "below" if t.value < lo else "above"}
     return out

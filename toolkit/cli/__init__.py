@@ -7,13 +7,15 @@ import sys
 
 from ..engines.base import Interrupted
 from ..errors import RunoutError
+from .common import EXIT_ERROR, EXIT_INTERRUPTED, exit_table
 
 COMMANDS = ("new", "check", "build", "emit", "run", "compare", "animate", "sweep", "validate", "calibrate")
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="runout", description="Granular runout with DEM: one scene, four engines "
-                                "(reference 2D DEM, YADE, LIGGGHTS, LAMMPS).")
+                                "(reference 2D DEM, YADE, LIGGGHTS, LAMMPS).", epilog=exit_table(),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     from .. import __version__
 
     p.add_argument("--version", action="version", version=f"runout {__version__}")
@@ -29,13 +31,13 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except RunoutError as exc:
         print(f"runout {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     except OSError as exc:  # the file system said no (full, read-only, a name too long): say where, no traceback
         from ..errors import shown
 
         where = f" ({shown(exc.filename)})" if exc.filename else ""
         print(f"runout {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     except MemoryError:
         print(f"runout {args.command}: error: out of memory (`runout check` estimates what a scene needs)",
               file=sys.stderr)
@@ -43,4 +45,4 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, Interrupted) as exc:
         why = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
         print(f"runout {args.command}: interrupted ({why}); the engine was stopped", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED

@@ -27,7 +27,7 @@ def add(sub):
 def main(args):
     sc = load_scene(args.scene)
     out = Path(args.out)
-    common.preflight(sc, [out], args.seed, allow_large=True)  # writable folders before settling
+    common.preflight(sc, [out], args.seed, runs=False)  # writable folders before settling
     with RunFolder(out, allow_foreign=args.use_nonempty):
         return _build(sc, out, args)
 

@@ -54,4 +54,6 @@ def main(args):
     for line in calibrate.summary_lines(result):
         print(line)
     print(f"calibration: {args.out}/calibration.json, plot {result.get('plot', '-')}")
+    if result.get("status") == "unreachable":
+        return common.EXIT_UNREACHABLE
     return 0 if result.get("values") else 3

@@ -8,7 +8,7 @@ import numpy as np
 from .. import budget, packing, particles, physics
 from ..geometry import build
 from ..geometry.crossing import polyline_crossing
-from .common import load_scene
+from .common import EXIT_ERROR, EXIT_OK, load_scene
 
 
 def add(sub):
@@ -19,7 +19,8 @@ def add(sub):
 
 def summary(sc) -> dict:
     """Numbers ``check`` prints (SI units): geometry, particles, time step, steps, memory, and the
-    limits ``run`` would refuse it on (``refusals``; docs/safety.md)."""
+    refusals ``run`` makes before starting (``refusals``: :func:`toolkit.budget.refusals`, the one list
+    both use; docs/safety.md)."""
     geo = build(sc)
     if sc.packing.file is not None:  # (a generated packing too large to make is refused by generate itself)
         first = budget.estimate(sc, geometry=geo)
@@ -39,7 +40,7 @@ def summary(sc) -> dict:
     est = budget.estimate(sc, particles=parts, geometry=geo)
     return {"geometry": geo, "particles": parts, "origin": origin, "mass": m, "dt": dt, "dt_crit": dtc,
             "modes": modes, "steps": steps, "warnings": warnings, "estimate": est,
-            "memory_bytes": est.memory_bytes, "refusals": budget.problems(est)}
+            "memory_bytes": est.memory_bytes, "refusals": budget.refusals(sc, est)}
 
 
 def crossing_warnings(sc, geo) -> list:
@@ -103,8 +104,9 @@ def main(args):
     for w in s["warnings"][len(sc.warnings):] + overshoots:
         print(f"warning: {w}")
     for r in s["refusals"]:
-        print(f"limit: runout run refuses this scene: {r} ({budget.OVERRIDE} runs it anyway)")
-    return 0
+        print(f"limit: runout run refuses this scene: {r.words()}")
+    # the status run would give: a script's `runout check S && runout run S` stops here
+    return EXIT_ERROR if s["refusals"] else EXIT_OK
 
 
 def rolling_words(sc, parts) -> str:

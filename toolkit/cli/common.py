@@ -17,6 +17,30 @@ MAX_SEEDS = 1000           # packings per run or grid point
 MAX_PROCESSES = 4096       # --np, --threads, --jobs
 MAX_TIMEOUT = 30 * 86400   # s; leave --timeout out for no limit
 
+# the exit status of every command; `runout --help` prints this table and README.md holds it (a test
+# keeps the two the same)
+EXIT_OK, EXIT_ERROR, EXIT_NOT_OK, EXIT_FAILED, EXIT_UNREACHABLE, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
+EXIT_CODES = (
+    (EXIT_OK, "done: every run ended ok, the calibration found its value; `check`: `run` would start the scene"),
+    (1, "a bug in runout (a Python traceback): please report it"),
+    (EXIT_ERROR, "refused or stopped with a message: bad input (the file, the key and what is wrong), a limit "
+                 "`runout check` lists, a folder runout may not write, a file the system refused"),
+    (EXIT_NOT_OK, "ran, but a run did not end ok (unstable: its result.json says why), a sweep, validation or "
+                  "calibration point did not, or a calibration gave no value"),
+    (EXIT_FAILED, "`run`: an engine failed (not installed, crashed, or ran past --timeout); its log is named"),
+    (EXIT_UNREACHABLE, "`calibrate`: a target lies beyond what the --vary range reaches (the range it did "
+                       "reach is printed)"),
+    (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept"),
+)
+
+
+def exit_table() -> str:
+    """EXIT_CODES as the lines of `runout --help`'s epilogue."""
+    import textwrap
+
+    return "exit status:\n" + "\n".join(textwrap.fill(text, 100, initial_indent=f"  {code:<4} ",
+                                                      subsequent_indent=" " * 7) for code, text in EXIT_CODES)
+
 
 def load_scene(path):
     sc = scene_mod.load(path)
@@ -133,17 +157,24 @@ def check_writable(folder, what: str = "output folder"):
         raise RunoutError(f"{what}: {shown(problem)}")
 
 
-def preflight(scene, out_dirs, seed: int | None = None, allow_large: bool = False):
+def preflight(scene, out_dirs, seed: int | None = None, allow_large: bool = False, runs: bool = True):
     """What ``run`` checks before settling or running anything: every output folder and the packing
-    cache can be written, and the run fits the resource budget (:mod:`toolkit.budget`, lifted by
-    ``--allow-large``). Returns the budget's estimate."""
+    cache can be written, and none of :func:`toolkit.budget.refusals` holds (the costs, lifted by
+    ``--allow-large``; a time step no engine runs right, lifted by nothing) -- the list ``runout check``
+    prints. ``runs=False`` (build, emit: nothing is run here) checks only the folders. Returns the
+    budget's estimate."""
     from .. import budget, packing
 
     outs = list(dict.fromkeys(Path(d) for d in out_dirs))
     seed = scene.packing.seed if seed is None else seed
     for d in outs:
         check_writable(d)
-    est = budget.enforce(scene, outs[0] if outs else None, seed=seed, allow_large=allow_large)
+    est = budget.estimate(scene, seed)
+    found = [r for r in budget.refusals(scene, est, outs[0] if outs else None)
+             if runs and not (allow_large and r.lifted_by == budget.OVERRIDE)]
+    if found:
+        raise budget.BudgetError(f"{scene.label}: refused before starting: " + "; ".join(r.words() for r in found)
+                                 + " (docs/safety.md lists the limits; `runout check` shows them)")
     if packing.needs_settling(scene) and packing.cached(scene, seed, look_only=True) is None:
         problem = packing.cache_problem(scene)
         if problem:

@@ -1,7 +1,9 @@
 """``runout emit SCENE --engine E -o DIR``: write an engine's inputs without running it."""
 from __future__ import annotations
 
-from .. import engines
+import sys
+
+from .. import budget, engines
 from . import common
 from .common import load_scene, progress_flag
 from .run import add_engine_options, engine_options
@@ -23,7 +25,9 @@ def add(sub):
 
 def main(args):
     sc = load_scene(args.scene)
-    common.preflight(sc, [args.out], args.seed, allow_large=True)  # writable folders; the budget is run's
+    est = common.preflight(sc, [args.out], args.seed, runs=False)  # writable folders; the budget is run's
+    for r in budget.refusals(sc, est):      # the inputs are written; the user hears what run would say
+        print(f"warning: runout run refuses this scene: {r.words()}", file=sys.stderr)
     options = {k: v for k, v in engine_options(args).items() if v is not None}
     path = engines.emit(args.engine, sc, args.out, args.seed, progress=progress_flag(args),
                         use_nonempty=args.use_nonempty, **options)

@@ -99,13 +99,13 @@ def main(args):
     for name, folder, info, error in done:
         if error is not None:    # one engine failing must not stop the others (result.json says failed)
             print(f"[{name}] failed: {error}", file=sys.stderr)
-            worst = max(worst, 4)
+            worst = max(worst, common.EXIT_FAILED)
             if (folder / "result.json").is_file():
                 runs.append(folder)
             continue
         runs.append(folder)
         _show(name, folder, info, print_folder=args.jobs > 1)
-        worst = max(worst, {"ok": 0, "unstable": 3, "failed": 4}.get(info["status"], 4))
+        worst = max(worst, {"ok": common.EXIT_OK, "unstable": common.EXIT_NOT_OK}.get(info["status"], common.EXIT_FAILED))
     if len(runs) > 1:
         from .. import compare
         from ..report import markdown

@@ -132,7 +132,8 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
             if problem:
                 writer = RunWriter(out, scene, name, engine.version(), seed)
                 writer.info.update(n_particles=len(particles),
-                                   differences=engine.differences(scene, particles, **engine.input_options(options)))
+                                   differences=engine.differences(scene, particles, **engine.input_options(options)),
+                                   **engine.run_fields(options))
                 return writer.finish("unstable", "unstable", f"unstable at step 0 (t = 0 s): {problem} (not started)")
         return engine.run(scene, particles, out, seed, progress=progress, folder=folder, **options)
 
@@ -144,6 +145,7 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     ``bundle=False``: leave out the engine's shared inputs (its runners), written once beside the case."""
     from .. import packing
     from ..runfolder import RunFolder
+    from .base import write_scene_copy
 
     engine = get(name)
     if engine.inputs_folder is None:
@@ -154,4 +156,6 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
         particles = packing.initial(scene, seed, progress=progress)
         if not bundle and engine.shared_inputs():
             inputs["bundle"] = False
-        return engine.write(scene, particles, Path(case_dir), seed, **inputs)
+        script = engine.write(scene, particles, Path(case_dir), seed, **inputs)
+        write_scene_copy(scene, case_dir)
+        return script

@@ -34,7 +34,7 @@ from pathlib import Path
 
 from .. import metrics, physics
 from ..errors import EngineError
-from ..fileio import write_json
+from ..fileio import atomic_write_text, write_json
 from ..particles import write_csv
 from ..results import FrameWriter, base_info
 
@@ -464,6 +464,7 @@ class ExternalEngine(Engine):
             raise EngineError(info["message"])
         case = out / "case"
         script = self.write(scene, particles, case, seed, **inputs)
+        write_scene_copy(scene, case)
         for rel in self.engine_dirs():
             if folder is not None:
                 folder.engine_dir(f"case/{rel}")
@@ -511,6 +512,33 @@ class ExternalEngine(Engine):
             outcome.fields["rest"] = rest_record(state["rest"], plan.dt, outcome.stop,
                                                  outcome.fields.get("energy", writer.info.get("energy")))
         return writer.finish(outcome.status, outcome.stop, outcome.message, outcome.final, **outcome.fields)
+
+
+def write_scene_copy(scene, case_dir) -> Path:
+    """scene.toml beside a case's inputs (:func:`toolkit.engines.codegen.scene_copy_text`), and an
+    explicit packing file at the same relative path, so the copy loads, with the same sha256, from the
+    case alone. A packing file that cannot go there (an absolute or ``..`` path, or a name the engine's
+    inputs already use) is left out, and the copy's header says so."""
+    from pathlib import PurePosixPath
+
+    from ..fileio import atomic_open
+    from .codegen import SCENE_COPY, scene_copy_text
+
+    case = Path(case_dir)
+    left_out = None
+    spec = scene.packing.file
+    if spec is not None:
+        rel = PurePosixPath(str((scene.raw.get("packing") or {}).get("file", "")).replace("\\", "/"))
+        target = case / rel
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts or target.exists() or target.is_symlink() \
+                or rel.as_posix() == SCENE_COPY:
+            left_out = "its packing file was not copied beside it (an absolute or outside path, or a name this case uses)"
+        else:
+            with atomic_open(target, "wb") as fh:
+                fh.write(Path(spec).read_bytes())
+    path = case / SCENE_COPY
+    atomic_write_text(path, scene_copy_text(scene, left_out))
+    return path
 
 
 def rest_record(rule, dt: float, stop: str, energy: dict | None) -> dict:

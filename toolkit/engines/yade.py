@@ -39,7 +39,7 @@ from ..errors import EngineError
 from ..physics import MAX_OVERLAP
 from . import yade_native
 from .base import ExternalEngine, Outcome, Program, RunOption, stop_message
-from .codegen import deck_number, json_text
+from .codegen import SCENE_COPY, deck_number, json_text
 
 SCRIPT = "runout_yade.py"
 MODELS = ("exact", "native")  # exact: the reference's model term by term (per-step Python); native: C++ only
@@ -299,7 +299,8 @@ def _readme(scene, particles, seed, model, bundle) -> str:
               f"Written by runout {__version__} (packing seed {int(seed)}); the scene's name is `NAME` in "
               "`parameters.json`. This folder is data only: `parameters.json` (the scene's numbers, SI units, "
               "with what each one is under `about`), `particles.txt` (x y r vx vy omega mass inertia per grain) "
-              f"and `walls.txt` (wall x0 y0 x1 y1 per segment). Two runners {where} read it, two models of "
+              f"and `walls.txt` (wall x0 y0 x1 y1 per segment); `{SCENE_COPY}` is the scene it was written from "
+              f"(`runout run {SCENE_COPY}` runs it again in any engine). Two runners {where} read it, two models of "
               "the same scene:", "",
               f"- `{SCRIPT}`, the **exact** model: the reference DEM term by term; the per-contact dashpot, the "
               "rolling law and the checks run in Python every step (10-20x slower than YADE alone);",
@@ -389,7 +390,8 @@ class Yade(ExternalEngine):
         return out
 
     def run_fields(self, options):
-        return {"yade_model": check_model(options.get("model"))}
+        model = check_model(options.get("model"))
+        return {"yade_model": model, "engine_model": model}
 
     def engine_dirs(self):
         return ("out",)

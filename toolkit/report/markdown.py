@@ -7,10 +7,34 @@ import json
 import numpy as np
 
 from .. import stats as S
+from ..provenance import engine_label
 
 
 # ----------------------------------------------------------------------------------------------
 # the report
+
+
+def provenance_lines(data) -> list[str]:
+    """Where the report and its runs came from: runout's version and command for the report, and per
+    group the engine with its model and version, the runout version and the scene of its runs."""
+    me = data.get("provenance") or {}
+    page = ["## Provenance", "",
+            f"This report: runout {_cell(me.get('runout_version', '?'))}, command `{_code(me.get('command', '?'))}`, "
+            f"{_cell(me.get('platform', '?'))} ({_cell(me.get('cpus', '?'))} CPUs), Python {_cell(me.get('python', '?'))}; "
+            f"{_cell(data.get('format', '?'))}.", "",
+            "| group | engine | engine version | runout version (runs) | scene sha256 |", "|---|---|---|---|---|"]
+    for g, info in data["groups"].items():
+        page.append(f"| {_cell(g)} | {_cell(', '.join(info['engine']))} | "
+                    f"{_cell(', '.join(info.get('engine_version') or ['?']))} | "
+                    f"{_cell(', '.join(info.get('runout_version') or ['?']))} | "
+                    + ", ".join(f"`{_code(x[:16])}`" for x in info.get("scene_sha256") or []) + " |")
+    page.append("")
+    return page
+
+
+def _code(text) -> str:
+    """Text for inside a Markdown code span of a table cell: no backtick to end it, no bar to split it."""
+    return _cell(text).replace("`", "'")
 
 
 def short_value(v) -> str:
@@ -176,7 +200,8 @@ def comparison_markdown(data, groups, figures) -> str:
         for run, seed in zip(info["runs"], info["seeds"]):
             r = data["runs"][run]
             dep = "final (at rest)" if r["final"] else f"**not final**: {_cell(r['note'])}"
-            page.append(f"| {g} | {r['engine']} | {seed} | {r['stop']} | {dep} | `{run}` |")
+            page.append(f"| {g} | {_cell(engine_label(r['engine'], r.get('engine_model')))} | {seed} | {r['stop']} | "
+                        f"{dep} | `{run}` |")
     for e in data["excluded"]:
         page.append(f"| {e['group']} | {e['engine']} | {e['seed']} | {e['stop']} | excluded | `{e['run']}` |")
     page.append("")
@@ -202,6 +227,7 @@ def comparison_markdown(data, groups, figures) -> str:
             page.append("Scene keys unknown for " + ", ".join(f"`{s[:8]}`" for s in data["scene_keys_unknown"])
                      + " (result.json holds no scene_raw and no scene.toml lies beside the run).")
     page.append("")
+    page += provenance_lines(data)
     page.append("## Metrics of each group")
     page.append("")
     page.append("Mean ± sample standard deviation (runs); deposit metrics over the runs at rest only.")

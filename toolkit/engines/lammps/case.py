@@ -59,7 +59,7 @@ from ... import __version__, physics
 from ...fileio import atomic_write_text
 from ...geometry import build as build_geometry
 from .. import lammps_family
-from ..codegen import NAMES_FILE, deck_ids
+from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
 from ..codegen import deck_number as num
 from .walls import SLAB, SPEED_FACTOR, exit_strips, joint_differences, move_limit, near_groups, wall_pieces
 
@@ -307,7 +307,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     stop = scene.run.stop_when_kinetic_below
     deck_lines: list[str] = []
     a = deck_lines.append
-    a(f"# LAMMPS (20220106, GRANULAR) case written by runout {__version__} (packing seed {int(seed)}).")
+    a(f"# LAMMPS (20220106, GRANULAR) case written by runout {__version__} (packing seed {int(seed)}),")
+    a(f"# from scene sha256 {scene.sha256} (the scene: {SCENE_COPY}).")
     a(f"# The scene's own names (its title, curve and wall ids) are in {NAMES_FILE}: deck ids are derived")
     a("# from them and hold only letters, digits and underscores. Run it from this folder:")
     a(f"#     lmp -in {stem}            (or: mpirun -np 4 lmp -in {stem})")
@@ -557,7 +558,8 @@ def names_json(scene, pl: Plan, seed: int) -> str:
 
 def readme_text() -> str:
     return (f"LAMMPS case written by runout {__version__} (the scene's names: {NAMES_FILE}). Run it here with:\n"
-            f"    lmp -in {DECK}        (MPI: mpirun -np 4 lmp -in {DECK}); dumps go to post/\n")
+            f"    lmp -in {DECK}        (MPI: mpirun -np 4 lmp -in {DECK}); dumps go to post/\n"
+            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine.\n")
 
 
 def write_case(scene, particles, case_dir, seed):

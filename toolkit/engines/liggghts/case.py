@@ -27,7 +27,7 @@ from ...geometry.segments import write_stl
 from ...fileio import atomic_write_text
 from .. import lammps_family
 from . import exits
-from ..codegen import NAMES_FILE, deck_ids
+from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
 from ..codegen import deck_number as num
 
 BIN_RATIO = 1.0134   # largest r_max/r_min inside one type: dashpot within +-1 % of the exact one
@@ -354,7 +354,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     deck_lines: list[str] = []
     a = deck_lines.append
     a(f"# LIGGGHTS-PUBLIC 3.8 case of a runout scene (packing seed {int(seed)}; its name and wall names: {NAMES_FILE}),")
-    a(f"# written by runout {__version__}. Run it from this folder:")
+    a(f"# written by runout {__version__} from scene sha256 {scene.sha256} (the scene: {SCENE_COPY}).")
+    a("# Run it from this folder:")
     a(f"#     liggghts -in {stem}            (or: mpirun -np 4 liggghts -in {stem})")
     a("#")
     a("# Blocks, in order:")
@@ -597,7 +598,8 @@ def run_block(scene, pl: Plan) -> list[str]:
 
 def readme_text(stem) -> str:
     return (f"LIGGGHTS case of a runout scene (its name and wall names: {NAMES_FILE}). Run it here with:\n"
-            f"    liggghts -in {stem}        (MPI: mpirun -np 4 liggghts -in {stem}); dumps go to post/\n")
+            f"    liggghts -in {stem}        (MPI: mpirun -np 4 liggghts -in {stem}); dumps go to post/\n"
+            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine.\n")
 
 
 def names_json(scene, pl: Plan) -> str:
