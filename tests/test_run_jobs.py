@@ -44,3 +44,20 @@ def test_parallel_runs_share_the_free_cores(tmp_path, capsys):
     assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--threads", "64", "--no-progress",
                 "-o", str(tmp_path / "q")]) == 0
     assert "oversubscribe" in capsys.readouterr().err
+
+
+def test_an_engines_differences_are_printed_once_per_command_not_once_per_packing(capsys):
+    # three packings of one engine declare the same differences: a user reads them once
+    from toolkit.cli.run import _show
+
+    info = {"status": "ok", "stop": "at_rest", "message": "at rest", "n_particles": 3, "steps": 10,
+            "simulated_time": 0.1, "wall_seconds": 1.0, "particle_steps_per_second": 30.0, "lost": 0,
+            "differences": ["walls are boxes", "rolling is viscous"]}
+    said: set = set()
+    for seed in (1, 2, 3):
+        _show("yade", f"out/seed-{seed}", info, said=said)
+    _show("lammps", "out/lammps", dict(info, differences=["walls are boxes"]), said=said)
+    out = capsys.readouterr().out
+    assert out.count("[yade] difference: walls are boxes") == 1 and out.count("[yade] difference: rolling") == 1
+    assert out.count("[yade] (and the 2 differences above)") == 2
+    assert out.count("[lammps] difference: walls are boxes") == 1     # another engine's own

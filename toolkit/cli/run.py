@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 from .. import engines, runfolder
@@ -96,6 +97,7 @@ def main(args):
                                              args.use_nonempty)))
     worst = 0
     runs = []
+    said: set = set()
     for name, folder, info, error in done:
         if error is not None:    # one engine failing must not stop the others (result.json says failed)
             print(f"[{name}] failed: {error}", file=sys.stderr)
@@ -104,7 +106,7 @@ def main(args):
                 runs.append(folder)
             continue
         runs.append(folder)
-        _show(name, folder, info, print_folder=args.jobs > 1)
+        _show(name, folder, info, print_folder=args.jobs > 1, said=said)
         worst = max(worst, {"ok": common.EXIT_OK, "unstable": common.EXIT_NOT_OK}.get(info["status"], common.EXIT_FAILED))
     if len(runs) > 1:
         from .. import compare
@@ -142,7 +144,9 @@ def _one(name, scene, seed, folder, options, progress, use_nonempty):
         return None, str(exc)
 
 
-def _show(name, folder, info, print_folder=False):
+def _show(name, folder, info, print_folder=False, said: set | None = None):
+    """A run's outcome in two or three lines, and the engine's declared differences: each once per
+    engine in a command (``said`` holds those already printed), not once per packing."""
     ro = info.get("runout") or {}
     dep = ro.get("front_x_deposit")
     where = f" {folder}" if print_folder else ""
@@ -154,8 +158,16 @@ def _show(name, folder, info, print_folder=False):
     threads = _threads_line(info.get("thread_choice"))
     if threads:
         print(f"[{name}] {threads}")
+    said = set() if said is None else said
+    again = 0
     for d in info.get("differences", []):
+        if (name, d) in said:
+            again += 1
+            continue
+        said.add((name, d))
         print(f"[{name}] difference: {d}")
+    if again:
+        print(f"[{name}] (and the {again} difference{'s' if again > 1 else ''} above)")
 
 
 def _threads_line(choice) -> str | None:
@@ -197,18 +209,21 @@ def _parallel(sc, todo, options, args):
 
     # workers from a fork server (toolkit.workers): this process may have started OpenMP's threads already
     seeds = sorted({seed for _, seed, _ in todo})
-    print(f"{len(todo)} runs ({len(seeds)} packings) in {args.jobs} processes")
+    print(f"{len(todo)} runs ({len(seeds)} packings) in {args.jobs} processes", flush=True)
+    t0 = time.perf_counter()
     done = []
     with _Signals(), workers.pool(args.jobs, _child_init, (args.jobs,)) as pool:
         try:
-            for f in as_completed([pool.submit(packing.initial, sc, s, True, False) for s in seeds]):
+            settling = {pool.submit(packing.initial, sc, s, True, False): s for s in seeds}
+            for f in as_completed(settling):    # a log that is not a terminal hears of each one
                 f.result()
+                print(f"packing {settling[f]} ready ({time.perf_counter() - t0:.0f} s)", flush=True)
             futures = {pool.submit(_one, name, sc, seed, folder, options, False, args.use_nonempty):
                        (name, seed, folder) for name, seed, folder in todo}
             for f in as_completed(futures):
                 name, seed, folder = futures[f]
                 info, error = f.result()
-                print(f"[{name}] seed {seed} done -> {folder}")
+                print(f"[{name}] seed {seed} done -> {folder} ({time.perf_counter() - t0:.0f} s)", flush=True)
                 done.append((name, folder, info, error))
         except (KeyboardInterrupt, Interrupted):
             for proc in list(getattr(pool, "_processes", {}).values()):

@@ -10,6 +10,7 @@ import numpy as np
 from .. import physics
 from ..metrics import centre_of_mass
 from ..particles import Particles
+from ..progress import Progress
 from ..errors import SceneError
 from ..geometry import build as build_geometry
 from .solver import Simulation, Unstable
@@ -44,6 +45,8 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
     if own < extra:
         phases.append((None, own))
     d_mean = 2.0 * float(np.mean(p.r)) if len(p) else 0.0
+    bar = Progress(max_time * len(phases), f"settling {scene.label}", enabled=progress, eta=False)
+    done = 0.0      # simulated time of the phases before this one
     for k, (mu, alpha) in enumerate(phases):
         check = k == len(phases) - 1 and len(phases) > 1   # starts from a packing at rest: must stay
         start = _centre(scene, p)
@@ -67,6 +70,8 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
             q, _ = sim.particles()
             speed = np.hypot(q.vx, q.vy)
             quiet = quiet + 1 if len(speed) == 0 or speed.max() < vstop else 0
+            bar.update(done + sim.t, note=f"phase {k + 1} of {len(phases)}, fastest grain "
+                                          f"{float(speed.max(initial=0.0)):.3g} m/s (at rest below {vstop:.3g})")
             if sim.t > t_min and quiet >= QUIET_CHECKS:
                 break
             if check and _moved(scene, q, start) > MAX_DRIFT * d_mean:
@@ -86,6 +91,8 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
             raise not_stable(scene, alpha, sim.t, moved, d_mean, float(speed.max()) if len(speed) else 0.0,
                              vstop, at_rest, check, len(particles) - len(q), own=alpha == own)
         p = Particles.at_rest(q.x, q.y, q.r)
+        done += sim.t
+    bar.close()
     return p
 
 
