@@ -105,7 +105,7 @@ def _plain(obj):
 # reading back: files anyone may have put there
 
 MB = 1 << 20
-LIMITS = {"scene": 16 * MB, "json": 256 * MB, "frame": 4096 * MB, "csv": 4096 * MB}
+LIMITS = {"scene": 16 * MB, "json": 256 * MB, "frame": 4096 * MB, "csv": 4096 * MB, "log": 4096 * MB}
 
 
 def not_regular(path) -> str | None:

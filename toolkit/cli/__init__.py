@@ -9,7 +9,7 @@ from ..engines.base import Interrupted
 from ..errors import RunoutError
 from .common import EXIT_ERROR, EXIT_INTERRUPTED, exit_table
 
-COMMANDS = ("new", "check", "build", "emit", "run", "compare", "animate", "sweep", "validate", "calibrate")
+COMMANDS = ("new", "check", "build", "emit", "run", "importcase", "compare", "animate", "sweep", "validate", "calibrate")
 
 
 def parser() -> argparse.ArgumentParser:

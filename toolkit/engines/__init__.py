@@ -145,7 +145,7 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     ``bundle=False``: leave out the engine's shared inputs (its runners), written once beside the case."""
     from .. import packing
     from ..runfolder import RunFolder
-    from .base import write_scene_copy
+    from .base import write_case_record, write_scene_copy
 
     engine = get(name)
     if engine.inputs_folder is None:
@@ -158,4 +158,77 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
             inputs["bundle"] = False
         script = engine.write(scene, particles, Path(case_dir), seed, **inputs)
         write_scene_copy(scene, case_dir)
+        write_case_record(name, scene, case_dir, seed, {k: v for k, v in inputs.items() if k != "bundle"})
         return script
+
+
+def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
+    """A case folder runout wrote (``emit``, or a run's ``case/``) and someone ran by hand, read into the
+    run folder ``out_dir`` as if runout had run it: result.json, final.csv, frames, segments.csv, which
+    ``compare`` accepts. The case's runout-case.json names the engine, its options and the packing
+    seed; its scene.toml must still have the sha256 recorded there. Every field is checked: a case may
+    come from anyone. Returns result.json's dict."""
+    import json
+
+    from .. import fileio
+    from .. import scene as scene_mod
+    from ..errors import shown
+    from ..geometry import build
+    from ..runfolder import RunFolder
+    from .base import CASE_FORMAT, CASE_RECORD
+    from .codegen import SCENE_COPY
+
+    case = Path(case_dir)
+    rec_path = case / CASE_RECORD
+    if not (rec_path.exists() or rec_path.is_symlink()):
+        raise RunoutError(f"{shown(case)}: no {CASE_RECORD}: not a case folder written by runout (cases written "
+                          f"before runout recorded it can be written again with `runout emit`)")
+    try:
+        rec = json.loads(fileio.read_regular(rec_path, fileio.LIMITS["json"]))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise RunoutError(f"{shown(rec_path)}: not readable ({shown(exc)})") from None
+
+    def bad(key, what):
+        return RunoutError(f"{shown(rec_path)}: {key}: {what}")
+
+    if not isinstance(rec, dict):
+        raise bad("(top)", "must be a JSON object")
+    if rec.get("format") != CASE_FORMAT:
+        raise bad("format", f"must be {CASE_FORMAT!r} (this runout reads that one)")
+    name = rec.get("engine")
+    if not isinstance(name, str) or name not in REGISTRY:
+        raise bad("engine", f"must be one of {', '.join(names())}")
+    engine = get(name)
+    if engine.program is None:
+        raise bad("engine", f"'{name}' runs no case folder: nothing to import")
+    seed = rec.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise bad("seed", "must be a whole number >= 0")
+    opts = rec.get("options", {})
+    if not isinstance(opts, dict) or not all(isinstance(k, str) for k in opts):
+        raise bad("options", "must be a table")
+    odd = [k for k in opts if k not in engine.write_options]
+    if odd:   # only what changes the inputs is recorded; anything else is not runout's
+        raise bad("options", f"{shown(odd[0])} is not an input option of {name} "
+                             f"({', '.join(engine.write_options) or 'it has none'})")
+    try:
+        options = check_options(name, opts)
+    except RunoutError as exc:
+        raise bad("options", str(exc)) from None
+    sha = rec.get("scene_sha256")
+    if not isinstance(sha, str):
+        raise bad("scene_sha256", "must be text")
+    scene = scene_mod.load(case / SCENE_COPY)
+    if scene.sha256 != sha:
+        raise RunoutError(f"{shown(case / SCENE_COPY)}: its sha256 {scene.sha256[:12]} is not the {shown(sha[:12])} "
+                          f"{CASE_RECORD} records: the scene was changed after the case was written, so the "
+                          "case's inputs are not this scene's")
+    out = Path(out_dir)
+    if out.resolve() == case.resolve() or case.resolve() in out.resolve().parents:
+        raise RunoutError(f"-o {shown(out)}: the run folder must lie outside the case folder {shown(case)}")
+    particles = engine.initial(case)     # the case's own packing (not settled again: it may differ)
+    if len(particles) == 0:
+        raise RunoutError(f"{shown(case)}: the case's packing holds no grain")
+    with RunFolder(out, allow_foreign=use_nonempty, what="run folder"):
+        fileio.atomic_write_text(out / "segments.csv", build(scene).to_csv())
+        return engine.import_case(scene, particles, case, out, seed, options, rec)

@@ -424,7 +424,14 @@ class ExternalEngine(Engine):
 
     Subclasses provide :meth:`write`, :meth:`command`, and :meth:`read` (turn the case's outputs into
     frames through the writer and return an :class:`Outcome`); optionally :meth:`parse_line` (progress)
-    and :meth:`engine_dirs` (sub-folders the program writes into)."""
+    and :meth:`engine_dirs` (sub-folders the program writes into); ``log_name``: the log the program
+    writes in the case by itself (LAMMPS' ``log.lammps``), read back when a case run by hand is imported."""
+
+    log_name: str | None = None
+
+    def initial(self, case: Path):
+        """The initial packing (Particles, in the case's order) as the case's own input holds it."""
+        raise NotImplementedError
 
     def command(self, exe: str, script: Path, options: dict) -> list[str]:
         raise NotImplementedError
@@ -445,7 +452,6 @@ class ExternalEngine(Engine):
         return {}
 
     def run(self, scene, particles, out_dir, seed, progress=True, folder=None, **options) -> dict:
-        from ..guards import check_frames
         from ..progress import Progress
 
         out = Path(out_dir)
@@ -465,6 +471,7 @@ class ExternalEngine(Engine):
         case = out / "case"
         script = self.write(scene, particles, case, seed, **inputs)
         write_scene_copy(scene, case)
+        write_case_record(self.name, scene, case, seed, inputs)
         for rel in self.engine_dirs():
             if folder is not None:
                 folder.engine_dir(f"case/{rel}")
@@ -496,6 +503,15 @@ class ExternalEngine(Engine):
         if launched.timed_out:
             timed = launched.failure(self.name) or f"{self.name} ran past the timeout"
             return writer.finish("failed", "failed", timed.replace("the timeout", f"the timeout of {options.get('timeout'):g} s"))
+        return self.collect(scene, out, case, state, launched, writer, plan)
+
+    def collect(self, scene, out: Path, case: Path, state: dict, launched: Launched, writer: RunWriter,
+                plan) -> dict:
+        """Read a finished case into the run folder ``out`` (result.json last): the engine's outputs, the
+        frames' stability check, the rest record. ``run`` calls it after the engine; ``import_case`` on
+        a case someone ran by hand."""
+        from ..guards import check_frames
+
         try:
             outcome = self.read(scene, case, state, launched, writer)
         except (OSError, ValueError, KeyError, IndexError, EngineError) as exc:
@@ -512,6 +528,53 @@ class ExternalEngine(Engine):
             outcome.fields["rest"] = rest_record(state["rest"], plan.dt, outcome.stop,
                                                  outcome.fields.get("energy", writer.info.get("energy")))
         return writer.finish(outcome.status, outcome.stop, outcome.message, outcome.final, **outcome.fields)
+
+
+    def import_case(self, scene, particles, case: Path, out: Path, seed: int, options: dict,
+                    record: dict) -> dict:
+        """A case run by hand (outside runout) read into the run folder ``out``, as :meth:`run`
+        would have: its printed output is read from its log (``log_name``) where the engine has one.
+        ``record``: the case's runout-case.json (what wrote it), kept in result.json's ``imported``."""
+        rmin = float(min(particles.r)) if len(particles) else 0.0
+        inputs = self.input_options(options)
+        writer = RunWriter(out, scene, self.name, "as run by hand (see the log)", seed)
+        plan = physics.schedule(scene, rmin) if len(particles) else None
+        writer.info.update(n_particles=len(particles), dt=plan.dt if plan else None,
+                           dt_crit=plan.dt_crit if plan else None,
+                           differences=self.differences(scene, particles, **inputs), **self.run_fields(options))
+        state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
+                 "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
+        log = case / self.log_name if self.log_name else case / "(no log)"
+        if self.log_name and log.is_file():
+            from ..fileio import LIMITS, read_regular
+
+            text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
+            for line in text.splitlines():
+                self.parse_line(state, line)
+            head = text.split("\n", 1)[0].strip()
+            if head:
+                writer.info["engine_version"] = head[:200]
+        launched = Launched(argv=["(run by hand)"], cwd=case, log=log, returncode=0)
+        writer.info.update(command="(run by hand)", log=str(log),
+                           imported={"case": str(case), "record": record})
+        if "np" in writer.info:
+            writer.info["np"] = None     # the case does not say how it was launched
+        return self.collect(scene, out, case, state, launched, writer, plan)
+
+
+CASE_RECORD = "runout-case.json"     # beside every case's inputs: what wrote it, for `runout import`
+CASE_FORMAT = "runout-case 1"
+
+
+def write_case_record(engine: str, scene, case_dir, seed: int, inputs: dict) -> Path:
+    """runout-case.json: the engine, its input options (YADE's model), the packing seed and the scene's
+    sha256 -- what `runout import` needs to read the case back after a run by hand."""
+    from .. import __version__
+
+    path = Path(case_dir) / CASE_RECORD
+    write_json(path, {"format": CASE_FORMAT, "engine": engine, "options": dict(inputs), "seed": int(seed),
+                      "scene_sha256": scene.sha256, "runout_version": __version__})
+    return path
 
 
 def write_scene_copy(scene, case_dir) -> Path:

@@ -47,6 +47,9 @@ class FamilyEngine(ExternalEngine):
     def engine_dirs(self):
         return ("post",)
 
+    def initial(self, case):
+        return lf.read_data(case / "data" / "particles.data")
+
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}
 

@@ -70,6 +70,47 @@ def data_text(title: str, particles, types, rho, box) -> str:
     return "\n".join(lines) + "\n"
 
 
+def read_data(path: Path) -> Particles:
+    """The particles of a read_data file :func:`data_text` wrote (ids 1..N in order): the initial
+    packing of a case, read back when the case is imported. EngineError names what is wrong."""
+    from ..fileio import LIMITS, read_regular
+
+    try:
+        lines = read_regular(path, LIMITS["csv"]).decode("ascii", "replace").splitlines()
+    except (OSError, ValueError) as exc:
+        raise EngineError(f"{path}: not readable ({exc})") from None
+
+    def section(name: str, width: int) -> np.ndarray:
+        try:
+            start = next(i for i, ln in enumerate(lines) if ln.strip() == name) + 1
+        except StopIteration:
+            raise EngineError(f"{path}: no '{name}' section") from None
+        rows = []
+        for ln in lines[start:]:
+            if not ln.strip():
+                if rows:
+                    break
+                continue
+            parts = ln.split()
+            if len(parts) < width or not parts[0].lstrip("-").isdigit():
+                break
+            try:
+                rows.append([float(x) for x in parts[:width]])
+            except ValueError:
+                raise EngineError(f"{path}: '{name}': not numbers: {ln[:80]!r}") from None
+        a = np.array(rows, float).reshape(-1, width)
+        if not np.all(np.isfinite(a)) or not np.array_equal(a[:, 0], np.arange(1, len(a) + 1)):
+            raise EngineError(f"{path}: '{name}': ids must run 1..N in order, with finite numbers")
+        return a
+
+    atoms = section("Atoms", 7)            # id type diameter density x y z
+    vel = section("Velocities", 7)         # id vx vy vz wx wy wz
+    if len(vel) != len(atoms) or not np.all(atoms[:, 2] > 0):
+        raise EngineError(f"{path}: {len(atoms)} atoms, {len(vel)} velocities, or a diameter <= 0")
+    return Particles(atoms[:, 4].copy(), atoms[:, 5].copy(), atoms[:, 2] / 2.0, vel[:, 1].copy(), vel[:, 2].copy(),
+                     vel[:, 6].copy())
+
+
 @dataclass
 class Thermo:
     """What a run printed, parsed line by line: thermo rows, loop timings, ERROR lines, runout markers."""

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, physics
-from ..errors import EngineError
+from ..errors import EngineError, RunoutError, shown
 from ..physics import MAX_OVERLAP
 from . import yade_native
 from .base import ExternalEngine, Outcome, Program, RunOption, stop_message
@@ -242,8 +242,6 @@ def parameters(scene, particles, seed) -> dict:
 
 def check_model(model) -> str:
     """``model`` (None: the default) as one of MODELS, or a RunoutError naming the choices."""
-    from ..errors import RunoutError
-
     model = DEFAULT_MODEL if model is None else model
     if model not in MODELS:
         raise RunoutError(f"--yade-model {model!r}: must be one of {', '.join(MODELS)}")
@@ -300,7 +298,8 @@ def _readme(scene, particles, seed, model, bundle) -> str:
               "`parameters.json`. This folder is data only: `parameters.json` (the scene's numbers, SI units, "
               "with what each one is under `about`), `particles.txt` (x y r vx vy omega mass inertia per grain) "
               f"and `walls.txt` (wall x0 y0 x1 y1 per segment); `{SCENE_COPY}` is the scene it was written from "
-              f"(`runout run {SCENE_COPY}` runs it again in any engine). Two runners {where} read it, two models of "
+              f"(`runout run {SCENE_COPY}` runs it again in any engine; after a run by hand, `runout import "
+              f"THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`). Two runners {where} read it, two models of "
               "the same scene:", "",
               f"- `{SCRIPT}`, the **exact** model: the reference DEM term by term; the per-contact dashpot, the "
               "rolling law and the checks run in Python every step (10-20x slower than YADE alone);",
@@ -395,6 +394,39 @@ class Yade(ExternalEngine):
 
     def engine_dirs(self):
         return ("out",)
+
+    def import_case(self, scene, particles, case, out, seed, options, record):
+        """As every engine, but the model is the one the runner reports (a committed scene folder runs
+        with either runner), and a run a yade-batch table changed is not the scene's: refused."""
+        path = case / "out" / "summary.json"
+        try:
+            from ..fileio import LIMITS, read_regular
+
+            summary = json.loads(read_regular(path, LIMITS["json"]))
+        except (OSError, ValueError, RecursionError):
+            summary = None      # the read says why the run is not usable
+        if isinstance(summary, dict):
+            if summary.get("model") in MODELS:
+                options = dict(options, model=summary["model"])
+            if summary.get("table"):
+                raise RunoutError(f"{path}: the run was made with a yade-batch table ({shown(summary['table'])}), "
+                                  f"so it is not the scene in {SCENE_COPY}: import a run without one")
+        return super().import_case(scene, particles, case, out, seed, options, record)
+
+    def initial(self, case):
+        """particles.txt: x y r vx vy omega mass inertia per grain."""
+        from ..fileio import LIMITS, read_regular
+        from ..particles import Particles
+
+        path = case / "particles.txt"
+        try:
+            text = read_regular(path, LIMITS["csv"]).decode("ascii", "replace")
+            a = np.loadtxt(text.splitlines(), ndmin=2, comments="#")
+        except (OSError, ValueError) as exc:
+            raise EngineError(f"{path}: not readable as x y r vx vy omega mass inertia rows ({exc})") from None
+        if a.shape[1] != 8 or not np.all(np.isfinite(a)) or not np.all(a[:, 2] > 0):
+            raise EngineError(f"{path}: each row must hold 8 finite numbers, r > 0")
+        return Particles(*(a[:, k].copy() for k in range(6)))
 
     def command(self, exe, script, options):
         return [exe, "-n", "-x", "-j", str(max(int(options.get("threads") or 1), 1)), script.name]

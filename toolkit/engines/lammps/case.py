@@ -559,7 +559,8 @@ def names_json(scene, pl: Plan, seed: int) -> str:
 def readme_text() -> str:
     return (f"LAMMPS case written by runout {__version__} (the scene's names: {NAMES_FILE}). Run it here with:\n"
             f"    lmp -in {DECK}        (MPI: mpirun -np 4 lmp -in {DECK}); dumps go to post/\n"
-            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine.\n")
+            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
+            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n")
 
 
 def write_case(scene, particles, case_dir, seed):

@@ -599,7 +599,8 @@ def run_block(scene, pl: Plan) -> list[str]:
 def readme_text(stem) -> str:
     return (f"LIGGGHTS case of a runout scene (its name and wall names: {NAMES_FILE}). Run it here with:\n"
             f"    liggghts -in {stem}        (MPI: mpirun -np 4 liggghts -in {stem}); dumps go to post/\n"
-            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine.\n")
+            f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
+            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n")
 
 
 def names_json(scene, pl: Plan) -> str:

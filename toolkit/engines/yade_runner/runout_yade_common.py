@@ -155,7 +155,7 @@ def open_scene(model, flags=()):
     if not N:
         fail("%s: particles.txt holds no grains" % CASE)
     os.makedirs(OUT, exist_ok=True)
-    STATE.update(next_out=P.OUT_EVERY, alive=list(range(N)))
+    STATE.update(next_out=P.OUT_EVERY, alive=list(range(N)), model=model)
     ACTIVE_SEGMENTS = np.array([s[1:] for s in SEGMENTS if P.WALL_NAMES[int(s[0])] != P.GATE],
                                dtype=float).reshape(-1, 4)
     SEGMENT_WALL = [P.WALL_NAMES[int(s[0])] for s in SEGMENTS if P.WALL_NAMES[int(s[0])] != P.GATE]
@@ -436,7 +436,8 @@ def run(friction_drop):
     summary = {"status": STATE["status"], "stop": STATE["stop"], "message": STATE["message"], "steps": steps,
                "simulated_time": steps * DT,
                "n_particles": N, "lost": N - len(STATE["alive"]), "wall_seconds": wall_seconds,
-               "yade_version": yade.config.version, "frames": STATE["frames"], "table": dict(TABLE)}
+               "yade_version": yade.config.version, "frames": STATE["frames"], "table": dict(TABLE),
+               "model": STATE.get("model")}
     atomic_write("summary.json", json.dumps(summary, indent=1) + "\n")
     print("RUNOUT-END %s: %s (%d steps in %.3f s)" % (STATE["status"], STATE["message"], steps, wall_seconds))
     sys.stdout.flush()
