@@ -122,3 +122,34 @@ def test_a_yade_folder_run_by_the_native_runner_imports_as_native(tmp_path):
     assert done.returncode == 0, done.stdout[-2000:]
     info = engines.import_case(case, tmp_path / "imported")
     assert info["engine_model"] == "native" and info["status"] == "ok"
+
+
+SLIDER = FEW.replace('duration = 0.005', 'duration = 0.02').replace('output_interval = 0.005', 'output_interval = 0.01')
+
+
+@pytest.mark.parametrize("name", ["liggghts", "lammps"])
+def test_a_var_override_reaches_the_contacts_and_import_refuses_it(tmp_path, name):
+    # a grain sliding on the floor loses mu g t of its speed: -var on the floor's friction must change
+    # that in the deck's contacts, the default must be the scene's, and the overridden run is not the scene
+    from toolkit.engines import lammps_family as lf
+
+    why = engines.get(name).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{name}' not available: {why}")
+    v0, t, g = 0.5, 0.02, 9.81
+    sc = write_scene(tmp_path / "s", SLIDER, [(0.05, 0.002, 0.002, v0, 0.0, 0.0)])
+    names = [n for n, _ in engines.get(name).variables(sc)]
+    assert names[0] == "friction" and names[1].startswith("wall_friction_") and "floor" in names[1]
+    speeds = {}
+    for label, extra in (("scene", []), ("override", ["-var", names[1], "0.1"])):
+        case = tmp_path / label
+        engines.emit(name, sc, case, progress=False)
+        done = subprocess.run(BY_HAND[name] + extra, cwd=case, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stdout[-2000:]
+        _, cols = lf.read_dump(case / "post" / "final.txt")
+        speeds[label] = float(lf.dump_particles(cols)[0].vx[0])
+    assert speeds["scene"] == pytest.approx(v0 - 0.5 * g * t, rel=0.05)        # the floor's own 0.5
+    assert speeds["override"] == pytest.approx(v0 - 0.1 * g * t, rel=0.05)     # the -var's 0.1
+    with pytest.raises(RunoutError, match=f"the run overrode {names[1]} = 0.1"):
+        engines.import_case(tmp_path / "override", tmp_path / "imported")
+    assert engines.import_case(tmp_path / "scene", tmp_path / "imported")["status"] == "ok"

@@ -50,6 +50,35 @@ class FamilyEngine(ExternalEngine):
     def initial(self, case):
         return lf.read_data(case / "data" / "particles.data")
 
+    def variables(self, scene) -> list[tuple[str, float]]:
+        """The deck's override variables (``-var NAME VALUE``) and the scene's values for them."""
+        from ..geometry import build
+        from .codegen import deck_ids
+
+        geometry = build(scene)
+        return lf.override_variables(scene, geometry, list(deck_ids(geometry.owners).values()))
+
+    def var_format(self, value: float) -> str:
+        """How the deck writes a variable's default (its tables' number format)."""
+        raise NotImplementedError
+
+    def import_case(self, scene, particles, case, out, seed, options, record):
+        """As every engine, but a run whose -var changed a scene value is not the scene's: refused."""
+        from ..errors import RunoutError, shown
+        from ..fileio import LIMITS, read_regular
+
+        log = case / self.log_name
+        try:
+            text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
+        except (OSError, ValueError):
+            text = ""           # no log: the read says the run is not usable
+        changed = lf.overridden(text, self.variables(scene), self.var_format)
+        if changed:
+            raise RunoutError(f"{shown(log)}: the run overrode {', '.join(f'{k} = {shown(v)}' for k, v in changed.items())} "
+                              "(-var), so it is not the scene in scene.toml: import a run without overrides, or "
+                              "change the scene and write the case again")
+        return super().import_case(scene, particles, case, out, seed, options, record)
+
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}
 

@@ -70,6 +70,54 @@ def data_text(title: str, particles, types, rho, box) -> str:
     return "\n".join(lines) + "\n"
 
 
+VARS_MARKER = "RUNOUT-VARS"
+
+
+def override_variables(scene, geometry, owner_ids) -> list[tuple[str, float]]:
+    """The deck's ``variable NAME index VALUE`` lines a user may override with ``-var NAME VALUE``:
+    (name, the scene's value). The Coulomb coefficients only -- the grains' ``friction`` and one
+    ``wall_friction_<wall id>`` per wall -- since they change no time step, dashpot, mass or stability
+    bound (as YADE's table columns FRICTION and WALL_FRICTION). Every other value is derived into the
+    deck's tables (dashpots from kn and restitution per pair of masses, the time step from the
+    stiffest mode), so a variable for it would break the model silently. ``owner_ids``: the deck id of
+    each of ``geometry.owners``, in order."""
+    out = [("friction", float(scene.material.friction))]
+    for owner, oid in zip(geometry.owners, owner_ids):
+        out.append((f"wall_friction_{oid}", float(geometry.seg_friction[geometry.segments_of(owner)][0])))
+    return out
+
+
+def variable_lines(variables, fmt) -> list[str]:
+    """The deck block that defines ``variables`` (:func:`override_variables`) with ``fmt`` (the number
+    format the deck's tables use, so a run without -var is the literal deck's) and prints their values,
+    read back by ``runout import``."""
+    lines = ["# Scene values a run may override from the command line (-var NAME VALUE, e.g. -var friction 0.3):",
+             "# the Coulomb coefficients, which change no time step, dashpot, mass or stability bound. Every",
+             "# other value is derived into the tables below: change it in the scene and write the case again."]
+    lines += [f"variable         {name} index {fmt(value)}" for name, value in variables]
+    lines.append(f'print            "{VARS_MARKER} ' + " ".join(f"{name}=${{{name}}}" for name, _ in variables) + '"')
+    return lines
+
+
+def overridden(log_text: str, variables, fmt) -> dict:
+    """{name: value as run} of the variables whose value in a run's log is not the scene's (an
+    unreadable marker counts as overridden: the run cannot be shown to be the scene's)."""
+    line = next((ln for ln in log_text.splitlines() if ln.startswith(VARS_MARKER + " ")), None)
+    if line is None:
+        return {}
+    seen = dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
+    out = {}
+    for name, value in variables:
+        got = seen.get(name)
+        try:
+            same = got is not None and float(got) == float(fmt(value))
+        except ValueError:
+            same = False
+        if not same:
+            out[name] = got
+    return out
+
+
 def read_data(path: Path) -> Particles:
     """The particles of a read_data file :func:`data_text` wrote (ids 1..N in order): the initial
     packing of a case, read back when the case is imported. EngineError names what is wrong."""

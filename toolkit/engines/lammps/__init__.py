@@ -50,6 +50,9 @@ class Lammps(FamilyEngine):
     def write(self, scene, particles, case_dir, seed) -> Path:
         return _case.write_case(scene, particles, Path(case_dir), seed)
 
+    def var_format(self, value):
+        return _case.num(value)
+
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1), "balance": bool(options.get("balance", True))}
 

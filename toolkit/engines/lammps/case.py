@@ -279,20 +279,27 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
                                    ((xmin, xmax), (ymin, ymax), (-pl.z_box, pl.z_box)))
 
 
-def model_words(scene, pl: Plan, friction: float, wall: bool = False) -> str:
-    """The granular model (pair_coeff / ``wall`` fix arguments) with Coulomb coefficient ``friction``."""
+def model_words(scene, pl: Plan, friction: float | str, wall: bool = False) -> str:
+    """The granular model (pair_coeff / ``wall`` fix arguments) with Coulomb coefficient ``friction``
+    (a number, or the reference ``${NAME}`` of one of the deck's override variables)."""
     mat = scene.material
     if pl.tsuji is not None:
         normal = f"hooke {num(mat.kn)} {num(pl.tsuji)} damping tsuji"
     else:
         normal = f"hooke {num(mat.kn)} 0.0 damping velocity"
-    words = f"{normal} tangential linear_history {num(mat.kt)} 0.0 {num(friction)}"
+    mu = friction if isinstance(friction, str) else num(friction)
+    words = f"{normal} tangential linear_history {num(mat.kt)} 0.0 {mu}"
     if pl.roll:
         kr, gr, mur = pl.wall_roll if wall else pl.roll
         words += f" rolling sds {num(kr)} {num(gr)} {num(mur)}"
     if mat.no_tension:
         words += " limit_damping"
     return words
+
+
+def variables(scene, geometry) -> list[tuple[str, float]]:
+    """The deck's override variables (:func:`toolkit.engines.lammps_family.override_variables`)."""
+    return lammps_family.override_variables(scene, geometry, list(deck_ids(geometry.owners).values()))
 
 
 def input_text(scene, pl: Plan, seed: int) -> str:
@@ -343,6 +350,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("#     it stops when a grain is found behind a wall (tunnelling)" +
       (f", or at rest ({pl.rest.words()})." if stop > 0 else "."))
     a("")
+    deck_lines += lammps_family.variable_lines(variables(scene, geometry), num)
+    a("")
     a("# ---- 1. domain")
     a("units            si")
     a("atom_style       sphere")
@@ -368,7 +377,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("")
     a("# ---- 3. contact law")
     a("pair_style       granular")
-    a(f"pair_coeff       * * {model_words(scene, pl, mat.friction)}")
+    a(f"pair_coeff       * * {model_words(scene, pl, '${friction}')}")
     a("")
     a("# ---- 4. walls")
     for pc in pl.pieces:
@@ -389,7 +398,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
                 f"{model_words(scene, pl, friction, True)} region {pc.deck}")
 
     for k, pc in enumerate(pl.pieces):
-        a(wall_fix(k, pc, pc.friction))
+        a(wall_fix(k, pc, f"${{wall_friction_{pl.owner_ids[pc.owner]}}}"))
     a("")
     a("# ---- 5. motion")
     a("fix              integrate all nve/sphere" + (" disc" if scene.shape == "disk" else ""))
@@ -560,7 +569,9 @@ def readme_text() -> str:
     return (f"LAMMPS case written by runout {__version__} (the scene's names: {NAMES_FILE}). Run it here with:\n"
             f"    lmp -in {DECK}        (MPI: mpirun -np 4 lmp -in {DECK}); dumps go to post/\n"
             f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
-            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n")
+            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n"
+            "The Coulomb coefficients are deck variables: -var friction VALUE, -var wall_friction_<wall id> VALUE\n"
+            "(the deck's opening block lists them); every other value is derived into its tables.\n")
 
 
 def write_case(scene, particles, case_dir, seed):

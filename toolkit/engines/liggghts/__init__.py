@@ -55,6 +55,9 @@ class Liggghts(FamilyEngine):
     def write(self, scene, particles, case_dir, seed) -> Path:
         return _case.write_case(scene, particles, Path(case_dir), seed)
 
+    def var_format(self, value):
+        return _case.table_number(value)
+
     def max_speed(self, value):
         return math.sqrt(max(value, 0.0))      # the deck's thermo column is the largest v^2
 

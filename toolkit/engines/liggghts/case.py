@@ -262,9 +262,36 @@ def _matrix(fix_id, prop, mat) -> list[str]:
     n = len(mat)
     out = [f"fix {fix_id} all property/global {prop} peratomtypepair {n} &"]
     for i in range(n):
-        row = " ".join(f"{v:.10g}" for v in mat[i])
+        row = " ".join(v if isinstance(v, str) else table_number(v) for v in mat[i])
         out.append(f"    {row}" + (" &" if i < n - 1 else ""))
     return out
+
+
+def table_number(v) -> str:
+    """The tables' number format (ten significant digits; the override variables' defaults use it too)."""
+    return f"{float(v):.10g}"
+
+
+def friction_cells(pl: Plan, fr, grains: bool = True, walls: bool = True) -> list[list]:
+    """The friction table with the override variables in its grain-grain (``grains``) and grain-wall
+    (``walls``) cells -- after a friction drop, those the drop does not set -- and numbers elsewhere
+    (the wall-wall cells, which no contact uses)."""
+    k = pl.types.k
+    cells: list[list] = [list(row) for row in fr]
+    for a in range(k):
+        for b in range(k):
+            if grains:
+                cells[a][b] = "${friction}"
+    for owner, t in pl.types.wall_type.items():
+        for a in range(k):
+            if walls:
+                cells[a][t - 1] = cells[t - 1][a] = f"${{wall_friction_{pl.ids[owner]}}}"
+    return cells
+
+
+def variables(scene, pl: Plan, geometry) -> list[tuple[str, float]]:
+    """The deck's override variables (:func:`toolkit.engines.lammps_family.override_variables`)."""
+    return lammps_family.override_variables(scene, geometry, [pl.ids[o] for o in geometry.owners])
 
 
 def rolling_model(mat) -> str:
@@ -302,13 +329,20 @@ def check_rolling(scene) -> None:
             f"units; epsd2 (rolling_stiffness = 1, rolling_damping = 0) has no such bound")
 
 
-def properties_text(scene, pl: Plan, geometry, friction=None, wall_friction=None, header="") -> str:
+def properties_text(scene, pl: Plan, geometry, friction=None, wall_friction=None, header="",
+                    variables: bool = False) -> str:
+    """The per-type-pair tables. ``variables``: the friction table names the deck's override variables
+    (``${friction}`` between grains, ``${wall_friction_<id>}`` on each wall) in place of their values."""
     tab = pair_tables(scene, pl.types, geometry, friction, wall_friction)
     names = {"kn": "m_kn", "kt": "m_kt", "gamman": "m_gn", "gammat": "m_gt",
              "coefficientFriction": "m_mu", "coefficientRollingFriction": "m_mur"}
     lines = [header] if header else []
     for prop, fid in names.items():
         if prop == "coefficientRollingFriction" and scene.material.rolling_friction <= 0:
+            continue
+        if prop == "coefficientFriction" and variables:
+            lines += _matrix(fid, prop, friction_cells(pl, tab[prop], grains=friction is None,
+                                                       walls=wall_friction is None))
             continue
         lines += _matrix(fid, prop, tab[prop])
     if rolling_model(scene.material) == "epsd3":
@@ -401,6 +435,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
       f"{pl.total} steps (run.duration = {scene.run.duration:g} s)" +
       (f", stopping at rest: {pl.rest.words()} since release,"
        f" checked every {pl.sample} steps and at the frames." if pl.rest.on else "."))
+    a("")
+    deck_lines += lammps_family.variable_lines(variables(scene, pl, geometry), table_number)
     a("")
     a("# ---- 1. domain")
     a("atom_style       sphere")
@@ -600,7 +636,9 @@ def readme_text(stem) -> str:
     return (f"LIGGGHTS case of a runout scene (its name and wall names: {NAMES_FILE}). Run it here with:\n"
             f"    liggghts -in {stem}        (MPI: mpirun -np 4 liggghts -in {stem}); dumps go to post/\n"
             f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
-            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n")
+            "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n"
+            "The Coulomb coefficients are deck variables: -var friction VALUE, -var wall_friction_<wall id> VALUE\n"
+            "(the deck's opening block lists them); every other value is derived into its tables.\n")
 
 
 def names_json(scene, pl: Plan) -> str:
@@ -618,12 +656,14 @@ def write_case(scene, particles, case_dir, seed) -> "Path":
     stem = DECK
     atomic_write_text(case / "data" / "particles.data", data_text(scene, particles, pl, seed))
     atomic_write_text(case / "data" / "properties.in", properties_text(
-        scene, pl, geometry, header="# per-atom-type-pair contact properties (types: see the input's header)"))
+        scene, pl, geometry, header="# per-atom-type-pair contact properties (types: see the input's header); the "
+                                    "friction table reads the input's override variables", variables=True))
     if pl.drop_step >= 0:
         rel = scene.release
         atomic_write_text(case / "data" / "properties-drop.in", properties_text(
             scene, pl, geometry, friction=rel.friction, wall_friction=rel.wall_friction,
-            header=f"# friction after the drop at t = {rel.at:g} s: the same fix IDs, so they replace the tables"))
+            header=f"# friction after the drop at t = {rel.at:g} s: the same fix IDs, so they replace the tables",
+            variables=True))
     for o in geometry.owners:
         write_stl(case / "meshes" / f"{pl.ids[o]}.stl", geometry, geometry.segments_of(o), pl.z_half)
     # LIGGGHTS writes its dumps into post/ but makes no folder: a file keeps it in a copy or a clone
