@@ -98,14 +98,12 @@ def test_disk_mass_and_inertia_are_the_disk_s(tmp_path):
 
 
 @pytest.mark.parametrize("field", safety.FIELDS)
-def test_no_scene_string_reaches_the_deck(field):
+def test_no_scene_string_reaches_the_deck(field, tmp_path):
     # LAMMPS joins '&' lines before stripping comments and has `shell` and `python`: below the loader's
     # validation, every hostile string in every string field must leave the deck, the data file and the
     # README the same but for the derived [A-Za-z0-9_] ids; the names go to names.json only
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        sc = write_scene(Path(tmp), safety.SCENE, [(0.0, 0.0015, 0.001), (-0.004, 0.0015, 0.001)])
+    # (the packing file stays: the deck's header names the scene's sha256, which reads it)
+    sc = write_scene(tmp_path, safety.SCENE, [(0.0, 0.0015, 0.001), (-0.004, 0.0015, 0.001)])
     parts = packing.Particles.at_rest([0.0, -0.004], [0.0015, 0.0015], [0.001, 0.001])
 
     def texts(s):
