@@ -281,3 +281,40 @@ def test_the_sweeps_verdicts_are_runout_compares_on_the_same_runs(local, tmp_pat
     (got,) = local["tables"]["verdicts"]
     for key in ("reference", "group", "rows", "descriptive", "paired", "paired_seeds", "holm_m", "alpha"):
         assert got[key] == want[key], key
+
+
+def test_a_shard_runs_from_the_plan_alone_when_the_scene_file_is_gone(local, tmp_path):
+    # a plan copied to a cluster carries its scenes in manifest.json: the scene file it was made from
+    # may be elsewhere or gone (it used to be copied into each run's inputs/, and the shard failed)
+    col = tmp_path / "col"
+    shutil.copytree(Path(local["scene"]).parent, col, ignore=shutil.ignore_patterns(".runout-cache"))
+    _plan(local, tmp_path / "warm")                 # the first plan exists: its packings are settled
+    plan = tmp_path / "plan"
+    shutil.copytree(local["root"] / "first-plan" / "cache", plan / "cache")
+    shutil.copyfile(local["root"] / "first-plan" / ".runout-study.json", plan / ".runout-study.json")
+    assert cli_main(["sweep", str(col / "scene.toml"), *VARY, "--jobs", "1", "--plan", str(plan)]) == 0
+    shutil.rmtree(col)
+    assert cli_main(["sweep", "--run", str(plan), "--shard", "1/2", "--jobs", "1"]) == 0
+    copies = sorted(plan.glob("runs/*/seed-*/inputs/scene.toml"))
+    assert copies and any("friction = 0.2" in c.read_text() for c in copies)   # the point's scene, not the base
+
+
+def test_the_slurm_array_asks_for_an_estimated_time_and_memory_and_logs_per_job(local, tmp_path, capsys):
+    # a job without --time gets the partition's default (often too short); logs named by array job and task
+    plan = _plan(local, tmp_path, "--emit-slurm", "--shards", "9")
+    err = capsys.readouterr().err
+    assert "--shards 9 for 4 runs: 4 array tasks of one run each" in err        # no task left with nothing
+    lines = (plan / "slurm" / "shards.sbatch").read_text().splitlines()
+    assert "#SBATCH --array=0-3" in lines and f"#SBATCH --output={plan.resolve()}/slurm/shard-%A_%a.out" in lines
+    (time_line,) = [x for x in lines if x.startswith("#SBATCH --time=")]
+    h, m, s = (int(v) for v in time_line.split("=")[1].split(":"))
+    assert 10 <= 60 * h + m <= 60 and s == 0          # start-up, then twice one small column at 2e6 steps/s
+    (mem_line,) = [x for x in lines if x.startswith("#SBATCH --mem=")]
+    assert 200 <= int(mem_line.split("=")[1].rstrip("M")) <= 4096
+
+
+def test_an_sbatch_time_replaces_the_estimate(local, tmp_path):
+    plan = _plan(local, tmp_path, "--emit-slurm", "--shards", "2", "--sbatch=--time=02:00:00", "--sbatch=--mem=1G")
+    lines = (plan / "slurm" / "shards.sbatch").read_text().splitlines()
+    assert [x for x in lines if x.startswith("#SBATCH --time")] == ["#SBATCH --time=02:00:00"]
+    assert [x for x in lines if x.startswith("#SBATCH --mem")] == ["#SBATCH --mem=1G"]

@@ -189,3 +189,41 @@ def test_an_output_folder_that_cannot_be_made_is_a_named_error(tmp_path, scene):
     blocker.write_text("x")
     with pytest.raises(RunoutError, match="cannot create"):
         engines.simulate("ref", scene, blocker / "run", progress=False)
+
+
+def _race(path: str, barrier, results, rounds: int):
+    """Take the lock at the barrier's release, as another process does the same; say who won."""
+    import os as _os
+    from pathlib import Path as _Path
+
+    from toolkit import runfolder as rf
+
+    lock = _Path(path) / rf.LOCK
+    for k in range(rounds):
+        barrier.wait()
+        try:
+            rf._take(lock, {"pid": _os.getpid()})
+            results.put((k, _os.getpid()))
+            barrier.wait()                 # both have tried: the winner lets go
+            lock.unlink()
+        except FileExistsError:
+            barrier.wait()
+        barrier.wait()
+
+
+def test_two_processes_taking_one_lock_at_once_never_both_get_it(tmp_path):
+    # the lock is a hard link of a complete file (NFS-safe): at each of 40 simultaneous tries exactly
+    # one of two processes holds the folder, and no private file is left behind
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    barrier, results = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_race, args=(str(tmp_path), barrier, results, 40)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert all(p.exitcode == 0 for p in procs)
+    wins = [results.get(timeout=5) for _ in range(40)]
+    assert results.empty() and sorted(k for k, _ in wins) == list(range(40))
+    assert list(tmp_path.iterdir()) == []

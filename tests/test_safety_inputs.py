@@ -594,3 +594,21 @@ def test_cli_refusal_has_no_traceback_end_to_end(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "toolkit", "run", str(write(tmp_path, text)), "-o",
                            str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--allow-large" in proc.stderr
+
+
+def test_a_jobs_cgroup_limit_is_found_below_the_root(tmp_path):
+    # a SLURM job's memory limit sits in its own cgroup: v2 (unified) and v1 (the memory controller)
+    from toolkit import machine
+
+    proc = tmp_path / "cgroup"
+    root = tmp_path / "fs"
+    (root / "system.slice" / "job_7" / "step_0").mkdir(parents=True)
+    (root / "system.slice" / "job_7" / "memory.max").write_text("1073741824\n")
+    (root / "system.slice" / "job_7" / "step_0" / "memory.max").write_text("max\n")
+    proc.write_text("0::/system.slice/job_7/step_0\n")
+    assert machine.cgroup_limits(str(proc), str(root)) == [1073741824]
+    (root / "memory" / "slurm" / "uid_0" / "job_8").mkdir(parents=True)
+    (root / "memory" / "slurm" / "uid_0" / "job_8" / "memory.limit_in_bytes").write_text("2147483648\n")
+    (root / "memory" / "memory.limit_in_bytes").write_text("9223372036854771712\n")    # v1's "unlimited"
+    proc.write_text("12:cpu:/\n4:memory:/slurm/uid_0/job_8\n")
+    assert machine.cgroup_limits(str(proc), str(root)) == [2147483648]

@@ -9,20 +9,50 @@ from pathlib import Path
 
 
 def memory() -> int:
-    """Bytes of memory this process may use: physical memory, or the cgroup's limit if smaller."""
+    """Bytes of memory this process may use: physical memory, or the smallest limit of the cgroups
+    this process is in (a SLURM job's, a container's) if smaller."""
     limits = []
     try:
         limits.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):
         pass
-    for f in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+    limits += cgroup_limits()
+    return min(limits) if limits else 2**62
+
+
+def cgroup_limits(proc: str = "/proc/self/cgroup", root: str = "/sys/fs/cgroup") -> list[int]:
+    """The memory limits (bytes) on this process: those of its own cgroup (``proc`` names it) and of
+    every cgroup above it, cgroup v2 (``memory.max``) and v1 (``memory.limit_in_bytes``) -- a job's
+    limit sits in its own cgroup, not in the root one."""
+    try:
+        lines = Path(proc).read_text().splitlines()
+    except OSError:
+        lines = []
+    files = []
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        _, controllers, path = parts
+        rel = Path(path.lstrip("/"))
+        if controllers == "":                          # v2: one unified tree
+            base, name = Path(root), "memory.max"
+        elif "memory" in controllers.split(","):       # v1: the memory controller's own tree
+            base, name = Path(root) / "memory", "memory.limit_in_bytes"
+        else:
+            continue
+        for up in [rel, *rel.parents]:
+            files.append(base / up / name)
+    files += [Path(root) / "memory.max", Path(root) / "memory" / "memory.limit_in_bytes"]
+    out = []
+    for f in dict.fromkeys(files):
         try:
-            text = Path(f).read_text().strip()
+            text = f.read_text().strip()
         except OSError:
             continue
-        if text.isdigit() and int(text) < 2**60:
-            limits.append(int(text))
-    return min(limits) if limits else 2**62
+        if text.isdigit() and int(text) < 2**60:       # "max" and v1's huge "unlimited" are no limit
+            out.append(int(text))
+    return out
 
 
 def free_disk(folder) -> int | None:

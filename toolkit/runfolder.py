@@ -16,6 +16,7 @@ with a named error; a lock whose process no longer runs on this host is taken ov
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import socket
@@ -219,7 +220,7 @@ class RunFolder:
         me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
         for _ in range(3):
             try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+                _take(lock, me)
             except FileExistsError:
                 holder = _read_lock(lock)
                 if holder is not None and _alive(holder):
@@ -234,8 +235,6 @@ class RunFolder:
                 continue
             except OSError as exc:
                 raise RunoutError(f"{self.path}: cannot write into the {self.what} ({exc.strerror or exc})") from None
-            with os.fdopen(fd, "w") as fh:
-                json.dump(me, fh)
             self._locked = True
             return
         raise RunoutError(f"{self.path}: cannot take the folder's lock {lock}")
@@ -247,13 +246,41 @@ class RunFolder:
             self._locked = False
 
 
+def _take(lock: Path, me: dict):
+    """Create ``lock`` holding ``me``, or raise FileExistsError if it exists.
+
+    A complete private file is hard-linked to the lock's name: link() makes the name or fails, also on
+    NFS, where O_CREAT|O_EXCL is not atomic across clients (a run folder on /shared); a reply lost on
+    the way is told by the private file's link count. The lock is never seen half-written. Where the
+    file system has no hard links, O_EXCL is the fallback."""
+    tmp = lock.with_name(f"{lock.name}.{socket.gethostname()}.{os.getpid()}.{threading.get_ident()}."
+                         f"{os.urandom(4).hex()}")
+    tmp.write_text(json.dumps(me))
+    try:
+        try:
+            os.link(tmp, lock)
+        except FileExistsError:
+            raise
+        except OSError as exc:
+            if tmp.stat().st_nlink == 2:       # the link was made; its reply was lost
+                return
+            if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK, errno.EXDEV):
+                raise
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)   # no hard links here
+            with os.fdopen(fd, "w") as fh:
+                json.dump(me, fh)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
 def foreign_problem(path, what: str = "output folder") -> str | None:
     """Why runout may not write into ``path`` without --use-nonempty (it holds files and no manifest of
     runout's), or None. A check to make before any work, the same that opening the folder makes."""
     p = Path(path)
     if not p.is_dir() or (p / MANIFEST).exists() or (p / MANIFEST).is_symlink():
         return None
-    foreign = [c.name for c in p.iterdir() if c.name not in _HIDDEN]
+    foreign = [c.name for c in p.iterdir() if c.name not in _HIDDEN and not c.name.startswith(LOCK + ".")]
     if not foreign:
         return None
     names = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")

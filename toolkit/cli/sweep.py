@@ -2,6 +2,8 @@
 on a cluster ``--plan DIR`` [``--emit-slurm``], ``--run DIR --shard I/N`` and ``--collect DIR``."""
 from __future__ import annotations
 
+import sys
+
 from .. import engines, sweep
 from ..errors import RunoutError
 from . import common
@@ -170,7 +172,14 @@ def main(args):
         print(f"planned {len(p.tasks)} runs in {p.root} (manifest.json); {n} packings settled into {p.cache}")
         if args.emit_slurm:
             shards = args.shards or max(1, -(-len(p.tasks) // 8))
-            paths = sweep.emit_slurm(p.root, shards, args.throttle, args.sbatch, jobs=args.jobs or 1)
+            if shards > len(p.tasks):   # an array task with no run would only queue and exit
+                print(f"note: --shards {shards} for {len(p.tasks)} runs: {len(p.tasks)} array tasks of one run each "
+                      "(more would run nothing)", file=sys.stderr)
+                shards = max(len(p.tasks), 1)
+            from ..sweep.executors import slurm_resources
+
+            need = slurm_resources(p.tasks, shards, args.jobs or 1)
+            paths = sweep.emit_slurm(p.root, shards, args.throttle, args.sbatch, jobs=args.jobs or 1, resources=need)
             print(f"SLURM: bash {paths['submit.sh']} submits {paths['shards.sbatch'].name} ({shards} array tasks) "
                   f"and then {paths['collect.sbatch'].name}")
         else:

@@ -6,7 +6,6 @@ when a guard trips, so its frames need no checking afterwards.
 """
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 
@@ -39,18 +38,17 @@ class Reference(Engine):
 
 
 def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
+    """inputs/: the scene as this run read it (not the file it came from, which a sweep point changes
+    and a cluster shard may not have), its packing file, and the grains it started from."""
+    from .base import write_scene_copy
+    from .codegen import SCENE_COPY
+
     inputs = out_dir / "inputs"
-    copies = [scene.path] + ([scene.packing.file] if scene.packing.file is not None else [])
-    for src in copies:
-        dest = inputs / src.name
-        if folder is not None:
-            folder.before_write(dest)
-        inputs.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, dest)
+    write_scene_copy(scene, inputs)
     write_csv(inputs / "initial.csv", particles)
     atomic_write_text(inputs / "README.md",
                       f"# Reference DEM run (packing seed {int(seed)})\n\n"
-                      f"Rerun it with `runout run {scene.path.name} --seed {int(seed)} -o rerun` in this folder. "
+                      f"Rerun it with `runout run {SCENE_COPY} --seed {int(seed)} -o rerun` in this folder. "
                       f"`initial.csv` holds the grains it started from (the shared, settled packing).\n")
 
 

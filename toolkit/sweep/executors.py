@@ -8,6 +8,7 @@ or race for its cache file.
 """
 from __future__ import annotations
 
+import math
 import re
 import shlex
 import sys
@@ -173,11 +174,45 @@ def sbatch_option(text: str) -> str:
     return opt
 
 
+# what a shard's --time and --mem are estimated from (budget.estimate of each run): a rate every engine
+# reaches on one core (LIGGGHTS and LAMMPS serial: 3e6-7e6 particle-steps/s here; the reference more),
+# twice over, plus a start-up (Python, numba's compile, reading the plan)
+SLURM_RATE = 2e6              # particle-steps/s per process
+SLURM_STARTUP_S = 600.0
+SLURM_MARGIN = 2.0
+
+
+def slurm_resources(tasks, shards: int, jobs: int) -> tuple[int, int]:
+    """(seconds, bytes) to ask SLURM for one array task: the largest shard's runs (``jobs`` at a
+    time) at :data:`SLURM_RATE`, and ``jobs`` of the largest run's working set, with a margin."""
+    from .. import budget, scene as scene_mod
+
+    cost, mem = [], []
+    for t in tasks:
+        est = budget.estimate(scene_mod.from_dict(t.raw, t.path), t.seed)
+        cost.append(float(est.particles) * est.steps)        # settled already: the plan settled them
+        mem.append(est.memory_bytes)
+    per_shard = -(-len(tasks) // shards)
+    worst = sorted(cost, reverse=True)[:per_shard]
+    seconds = SLURM_STARTUP_S + SLURM_MARGIN * sum(worst) / (SLURM_RATE * max(jobs, 1))
+    memory = int(SLURM_MARGIN * max(mem, default=0) * max(jobs, 1))
+    return int(math.ceil(seconds)), memory
+
+
+def _slurm_time(seconds: int) -> str:
+    """SLURM's D-HH:MM:SS, rounded up to whole minutes."""
+    minutes = -(-seconds // 60)
+    d, rest = divmod(minutes, 24 * 60)
+    return (f"{d}-" if d else "") + f"{rest // 60:02d}:{rest % 60:02d}:00"
+
+
 def emit_slurm(root, shards: int, throttle: int | None = None, sbatch=(), jobs: int = 1,
-               python: str | None = None) -> dict:
+               python: str | None = None, resources: tuple[int, int] | None = None) -> dict:
     """Write ROOT/slurm/: ``shards.sbatch`` (a job array, one shard per task, at most ``throttle``
     at once), ``collect.sbatch`` (the tables) and ``submit.sh`` (submits both, the collect after the
-    array with ``afterany``, so it reports whatever finished). Returns their paths."""
+    array with ``afterany``, so it reports whatever finished). ``resources``: (seconds, bytes) an array
+    task asks for (:func:`slurm_resources`) as ``--time`` and ``--mem``, unless ``sbatch`` sets them.
+    Logs are ``shard-%A_%a.out``: a resubmission does not overwrite the last one's. Returns their paths."""
     root = Path(root).resolve()
     if shards < 1:
         raise SweepError(f"--shards {shards}: must be >= 1")
@@ -193,7 +228,17 @@ def emit_slurm(root, shards: int, throttle: int | None = None, sbatch=(), jobs: 
     array = f"0-{shards - 1}" + (f"%{throttle}" if throttle else "")
     head = ["#!/bin/bash"]
     shard_lines = head + ["#SBATCH --job-name=runout-sweep", f"#SBATCH --array={array}",
-                          f"#SBATCH --cpus-per-task={jobs}", f"#SBATCH --output={slurm}/shard-%a.out"]
+                          f"#SBATCH --cpus-per-task={jobs}", f"#SBATCH --output={slurm}/shard-%A_%a.out"]
+    given = {o.split("=", 1)[0].split(" ", 1)[0] for o in opts}
+    if resources is not None:
+        seconds, memory = resources
+        # (a comment of its own line: sbatch reads the rest of an #SBATCH line as arguments)
+        if not given & {"--time", "-t"}:
+            shard_lines += ["## --time: runout's estimate for the largest shard; --sbatch=--time=... overrides",
+                            f"#SBATCH --time={_slurm_time(seconds)}"]
+        if memory > 0 and not given & {"--mem", "--mem-per-cpu"}:
+            shard_lines += ["## --mem: runout's estimate of the largest run's memory x --jobs; --sbatch=--mem=... "
+                            "overrides", f"#SBATCH --mem={-(-memory // 2**20)}M"]
     shard_lines += [f"#SBATCH {o}" for o in opts]
     shard_lines += ["# one shard of the plan per array task; a rerun keeps the runs that finished",
                     "set -euo pipefail",
@@ -201,7 +246,7 @@ def emit_slurm(root, shards: int, throttle: int | None = None, sbatch=(), jobs: 
                     f'exec "$PY" -m toolkit sweep --run {q_root} --shard "$((SLURM_ARRAY_TASK_ID + 1))/{shards}" '
                     f'--jobs "${{SLURM_CPUS_PER_TASK:-{jobs}}}"', ""]
     collect_lines = head + ["#SBATCH --job-name=runout-collect", "#SBATCH --cpus-per-task=1",
-                            f"#SBATCH --output={slurm}/collect.out"]
+                            f"#SBATCH --output={slurm}/collect-%j.out"]
     collect_lines += [f"#SBATCH {o}" for o in opts if not o.startswith(("--array", "--cpus-per-task", "-a"))]
     collect_lines += ["# the tables and plots of whatever finished; names what is missing",
                       "set -euo pipefail",
@@ -213,7 +258,7 @@ def emit_slurm(root, shards: int, throttle: int | None = None, sbatch=(), jobs: 
                     f"jid=$(sbatch --parsable {q_shards})",
                     'jid="${jid%%;*}"',
                     f'sbatch --dependency="afterany:$jid" {q_collect}',
-                    f'echo "shards: job $jid; then the collect: {slurm}/collect.out"', ""]
+                    f'echo "shards: job $jid (logs {slurm}/shard-${{jid}}_*.out); then the collect: {slurm}/collect-JOBID.out"', ""]
     paths = {}
     for name, lines in (("shards.sbatch", shard_lines), ("collect.sbatch", collect_lines),
                         ("submit.sh", submit_lines)):
