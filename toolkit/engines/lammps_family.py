@@ -133,7 +133,7 @@ def read_data(path: Path) -> Particles:
             start = next(i for i, ln in enumerate(lines) if ln.strip() == name) + 1
         except StopIteration:
             raise EngineError(f"{path}: no '{name}' section") from None
-        rows = []
+        rows: list[list[float]] = []
         for ln in lines[start:]:
             if not ln.strip():
                 if rows:

@@ -258,7 +258,8 @@ def emit_slurm(root, shards: int, throttle: int | None = None, sbatch=(), jobs: 
                     f"jid=$(sbatch --parsable {q_shards})",
                     'jid="${jid%%;*}"',
                     f'sbatch --dependency="afterany:$jid" {q_collect}',
-                    f'echo "shards: job $jid (logs {slurm}/shard-${{jid}}_*.out); then the collect: {slurm}/collect-JOBID.out"', ""]
+                    f'echo "shards: job $jid (logs {slurm}/shard-${{jid}}_*.out); then the collect: '
+                    f'{slurm}/collect-JOBID.out"', ""]
     paths = {}
     for name, lines in (("shards.sbatch", shard_lines), ("collect.sbatch", collect_lines),
                         ("submit.sh", submit_lines)):
