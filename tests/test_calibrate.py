@@ -38,6 +38,8 @@ def test_a_target_reads_its_metric_value_and_sigma(spec, value, sigma):
     ("front_q95=nan", "finite"),
     ("front_q95=0.1±-0.01", "sigma must be >= 0"),
     ("front_q95=0.1±x%", "not a number"),
+    ("com_travel=1e308±1e308", "at most 1e\\+30 in magnitude"),      # value + sigma would overflow
+    ("com_travel=0.1±1e31", "at most 1e\\+30 in magnitude"),
 ])
 def test_a_bad_target_is_refused_by_name(spec, words):
     with pytest.raises(C.CalibrationError, match=words):

@@ -612,3 +612,24 @@ def test_a_jobs_cgroup_limit_is_found_below_the_root(tmp_path):
     (root / "memory" / "memory.limit_in_bytes").write_text("9223372036854771712\n")    # v1's "unlimited"
     proc.write_text("12:cpu:/\n4:memory:/slurm/uid_0/job_8\n")
     assert machine.cgroup_limits(str(proc), str(root)) == [2147483648]
+
+
+def test_an_unknown_numba_threading_layer_is_named_and_replaced_not_a_traceback():
+    # NUMBA_THREADING_LAYER=bogus made numba raise a ValueError at the first parallel region, mid-run
+    code = ("import os, numba, numpy as np\n"
+            "import toolkit.dem.jit\n"
+            "def f(a):\n"
+            "    s = 0.0\n"
+            "    for i in numba.prange(len(a)):\n"
+            "        s += a[i]\n"
+            "    return s\n"
+            "f = numba.njit(parallel=True)(f)\n"
+            "print(numba.config.THREADING_LAYER, os.environ['NUMBA_THREADING_LAYER'], f(np.ones(64)))\n")
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, NUMBA_THREADING_LAYER="bogus", PYTHONPATH=str(root))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["omp", "omp", "64.0"]
+    assert "NUMBA_THREADING_LAYER='bogus' is not a threading layer numba knows" in done.stderr

@@ -75,7 +75,12 @@ def _float(text: str, what: str, spec: str, option: str) -> float:
         raise CalibrationError(f"{option} {spec}: {what} {text!r} is not a number") from None
     if not math.isfinite(v):
         raise CalibrationError(f"{option} {spec}: {what} {text!r} must be finite")
+    if abs(v) > MAX_MAGNITUDE:   # the scene's own bound: sums and squares of it stay finite
+        raise CalibrationError(f"{option} {spec}: {what} {text!r} must be at most {MAX_MAGNITUDE:g} in magnitude")
     return v
+
+
+MAX_MAGNITUDE = 1e30
 
 
 def known_metrics() -> dict:

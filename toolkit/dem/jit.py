@@ -32,7 +32,18 @@ from numba import njit
 
 JIT_OPTIONS = {"cache": True, "fastmath": False, "nogil": True, "error_model": "numpy", "boundscheck": False}
 
-if "NUMBA_THREADING_LAYER" not in os.environ:
+# the names numba 0.5x-0.6x takes (threading layers, and its selection rules): anything else makes
+# numba raise a ValueError at the first parallel region, deep inside a run
+NUMBA_LAYERS = ("default", "safe", "forksafe", "threadsafe", "omp", "tbb", "workqueue")
+_asked = os.environ.get("NUMBA_THREADING_LAYER")
+if _asked is None:
+    numba.config.THREADING_LAYER = "omp"
+elif _asked.strip().lower() not in NUMBA_LAYERS:
+    import sys
+
+    print(f"note: NUMBA_THREADING_LAYER={_asked!r} is not a threading layer numba knows "
+          f"({', '.join(NUMBA_LAYERS)}): the reference DEM uses omp", file=sys.stderr)
+    os.environ["NUMBA_THREADING_LAYER"] = "omp"     # numba reads its environment again as it compiles
     numba.config.THREADING_LAYER = "omp"
 
 THREADS_ENV = "RUNOUT_THREADS"   # caps the reference DEM's threads (e.g. when runs share the cores)
