@@ -283,6 +283,16 @@ class RunWriter:
         self.scene = scene
         self.info = base_info(scene, engine, version, seed)
         self._frames: FrameWriter | None = None
+        self.closed = False        # every grain started enclosed by walls (:meth:`watch_enclosure`)
+
+    def watch_enclosure(self, particles):
+        """Note whether every grain starts enclosed by walls (toolkit.geometry.enclosure): then a grain
+        that leaves the domain went through a wall, and :meth:`finish` says so whatever the engine did."""
+        from ..geometry import build
+        from ..geometry.enclosure import closed_in
+
+        self.closed = closed_in(self.scene, build(self.scene), particles)
+        self.info["closed_in"] = self.closed
 
     def frame(self, t: float, particles, ids, extra: dict | None = None):
         if self._frames is None:
@@ -300,6 +310,14 @@ class RunWriter:
             raise ValueError(f"stop reason {stop!r} not in {STOPS}")
         info = self.info
         info.update(fields)
+        lost = info.get("lost") or 0
+        if status == "ok" and self.closed and lost:
+            frac = self.scene.run.dt_fraction
+            status, stop, final = "unstable", "unstable", None
+            message = (f"unstable: {lost} of {info.get('n_particles')} grains left the domain, though every grain "
+                       "started enclosed by walls (the gate left out): they went through a wall (tunnelling); "
+                       f"dt = {info.get('dt') or 0:.4g} s = {frac:g} x dt_crit: try run.dt_fraction = "
+                       f"{min(frac / 2, 0.2):g}, or walls and grains stiff enough for the loads")
         info.update(status=status, stop=stop, at_rest=stop == "at_rest", message=message)
         if status == "ok" and final is not None:
             p, ids = final
@@ -463,6 +481,7 @@ class ExternalEngine(Engine):
         writer.info.update(n_particles=len(particles), dt=plan.dt if plan else None,
                            dt_crit=plan.dt_crit if plan else None,
                            differences=self.differences(scene, particles, **inputs), **self.run_fields(options))
+        writer.watch_enclosure(particles)
         assert self.program is not None, f"engine '{self.name}' is external: it needs its Program"
         exe = self.program.path()
         if exe is None:
@@ -542,6 +561,7 @@ class ExternalEngine(Engine):
         writer.info.update(n_particles=len(particles), dt=plan.dt if plan else None,
                            dt_crit=plan.dt_crit if plan else None,
                            differences=self.differences(scene, particles, **inputs), **self.run_fields(options))
+        writer.watch_enclosure(particles)
         state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
                  "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
         log = case / self.log_name if self.log_name else case / "(no log)"

@@ -33,8 +33,9 @@ class Reference(Engine):
         from ..dem.solver import Simulation
 
         sim = Simulation(scene, particles, threads=options.get("threads"))
-        return run_simulation(scene, particles, RunWriter(out, scene, self.name, self.version(), seed), progress,
-                              sim=sim)
+        writer = RunWriter(out, scene, self.name, self.version(), seed)
+        writer.watch_enclosure(particles)
+        return run_simulation(scene, particles, writer, progress, sim=sim)
 
 
 def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):

@@ -1,0 +1,91 @@
+"""A closed box: which grains start enclosed by walls, so that one leaving the domain went through a wall."""
+from __future__ import annotations
+
+import pytest
+
+from toolkit import engines
+from toolkit.geometry import build
+from toolkit.geometry.enclosure import closed_in, strays
+from toolkit.particles import Particles
+from conftest import write_scene
+
+BOX = """
+    [scene]
+    name = "box"
+    gravity = [0.0, {g}]
+    [material]
+    density = 2650.0
+    kn = 1.0e4
+    kt = 5.0e3
+    [[slope]]
+    id = "floor"
+    kind = "polyline"
+    points = [[0.0, 0.0], [0.1, 0.0]]
+    [[wall]]
+    id = "left"
+    points = [[0.0, 0.0], [0.0, 0.06]]
+    [[wall]]
+    id = "right"
+    points = [[0.1, 0.0], [0.1, 0.06]]
+    [[wall]]
+    id = "lid"
+    points = [[{lid0}, 0.06], [0.1, 0.06]]
+    [packing]
+    region = [[0.01, 0.01], [0.09, 0.01], [0.09, 0.04], [0.01, 0.04]]
+    radius = [0.002, 0.003]
+    settle = false
+    [release]
+    kind = "{release}"
+    {gate}
+    [domain]
+    bounds = [[-0.02, -0.02], [0.12, 0.08]]
+    [run]
+    duration = 0.01
+    output_interval = 0.005
+"""
+
+
+def box(tmp_path, g=-9.81, lid0=0.0, release="none", gate=""):
+    return write_scene(tmp_path, BOX.format(g=g, lid0=lid0, release=release, gate=gate))
+
+
+def grains(*xy, r=0.002):
+    return Particles.at_rest([p[0] for p in xy], [p[1] for p in xy], [r] * len(xy))
+
+
+def test_grains_in_a_box_of_four_walls_are_closed_in(tmp_path):
+    sc = box(tmp_path)
+    assert closed_in(sc, build(sc), grains((0.05, 0.02), (0.02, 0.05)))
+
+
+def test_a_gap_narrower_than_a_grain_keeps_the_box_closed_and_a_wider_one_opens_it(tmp_path):
+    # the lid starts 0.5 mm from the left wall: a 2 mm grain cannot pass; 8 mm it can
+    narrow, wide = box(tmp_path / "a", lid0=0.0005), box(tmp_path / "b", lid0=0.008)
+    assert closed_in(narrow, build(narrow), grains((0.05, 0.02)))
+    assert not closed_in(wide, build(wide), grains((0.05, 0.02)))
+
+
+def test_a_gate_does_not_close_a_box_it_opens_at_the_release(tmp_path):
+    sc = box(tmp_path, release="gate", gate='wall = "lid"')
+    assert not closed_in(sc, build(sc), grains((0.05, 0.02)))
+
+
+def test_a_grain_outside_the_box_the_others_fill_is_a_stray(tmp_path):
+    sc = box(tmp_path)
+    inside = [(0.02 + 0.01 * k, 0.02) for k in range(6)]
+    assert strays(sc, build(sc), grains(*inside, (0.05, 0.07))) == 1     # above the lid, in the open
+    assert not closed_in(sc, build(sc), grains(*inside, (0.05, 0.07)))
+    assert strays(sc, build(sc), grains(*inside)) == 0
+
+
+@pytest.mark.parametrize("name", engines.names())
+def test_grains_driven_out_of_a_closed_box_are_tunnelling_in_every_engine(tmp_path, name):
+    # gravity 1e6 m/s^2 into the floor: every grain goes through it and out of the domain; an engine that
+    # counts them as lost (LAMMPS did, and ended ok) must end unstable, since the box has no way out
+    why = engines.get(name).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{name}' not available: {why}")
+    sc = box(tmp_path / "s", g=-1.0e6)
+    info = engines.simulate(name, sc, tmp_path / "out", progress=False)
+    assert info["status"] == "unstable", info["message"]
+    assert any(w in info["message"] for w in ("tunnelling", "overlap exceeded", "crossed", "went through"))
