@@ -17,9 +17,10 @@ import numpy as np
 MAX_CELLS = 4_000_000    # the grid's size is bounded: larger domains get coarser cells
 
 
-def start_components(scene, geometry, x, y, rmin: float) -> tuple[np.ndarray, np.ndarray]:
+def start_components(scene, geometry, x, y, rmin: float, resolve: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(component id of each grain's start, whether that component is enclosed), ids into the second
-    array; an id of -1 is a grain outside the domain."""
+    array; an id of -1 is a grain outside the domain. ``resolve=False``: a grain on a wall's cell gets
+    -2 instead of the part of the nearest free cell (which costs a distance transform of the grid)."""
     from scipy import ndimage
 
     (x0, y0), (x1, y1) = scene.domain.bounds
@@ -42,14 +43,17 @@ def start_components(scene, geometry, x, y, rmin: float) -> tuple[np.ndarray, np
     edge = set(np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))) - {0}
     enclosed = np.array([lab not in edge for lab in range(count + 1)])
     enclosed[0] = False
-    # a grain whose cell is a wall's takes the part of the nearest free cell
-    _, (ni, nj) = ndimage.distance_transform_edt(blocked, return_indices=True)
     gi = np.floor((np.asarray(x, float) - x0) / cell).astype(np.int64)
     gj = np.floor((np.asarray(y, float) - y0) / cell).astype(np.int64)
     inside = (gi >= 0) & (gi < nx) & (gj >= 0) & (gj < ny)
     comp = np.full(len(gi), -1, np.int64)
     ci, cj = gi[inside], gj[inside]
-    comp[inside] = labels[ni[ci, cj], nj[ci, cj]]
+    if resolve:
+        # a grain whose cell is a wall's takes the part of the nearest free cell
+        _, (ni, nj) = ndimage.distance_transform_edt(blocked, return_indices=True)
+        comp[inside] = labels[ni[ci, cj], nj[ci, cj]]
+    else:
+        comp[inside] = np.where(blocked[ci, cj], -2, labels[ci, cj])
     return comp, enclosed
 
 
@@ -58,7 +62,12 @@ def closed_in(scene, geometry, particles) -> bool:
     domain but through a wall. False for an empty packing."""
     if len(particles) == 0:
         return False
-    comp, enclosed = start_components(scene, geometry, particles.x, particles.y, float(np.min(particles.r)))
+    args = (scene, geometry, particles.x, particles.y, float(np.min(particles.r)))
+    comp, enclosed = start_components(*args, resolve=False)
+    free = comp >= 0
+    if np.any(comp == -1) or not np.all(enclosed[comp[free]]):
+        return False        # (most scenes, open to the sky: no distance transform needed)
+    comp, enclosed = start_components(*args)
     return bool(np.all(comp >= 0) and np.all(enclosed[np.maximum(comp, 0)]))
 
 
