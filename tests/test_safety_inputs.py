@@ -291,6 +291,30 @@ def test_cache_cut_at_a_row_boundary_is_rebuilt_with_a_note(tmp_path, monkeypatc
     assert len(list((tmp_path / "cache").glob("packing-*.csv"))) == 1
 
 
+@pytest.mark.parametrize("forge, words", [
+    (lambda rows: rows[0].__setitem__(2, "-0.01"), "on the other side of a wall"),      # y: below the floor
+    (lambda rows: rows[0].__setitem__(1, "5.0"), "outside domain.bounds"),               # x
+    (lambda rows: rows[0].__setitem__(3, "0.0025001"), "radii that are not the generated packing's"),
+])
+def test_a_forged_cache_with_a_valid_checksum_is_settled_again(tmp_path, monkeypatch, counted_settling, capsys,
+                                                               forge, words):
+    # anyone can write a file and its checksum: a cache must also be what settling could have made
+    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
+    sc = scene_mod.from_dict({**base_raw(), "packing": {**base_raw()["packing"], "settle": True}}, tmp_path / "s.toml")
+    first = packing.initial(sc)
+    (cached,) = (tmp_path / "cache").glob("packing-*.csv")
+    head, *body = cached.read_text().splitlines()
+    assert head == "id,x,y,r,vx,vy,omega"
+    rows = [line.split(",") for line in body]
+    forge(rows)
+    data = ("\n".join([head] + [",".join(r) for r in rows]) + "\n").encode()
+    cached.unlink()
+    (cached.parent / f"{cached.stem.rsplit('-', 1)[0]}-{packing._checksum(data)}.csv").write_bytes(data)
+    again = packing.initial(sc)
+    assert len(counted_settling) == 2 and np.array_equal(again.y, first.y)
+    assert words in capsys.readouterr().err
+
+
 def test_intact_cache_is_used(tmp_path, monkeypatch, counted_settling):
     # the checksum costs a read, not a settling
     monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))

@@ -188,7 +188,15 @@ def cached(scene, seed: int, look_only: bool = False):
                 _note(f"the cached packing {f} {exc}: not used")
             continue
         if _checksum(data) == f.stem.rsplit("-", 1)[-1]:
-            return f if look_only else read_csv(f)
+            if look_only:
+                return f
+            p = read_csv(f)
+            why = implausible(scene, seed, p)
+            if why is None:
+                return p
+            # a checksum proves the file is whole, not that settling made it (anyone can write both)
+            _note(f"the cached packing {f} {why}: not what settling makes of this scene; settling it again")
+            continue
         if look_only:
             continue
         _note(f"the cached packing {f} does not match its checksum (cut short or changed): settling it again")
@@ -197,6 +205,56 @@ def cached(scene, seed: int, look_only: bool = False):
         except OSError:
             pass
     return None
+
+
+def implausible(scene, seed: int, p: Particles) -> str | None:
+    """Why ``p`` cannot be the settled packing of ``seed`` (None if it can): settling keeps the
+    generated grains in order and drops only those that leave, so the radii are a subsequence of the
+    generated ones; every grain stays inside the domain, finite; and none crosses a wall on the way
+    (the straight path from its generated place to its settled one cuts no segment)."""
+    start = generate(scene, seed)
+    arrays = np.vstack([p.x, p.y, p.r])
+    if not np.all(np.isfinite(arrays)):
+        return "holds a position or radius that is not finite"
+    (x0, y0), (x1, y1) = scene.domain.bounds
+    if np.any((p.x < x0) | (p.x > x1) | (p.y < y0) | (p.y > y1)):
+        return "holds a grain outside domain.bounds"
+    idx = np.empty(len(p), np.int64)
+    j = 0
+    for i, r in enumerate(p.r):            # greedy: the radii in the generated order
+        while j < len(start) and start.r[j] != r:
+            j += 1
+        if j == len(start):
+            return "holds radii that are not the generated packing's, in its order"
+        idx[i] = j
+        j += 1
+    from .geometry import build
+
+    seg = build(scene).seg
+    crossed = _paths_crossing(np.stack([start.x[idx], start.y[idx]], 1), np.stack([p.x, p.y], 1), seg)
+    if crossed >= 0:
+        return f"has grain {crossed} on the other side of a wall from where it was generated"
+    return None
+
+
+def _paths_crossing(a, b, seg, chunk: int = 1 << 21) -> int:
+    """The first i whose path a[i] -> b[i] properly crosses a segment of ``seg`` (rows x0 y0 x1 y1), or -1."""
+    if len(seg) == 0 or len(a) == 0:
+        return -1
+    s0, s1 = seg[:, :2], seg[:, 2:]
+    d = s1 - s0
+    step = max(chunk // len(seg), 1)
+    for k in range(0, len(a), step):
+        p0, p1 = a[k:k + step, None, :], b[k:k + step, None, :]
+        e = p1 - p0
+
+        def cross(u, v):
+            return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+        hit = ((cross(d, p0 - s0) * cross(d, p1 - s0) < 0) & (cross(e, s0 - p0) * cross(e, s1 - p0) < 0)).any(axis=1)
+        if hit.any():
+            return int(k + np.flatnonzero(hit)[0])
+    return -1
 
 
 def cache_problem(scene) -> str | None:
