@@ -175,11 +175,43 @@ def test_inconclusive_verdicts_name_the_packings_that_would_settle_them(same):
 def test_the_report_leads_with_the_mass_based_headline_table(same):
     rep, _ = same
     text = rep.read_text()
-    assert text.index("## Headline verdicts") < text.index("## Other judged metrics") \
+    assert text.index("## Headline verdicts") < text.index("## Secondary metrics") \
         < text.index("## Descriptive metrics (never judged)")
-    head = text[text.index("## Headline verdicts"):text.index("## Other judged metrics")]
-    assert "| front_q50 |" in head and "| com_travel |" in head and "front_x_deposit" not in head
+    head = text[text.index("## Headline verdicts"):text.index("## Secondary metrics")]
+    assert "| front_q90 |" in head and "| com_travel |" in head and "front_x_deposit" not in head
+    assert "| front_q50 |" not in head                     # secondary: its own table below
+    first = head.split("\n")[2]
+    assert first.startswith("**packings 11-20 vs packings 1-10: ") and "within the headline family" in first
     assert "agree" not in text
+
+
+@pytest.mark.slow
+def test_holm_runs_within_each_family_so_secondary_metrics_do_not_dilute_the_headline(same):
+    # 4 headline p-values are adjusted among themselves: a secondary metric changes none of them
+    _, data = same
+    (v,) = data["verdicts"]
+    assert v["holm"]["headline"] == v["holm_m"] == 4 and v["holm"]["secondary"] >= 10
+    head = [r for r in v["rows"] if r["family"] == "headline"]
+    assert [r["metric"] for r in head] == list(verdicts.HEADLINE_FAMILY) == v["headline_family"]
+    np.testing.assert_allclose([r["p_adjusted"] for r in head], S.holm(np.array([r["p"] for r in head])))
+    assert {r["family"] for r in v["rows"]} == {"headline", "secondary"}
+
+
+@pytest.mark.slow
+def test_a_users_question_declares_its_own_headline_family(runs, capsys):
+    # --metrics: the metrics a question is about are the family Holm runs over, and lead the report
+    from toolkit.cli import main as cli
+
+    out = runs["root"] / "question"
+    argv = ["compare", "a=" + str(runs["base"][0]), "a=" + str(runs["base"][1]), "b=" + str(runs["base"][2]),
+            "b=" + str(runs["base"][3]), "--metrics", "front_q95,depth_max", "-o", str(out)]
+    assert cli(argv) == 0
+    (v,) = compare.read_metrics(out)["verdicts"]
+    assert v["headline_family"] == ["front_q95", "depth_max"] and v["holm"]["headline"] == 2
+    assert "headline family, Holm over 2" in capsys.readouterr().out
+    for bad, words in (("front_x", "descriptive"), ("front_q9", "did you mean"), (",", "at least one")):
+        assert cli(["compare", str(runs["base"][0]), str(runs["base"][1]), "--metrics", bad, "-o", str(out)]) == 2
+        assert words in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -483,6 +515,7 @@ def test_animate_writes_a_gif_with_a_frame_per_output(runs):
         assert im.n_frames == len(results.read(runs["base"][0]).frames)
 
 
+@pytest.mark.slow
 def test_two_models_of_one_engine_are_two_groups_never_pooled(runs):
     # YADE's exact and native models are different physics: pooled into one "yade" group their
     # spread would be the models' difference, and each model's declared differences its own
@@ -500,6 +533,7 @@ def test_two_models_of_one_engine_are_two_groups_never_pooled(runs):
     assert "| yade native | yade native | " in rep.read_text()
 
 
+@pytest.mark.slow
 def test_the_report_and_metrics_json_say_what_made_them(same, runs):
     # a number in a report traces to the code, the command and the engines that made it
     import toolkit

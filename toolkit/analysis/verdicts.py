@@ -1,11 +1,11 @@
 """The metrics a comparison judges, and the verdicts on them.
 
-:data:`METRICS` is the catalogue: every scalar metric of a run with its unit, role (headline, verdict,
-descriptive) and default tolerance (docs/results.md lists them). :func:`judge_pair` turns two groups
+:data:`METRICS` is the catalogue: every scalar metric of a run with its unit, role (the headline or
+the secondary family, or descriptive) and default tolerance (docs/results.md lists them). :func:`judge_pair` turns two groups
 of runs into one verdict per judged metric -- equivalent, differ or inconclusive -- by the difference
 of the means and its confidence interval (Welch's t, or the paired t where both groups ran the same
-packings), two one-sided tests against the tolerance, and Holm's adjustment across the pair's metrics
-(:mod:`toolkit.stats`). :func:`group_stats` is the one implementation of a group's statistics.
+packings), two one-sided tests against the tolerance, and Holm's adjustment within each family of the
+pair's metrics (:mod:`toolkit.stats`). :func:`group_stats` is the one implementation of a group's statistics.
 """
 from __future__ import annotations
 
@@ -23,40 +23,47 @@ class Metric:
     key: str
     unit: str
     what: str
-    role: str                 # headline | verdict | descriptive
+    role: str                 # headline | secondary | descriptive: the family it is judged in, or never judged
     tolerance: tuple | None   # ("rel", fraction of the reference mean) | ("abs", in the unit) | None
     deposit: bool = True      # read from the final state: final only for a run at rest
     scale: str | None = None  # a relative tolerance is a fraction of this metric's reference mean (default: its own)
 
 
-# Every scalar metric of a run. headline: mass-based, judged and shown first; verdict: judged;
-# descriptive: shown with its difference and interval, never judged (a single grain decides it, or it
-# repeats a judged one). Tolerances are what a verification would call the same: a few per cent for
-# fronts and travel, more for depths and energies whose seed scatter is larger; absolute for fractions
-# and ratios near 1. The fronts' relative tolerance is a fraction of the runout (front_q95): measured
-# from the release, front_q50 sits near zero where half the mass stays behind a gate, and a fraction
-# of itself would demand sub-grain agreement.
+# Every scalar metric of a run, in two judged families and one shown only. Holm's adjustment runs within a
+# family, so the headline answer is not diluted by the many secondary metrics (with one family of 17, a +14
+# % change of front_q90 at raw p 0.046 was inconclusive). The headline family is four mass-based measures of
+# four aspects of a runout, each robust to a handful of grains: how far the bulk went (front_q90), how far
+# its centre went (com_travel, the energy line), the mobility ratio used in practice (h_over_l) and the
+# deposit's shape (deposit_area: a change that keeps the fronts but thins or piles the deposit). secondary:
+# every other judged metric -- the other fronts and depths, which repeat those four in part, segregation,
+# and the energies and times, which describe the flow rather than the runout. descriptive: shown with its
+# difference and interval, never judged (a single grain decides it, or it repeats a judged one). `runout
+# compare --metrics A,B,...` declares another headline family. Tolerances are what a verification would call
+# the same: a few per cent for fronts and travel, more for depths and energies whose seed scatter is larger;
+# absolute for fractions and ratios near 1. The fronts' relative tolerance is a fraction of the runout
+# (front_q95): measured from the release, front_q50 sits near zero where half the mass stays behind a gate,
+# and a fraction of itself would demand sub-grain agreement.
 METRICS = (
-    Metric("front_q50", "m", "front of 50 % of the deposited mass, along the path from the release", "headline",
+    Metric("front_q50", "m", "front of 50 % of the deposited mass, along the path from the release", "secondary",
            ("rel", 0.05), scale="front_q95"),
     Metric("front_q90", "m", "front of 90 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
-    Metric("front_q95", "m", "front of 95 % of the deposited mass", "headline", ("rel", 0.05), scale="front_q95"),
+    Metric("front_q95", "m", "front of 95 % of the deposited mass", "secondary", ("rel", 0.05), scale="front_q95"),
     Metric("com_travel", "m", "travel of the deposited mass's centre along the path", "headline", ("rel", 0.05)),
     Metric("h_over_l", "-", "H/L: top of the released mass to the bed under the q95 front", "headline", ("rel", 0.05)),
-    Metric("deposit_length", "m", "extent of the central 90 % of the mass (q95 - q05 front)", "headline", ("rel", 0.05),
+    Metric("deposit_length", "m", "extent of the central 90 % of the mass (q95 - q05 front)", "secondary", ("rel", 0.05),
            scale="front_q95"),
     Metric("deposit_area", "m^2", "area under the deposit's surface where it is >= half a diameter of solid thick",
            "headline", ("rel", 0.10)),
-    Metric("depth_max", "m", "largest deposit depth", "headline", ("rel", 0.10)),
-    Metric("depth_mean", "m", "mean deposit depth over the deposit", "headline", ("rel", 0.10)),
-    Metric("mass_behind_release", "-", "fraction of the deposited mass behind the release", "headline", ("abs", 0.03)),
-    Metric("com_h_over_l", "-", "drop of the centre of mass over its horizontal travel", "verdict", ("rel", 0.05)),
-    Metric("upper_over_lower", "-", "mean radius, upper / lower third of the deposit", "verdict", ("abs", 0.05)),
-    Metric("front_over_tail", "-", "mean radius, front / rear third of the deposit", "verdict", ("abs", 0.05)),
-    Metric("potential_released", "J", "potential energy released", "verdict", ("rel", 0.05)),
-    Metric("kinetic_peak", "J", "peak kinetic energy", "verdict", ("rel", 0.10), deposit=False),
-    Metric("t_kinetic_peak", "s", "time of the kinetic-energy peak", "verdict", ("rel", 0.10), deposit=False),
-    Metric("time_to_rest", "s", "time to rest (kinetic energy below 1 % of its peak)", "verdict", ("rel", 0.15)),
+    Metric("depth_max", "m", "largest deposit depth", "secondary", ("rel", 0.10)),
+    Metric("depth_mean", "m", "mean deposit depth over the deposit", "secondary", ("rel", 0.10)),
+    Metric("mass_behind_release", "-", "fraction of the deposited mass behind the release", "secondary", ("abs", 0.03)),
+    Metric("com_h_over_l", "-", "drop of the centre of mass over its horizontal travel", "secondary", ("rel", 0.05)),
+    Metric("upper_over_lower", "-", "mean radius, upper / lower third of the deposit", "secondary", ("abs", 0.05)),
+    Metric("front_over_tail", "-", "mean radius, front / rear third of the deposit", "secondary", ("abs", 0.05)),
+    Metric("potential_released", "J", "potential energy released", "secondary", ("rel", 0.05)),
+    Metric("kinetic_peak", "J", "peak kinetic energy", "secondary", ("rel", 0.10), deposit=False),
+    Metric("t_kinetic_peak", "s", "time of the kinetic-energy peak", "secondary", ("rel", 0.10), deposit=False),
+    Metric("time_to_rest", "s", "time to rest (kinetic energy below 1 % of its peak)", "secondary", ("rel", 0.15)),
     Metric("front_q99", "m", "front of 99 % of the mass (a handful of grains)", "descriptive", ("rel", 0.05), scale="front_q95"),
     Metric("travel_angle", "deg", "travel angle atan(h_over_l)", "descriptive", ("rel", 0.05)),
     Metric("front_x_deposit", "m", "x of the end of the continuous deposit (first gap)", "descriptive", None),
@@ -83,7 +90,7 @@ def metric_info(key: str) -> Metric:
             return m
     if key.startswith(MASS_FRACTION):
         curve = key[len(MASS_FRACTION):]
-        return Metric(key, "-", f"fraction of the deposited mass ahead of the release on '{curve}'", "headline",
+        return Metric(key, "-", f"fraction of the deposited mass ahead of the release on '{curve}'", "secondary",
                       MASS_FRACTION_TOLERANCE)
     raise KeyError(key)
 
@@ -208,12 +215,45 @@ def metric_values(rms, key):
     return vals, dropped
 
 
-def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA) -> dict:
+FAMILIES = ("headline", "secondary")
+HEADLINE_FAMILY = tuple(m.key for m in METRICS if m.role == "headline")
+
+
+def family_of(key: str, headline=None) -> str | None:
+    """The family ``key`` is judged in: "headline" (``headline``, the metrics a user's question names,
+    else :data:`HEADLINE_FAMILY`), "secondary", or None for a descriptive metric."""
+    role = metric_info(key).role
+    if role == "descriptive":
+        return None
+    return "headline" if key in (HEADLINE_FAMILY if headline is None else headline) else "secondary"
+
+
+def check_headline(keys) -> tuple:
+    """A headline family a user names (``--metrics``): judged metrics, known, at least one."""
+    keys = tuple(dict.fromkeys(k.strip() for k in keys if k.strip()))
+    if not keys:
+        raise RunoutError("--metrics: name at least one metric (e.g. --metrics front_q90,com_travel)")
+    for k in keys:
+        try:
+            role = metric_info(k).role
+        except KeyError:
+            import difflib
+
+            near = difflib.get_close_matches(k, [m.key for m in METRICS], 1)
+            raise RunoutError(f"--metrics: no metric '{k}'" + (f" (did you mean {near[0]}?)" if near else "")) from None
+        if role == "descriptive":
+            raise RunoutError(f"--metrics: {k} is descriptive (a grain or two decide it): it is never judged")
+    return keys
+
+
+def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA, headline=None) -> dict:
     """Verdicts of group b against the reference group a on each metric of ``keys``.
 
-    Returns ``rows`` (one per judged metric, in the order of ``keys``), ``descriptive`` (the same
-    numbers without a verdict), ``paired`` (whether the paired test was used), ``dropped`` (runs left
-    out and why) and ``holm_m`` (how many p-values Holm's adjustment counted)."""
+    Returns ``rows`` (one per judged metric, in the order of ``keys``, each with its ``family``),
+    ``descriptive`` (the same numbers without a verdict), ``paired`` (whether the paired test was used),
+    ``dropped`` (runs left out and why), ``holm`` ({family: how many p-values Holm's adjustment counted
+    in it}: Holm runs within each family) and ``holm_m`` (the headline family's). ``headline``: the
+    metrics of the headline family (default :data:`HEADLINE_FAMILY`)."""
     tolerances = dict(tolerances or {})
     seeds = paired_seeds(rms_a, rms_b)
     rows, desc = [], []
@@ -236,7 +276,8 @@ def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA) -> dic
         else:
             tol = resolve_tolerance(spec, ma, mb)
         ga, gb = group_stats(list(a), tol or 0.0), group_stats(list(b), tol or 0.0)
-        row = {"metric": key, "unit": mi.unit, "what": mi.what, "role": mi.role, "test": None,
+        row = {"metric": key, "unit": mi.unit, "what": mi.what, "role": mi.role, "family": family_of(key, headline),
+               "test": None,
                "n_a": len(a), "n_b": len(b), "mean_a": ma, "mean_b": mb, "sd_a": ga["sd"], "sd_b": gb["sd"],
                "difference": (mb - ma) if ma is not None and mb is not None else None,
                "interval": None, "interval_tost": None, "tolerance": tol, "tolerance_spec": tolerance_text(spec, scale),
@@ -261,12 +302,17 @@ def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA) -> dic
         else:
             row["note"] = "not measured in both groups"
         (rows if mi.role != "descriptive" else desc).append(row)
-    pv = np.array([r["p"] if r["p"] is not None else np.nan for r in rows])
-    adj = S.holm(pv) if len(pv) else pv
-    m = int(np.isfinite(pv).sum())
-    for r, pa in zip(rows, adj):
-        if np.isfinite(pa):
-            r["p_adjusted"] = float(pa)
+    holm_m = {}
+    for fam in FAMILIES:
+        members = [r for r in rows if r["family"] == fam]
+        pv = np.array([r["p"] if r["p"] is not None else np.nan for r in members])
+        adj = S.holm(pv) if len(pv) else pv
+        holm_m[fam] = int(np.isfinite(pv).sum())
+        for r, pa in zip(members, adj):
+            if np.isfinite(pa):
+                r["p_adjusted"] = float(pa)
+    for r in rows:
+        m = holm_m[r["family"]]
         split = any(f.startswith("clusters") for f in r["flags"])
         if r["p"] is None:
             r["verdict"] = "inconclusive"
@@ -295,7 +341,8 @@ def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA) -> dic
                 dropped.append({"run": str(rm.path), "side": label, "engine": rm.engine, "seed": rm.seed,
                                 "stop": rm.stop, "metrics": "deposit", "reason": rm.why})
     return {"rows": rows, "descriptive": desc, "paired": seeds is not None, "paired_seeds": seeds,
-            "dropped": dropped, "holm_m": m, "alpha": alpha}
+            "dropped": dropped, "holm_m": holm_m["headline"], "holm": holm_m, "alpha": alpha,
+            "headline_family": [r["metric"] for r in rows if r["family"] == "headline"]}
 
 
 def metric_keys(groups) -> list:

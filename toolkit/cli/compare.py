@@ -29,6 +29,9 @@ def add(sub):
     p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
                    help="a metric's tolerance: a percentage of the reference mean (front_q50=3%%) or an "
                         "absolute value in its unit (depth_max=0.002); repeatable (defaults: docs/results.md)")
+    p.add_argument("--metrics", default=None, metavar="A,B,...",
+                   help="the headline family for your question: these metrics are judged under their own Holm "
+                        "adjustment and lead the report (default: front_q90, com_travel, h_over_l, deposit_area)")
     p.set_defaults(func=main)
 
 
@@ -69,12 +72,13 @@ def main(args):
     from ..runfolder import RunFolder
 
     tolerances = dict(verdicts.parse_tolerance(s) for s in args.tolerance)
+    headline = verdicts.check_headline(args.metrics.split(",")) if args.metrics is not None else None
     scenes = [load_scene(s) for s in args.scene]
     runs = parse_runs(args.runs)
     refuse_report_among_inputs(Path(args.out), runs)
     with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
         report = compare.compare(runs, Path(args.out), across_scenes=args.across_scenes,
-                                 scenes=scenes, tolerances=tolerances)
+                                 scenes=scenes, tolerances=tolerances, headline=headline)
     for line in markdown.headline_lines(compare.read_metrics(report.parent)):
         print(line)
     print(f"report: {report}")

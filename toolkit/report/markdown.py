@@ -73,21 +73,28 @@ def _mean_sd(r, side) -> str:
     return f"{_fmt(m)} ± {_fmt(sd)} ({n})"
 
 
+def _family(r) -> str:
+    """A verdict row's family (rows of an older metrics.json have only a role)."""
+    return r.get("family") or ("headline" if r.get("role") == "headline" else "secondary")
+
+
 def headline_lines(data, roles=("headline",)) -> list[str]:
     """The verdicts of each pair in a few lines (from a comparison's metrics.json, :func:`read_metrics`):
     what is equivalent, what differs (by how much, with its interval), what is inconclusive and how
-    many packings per group would settle it; and which runs were dropped. ``roles``: the metrics
-    shown (headline only by default; add "verdict" for every judged one). ``runout run --engine all``
-    and ``runout compare`` print these."""
+    many packings per group would settle it; and which runs were dropped. ``roles``: the families
+    shown (the headline family by default; add "secondary" for every judged metric). ``runout run
+    --engine all`` and ``runout compare`` print these."""
     out = []
     if not data["verdicts"]:
         out.append(f"one group ({data['reference']}): nothing to compare against")
     for v in data["verdicts"]:
-        rows = [r for r in v["rows"] if r["role"] in roles]
+        rows = [r for r in v["rows"] if _family(r) in roles]
         by = {w: [r for r in rows if r["verdict"] == w] for w in S.VERDICTS}
         na = max((r["n_a"] for r in rows), default=0)
         nb = max((r["n_b"] for r in rows), default=0)
-        head = f"{v['group']} vs {v['reference']} ({'paired t' if v['paired'] else 'Welch t'}, {nb} and {na} runs):"
+        head = (f"{v['group']} vs {v['reference']} ({'paired t' if v['paired'] else 'Welch t'}, {nb} and {na} runs; "
+                f"headline family, Holm over {v.get('holm', {}).get('headline', v['holm_m'])}): "
+                + answer(rows))
         out.append(head)
         if by["equivalent"]:
             out.append("  equivalent: " + ", ".join(f"{r['metric']} (within {r['tolerance_spec']})" for r in by["equivalent"]))
@@ -112,6 +119,21 @@ def headline_lines(data, roles=("headline",)) -> list[str]:
     return out
 
 
+def answer(rows) -> str:
+    """The pair's answer on a family in words: the same where every metric is equivalent, different
+    where any differs, else open, with how many are settled."""
+    n = len(rows)
+    differ = [r["metric"] for r in rows if r["verdict"] == "differ"]
+    same = [r for r in rows if r["verdict"] == "equivalent"]
+    if not n:
+        return "nothing judged"
+    if differ:
+        return f"DIFFER on {', '.join(differ)} ({len(same)} of {n} equivalent)"
+    if len(same) == n:
+        return f"EQUIVALENT on all {n}"
+    return f"INCONCLUSIVE ({len(same)} of {n} equivalent, none differs)"
+
+
 def _verdict_table(page, v, rows):
     a, b = v["reference"], v["group"]
     page.append(f"| metric | unit | {a} mean ± sd (n) | {b} mean ± sd (n) | difference [95 % CI] | tolerance | "
@@ -134,18 +156,21 @@ def pair_markdown(v, roles=("headline",)) -> list[str]:
     ``group``): the counts of each verdict, the runs dropped from the deposit metrics and the table of
     the metrics of ``roles``. The comparison's report and the sweep's tables both write them so."""
     page = []
-    words = {w: [r["metric"] for r in v["rows"] if r["verdict"] == w] for w in S.VERDICTS}
+    rows = [r for r in v["rows"] if _family(r) in roles]
+    words = {w: [r["metric"] for r in rows if r["verdict"] == w] for w in S.VERDICTS}
     test = "paired t: the same packings, seeds " + ", ".join(map(str, v["paired_seeds"])) if v["paired"] else "Welch t"
-    page.append(f"**{v['group']} vs {v['reference']}** ({test}; "
-             f"Holm over {v['holm_m']} p-values): "
-             + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
-                         for w in S.VERDICTS) + ".")
+    holm = v.get("holm", {}).get("headline", v["holm_m"]) if roles == ("headline",) else v.get("holm", {}).get(
+        roles[0], v["holm_m"])
+    page.append(f"**{v['group']} vs {v['reference']}: {answer(rows)}** ({test}; Holm over {holm} p-values "
+                f"within the {roles[0]} family): "
+                + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
+                            for w in S.VERDICTS) + ".")
     page.append("")
     if v["dropped"]:
         page.append("Dropped from the deposit metrics (deposit not final): " + "; ".join(
             f"`{x['run']}` ({x['side']}, seed {x['seed']}: {x['reason']})" for x in v["dropped"]))
         page.append("")
-    _verdict_table(page, v, [r for r in v["rows"] if r["role"] in roles])
+    _verdict_table(page, v, rows)
     return page
 
 
@@ -157,11 +182,13 @@ def comparison_markdown(data, groups, figures) -> str:
              f"the paired t where both groups ran the same packings). **equivalent**: the difference lies within "
              f"the metric's tolerance (two one-sided tests at {d['alpha']:g}: the "
              f"{100 * (1 - 2 * d['alpha']):g} % interval inside ±tolerance). **differ**: the difference is "
-             f"significant (Holm-adjusted p < {d['alpha']:g} across the pair's judged metrics) and larger than "
+             f"significant (Holm-adjusted p < {d['alpha']:g} within the metric's family) and larger than "
              f"the tolerance. **inconclusive**: neither - the packings per group that would settle it are given "
              f"(80 % power, if the means and spreads stay as observed); also where a group splits into clusters "
-             f"({d['clusters']}) or holds one run. Headline metrics come from the deposited mass; metrics a "
-             f"single grain decides are descriptive, never judged.")
+             f"({d['clusters']}) or holds one run. The headline family ("
+             f"{', '.join(d.get('headline_family', []))}) is judged apart from the secondary one, so many "
+             f"secondary metrics do not dilute its answer; metrics a single grain decides are descriptive, never "
+             f"judged.")
     page.append("")
     page.append("## Headline verdicts")
     page.append("")
@@ -171,12 +198,13 @@ def comparison_markdown(data, groups, figures) -> str:
     for v in data["verdicts"]:
         page += pair_markdown(v)
     if data["verdicts"]:
-        page.append("## Other judged metrics")
+        page.append("## Secondary metrics")
+        page.append("")
+        page.append("Every other judged metric, in a family of its own: Holm's adjustment runs within it, so these "
+                    "verdicts neither dilute nor lean on the headline ones.")
         page.append("")
         for v in data["verdicts"]:
-            page.append(f"**{v['group']} vs {v['reference']}**")
-            page.append("")
-            _verdict_table(page, v, [r for r in v["rows"] if r["role"] != "headline"])
+            page += pair_markdown(v, roles=("secondary",))
         page.append("## Descriptive metrics (never judged)")
         page.append("")
         page.append("Positions and fronts that one grain (or one bridge of grains) can decide; shown with the "

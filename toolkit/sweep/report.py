@@ -184,7 +184,7 @@ def verdicts(plan, row_of) -> list:
 
     def nothing(v, note):
         v.update(rows=[], descriptive=[], paired=False, paired_seeds=None, dropped=[], holm_m=0,
-                 alpha=V.ALPHA, note=note)
+                 holm={f: 0 for f in V.FAMILIES}, headline_family=[], alpha=V.ALPHA, note=note)
 
     out = []
     for g in plan.groups:
