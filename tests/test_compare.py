@@ -166,8 +166,13 @@ def test_inconclusive_verdicts_name_the_packings_that_would_settle_them(same):
     assert inc, "expected an inconclusive verdict on this small scene"
     for r in inc:
         assert r["packings_needed"] is None or r["packings_needed"] > 10
-    lines = markdown.headline_lines(same[1])
-    assert any("packings per group would settle it" in ln for ln in lines)
+        # a number planned for the effect's interval end nearest the tolerance, a lower bound where that
+        # interval reaches it, or none at all: never the bare estimate's own (the winner's curse)
+        assert (r["packings_needed"] is None) or (r["packings_at_least"] is None)
+        assert ("would settle it" in r["note"]) == (r["packings_needed"] is not None)
+        assert ("at least" in r["note"]) == (r["packings_at_least"] is not None)
+    lines = markdown.headline_lines(same[1], roles=("headline", "secondary"))
+    assert any("packings per group" in ln for ln in lines)
     assert not any("agree" in ln for ln in lines)
 
 

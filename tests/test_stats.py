@@ -235,3 +235,42 @@ def test_normal_scatter_is_rarely_flagged_and_separate_clusters_usually_are():
 
 def test_a_flagged_group_is_never_called_differ():
     assert S.verdict(1e-9, 5.0, 0.1, 1.0, flagged=True) == "inconclusive"
+
+
+def _settling_study(rng, delta, sd, tol, n0):
+    """One simulated study of one metric: n0 packings a group; if inconclusive, the packings it says would
+    settle it, run afresh. None: it settled at once; "none": no prediction; else whether it settled."""
+    def judge(a, b):
+        d = S.difference(a, b)
+        e = S.tost(d["estimate"], d["se"], d["df"], tol)
+        return str(S.verdict(d["p"], d["estimate"], tol, e["p"])), d
+
+    a, b = rng.normal(0.0, sd, n0), rng.normal(delta, sd, n0)
+    v, d = judge(a, b)
+    if v != "inconclusive":
+        return None
+    n, how = S.packings_to_settle(d["estimate"], d["se"], d["df"], tol, np.std(a, ddof=1), np.std(b, ddof=1),
+                                  start=n0 + 1)
+    if how != "predicted":
+        return "none"
+    return judge(rng.normal(0.0, sd, n), rng.normal(delta, sd, n))[0] != "inconclusive"
+
+
+@pytest.mark.parametrize("delta, sd", [(0.0, 0.5), (0.5, 0.5), (0.8, 1.0), (1.5, 1.0), (2.0, 2.0)])
+def test_the_packings_said_to_settle_a_verdict_settle_it_at_least_70_percent_of_the_time(delta, sd):
+    # 2000 studies of 5 packings a group (tolerance 1): where the report names a number, that many
+    # packings settle the verdict in >= 70 % of the studies; the observed effect alone did not (0.36 at
+    # delta 0.8, sd 1: an estimate kept for being unsettled sits farther from the tolerance than the effect)
+    rng = np.random.default_rng([7, int(10 * delta), int(10 * sd)])
+    out = [_settling_study(rng, delta, sd, 1.0, 5) for _ in range(2000)]
+    said = [o for o in out if o not in (None, "none")]
+    assert len(said) >= 10          # a number is given (often it is not: then it says "at least")
+    assert np.mean(said) >= 0.70
+
+
+def test_an_effect_at_the_tolerance_is_rarely_given_a_number():
+    # no number of packings settles an effect at the tolerance: the report says "at least" instead
+    rng = np.random.default_rng(11)
+    out = [_settling_study(rng, 1.0, 1.0, 1.0, 5) for _ in range(2000)]
+    unsettled = [o for o in out if o is not None]
+    assert sum(o not in (None, "none") for o in unsettled) <= 0.05 * len(unsettled)

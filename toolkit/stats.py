@@ -181,6 +181,32 @@ def packings_needed(estimate: float, tol: float, sd_a: float, sd_b: float, alpha
     return int(n[ok[0]]) if len(ok) else None
 
 
+SETTLE_INTERVAL = 0.80   # the interval of the effect whose end nearest the tolerance packings_to_settle plans for
+
+
+def packings_to_settle(estimate: float, se: float, df: float, tol: float, sd_a: float, sd_b: float,
+                       alpha: float = ALPHA, m: int = 1, paired: bool = False, sd_d: float | None = None,
+                       start: int = 2) -> tuple[int | None, str]:
+    """(n, how) for an inconclusive verdict: packings per group that would settle it.
+
+    An estimate taken from a few runs because it did not settle is farther from the tolerance than the
+    effect (the winner's curse: at n = 5 an estimated "16 packings" became ~94 at n = 15). So ``n``
+    plans for the end of the effect's :data:`SETTLE_INTERVAL` interval nearest the tolerance, and
+    ``how`` is ``"predicted"``. Where that interval reaches the tolerance, no number can be promised
+    (an effect at the tolerance never settles): ``how`` is ``"at_least"`` and ``n`` is what the
+    observed estimate itself would need, a lower bound (None: more than MAX_PACKINGS). Simulated
+    (tests/test_stats.py, 2000 studies a case): a predicted n settles at least 70 % of the time."""
+    d = abs(float(estimate))
+    k = float(st.t.ppf(0.5 + SETTLE_INTERVAL / 2.0, df)) * float(se)
+    lo, hi = d - k, d + k
+    kw = dict(alpha=alpha, m=m, paired=paired, sd_d=sd_d, start=start)
+    if (d < tol and hi < tol) or (d > tol and lo > tol):
+        n = packings_needed(hi if d < tol else lo, tol, sd_a, sd_b, **kw)
+        if n is not None:
+            return n, "predicted"
+    return packings_needed(d, tol, sd_a, sd_b, **kw), "at_least"
+
+
 def power_differ(effect: float, sd: float, n: int, alpha: float = ALPHA, paired: bool = False,
                  sd_d: float | None = None) -> float:
     """Theory: the chance that a two-sided t test at ``alpha`` finds a true difference ``effect``

@@ -328,11 +328,18 @@ def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA, headli
             r["note"] = "a group falls into separate clusters: its mean is no summary, so no verdict"
         elif r["verdict"] == "inconclusive":
             sd_d = r.get("sd_difference")
-            r["packings_needed"] = S.packings_needed(
-                r["difference"], r["tolerance"], r["sd_a"], r["sd_b"], alpha, max(m, 1), paired=seeds is not None,
-                sd_d=sd_d, start=max(r["n_a"], r["n_b"]) + 1)
-            r["note"] = (f"about {r['packings_needed']} packings per group would settle it" if r["packings_needed"]
-                         else f"the difference sits at the tolerance: more than {S.MAX_PACKINGS} packings per group")
+            n, how = S.packings_to_settle(
+                r["difference"], r["se"], r["df"], r["tolerance"], r["sd_a"], r["sd_b"], alpha, max(m, 1),
+                paired=seeds is not None, sd_d=sd_d, start=max(r["n_a"], r["n_b"]) + 1)
+            r["packings_needed"] = n if how == "predicted" else None
+            r["packings_at_least"] = n if how == "at_least" else None
+            if how == "predicted":
+                r["note"] = f"about {n} packings per group would settle it"
+            elif n is not None:
+                r["note"] = (f"at least {n} packings per group, perhaps no number: the difference's "
+                             f"{100 * S.SETTLE_INTERVAL:g} % interval reaches the tolerance")
+            else:
+                r["note"] = f"the difference sits at the tolerance: more than {S.MAX_PACKINGS} packings per group"
     dropped = []
     deposit_keys = [k for k in keys if metric_info(k).deposit]
     for label, rms in (("reference", rms_a), ("group", rms_b)):

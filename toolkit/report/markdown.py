@@ -107,6 +107,8 @@ def headline_lines(data, roles=("headline",)) -> list[str]:
                     why = "clusters"
                 elif r["packings_needed"]:
                     why = f"~{r['packings_needed']} packings per group would settle it"
+                elif r.get("packings_at_least"):
+                    why = f"at least {r['packings_at_least']} packings per group, perhaps no number"
                 else:
                     why = r["note"] or "no scatter to judge"
                 parts.append(f"{r['metric']} ({why})")
