@@ -552,3 +552,27 @@ def test_the_report_and_metrics_json_say_what_made_them(same, runs):
     text = rep.read_text()
     assert "## Provenance" in text and f"This report: runout {toolkit.__version__}, command `" in text
     assert f"`{runs['scene'].sha256[:16]}`" in text
+
+
+def test_an_animation_is_as_wide_as_asked_and_cropped_to_the_grains(tmp_path):
+    # a long slope drawn whole made millimetre grains a pixel wide: the view is the grains' extent
+    from PIL import Image
+
+    from toolkit import engines
+    from toolkit.cli import main as cli
+    from toolkit.cli.animate import view_box
+    from test_provenance import FEW, GRAINS
+
+    sc = write_scene(tmp_path / "s", FEW.replace("[0.1, 0.0]]", "[3.0, 0.0]]").replace("[0.12, 0.06]", "[3.1, 0.06]"),
+                     GRAINS)
+    engines.simulate("ref", sc, tmp_path / "run", progress=False)
+    gif = tmp_path / "flow.gif"
+    assert cli(["animate", str(tmp_path / "run"), "-o", str(gif), "--width", "640"]) == 0
+    with Image.open(gif) as im:
+        assert im.size[0] == 640
+    res = results.read(tmp_path / "run")
+    frames = [(t, *results.read_frame(p)) for t, p in res.frames]
+    seg = np.array([[0.0, 0.0, 3.0, 0.0]])
+    x0, x1, _, _ = view_box(frames, seg, "grains")
+    assert x0 > 0.0 and x1 < 0.2                  # the grains' 2-8 cm, not the 3 m floor
+    assert view_box(frames, seg, "walls")[1] > 3.0

@@ -23,7 +23,11 @@ def add(sub):
     p.add_argument("-o", "--out", required=True, help="the GIF to write, e.g. flow.gif")
     p.add_argument("--color", choices=("speed", "radius"), default="speed")
     p.add_argument("--fps", type=common.positive_number(100.0), default=10.0, help="frames per second of the GIF")
-    p.add_argument("--dpi", type=common.positive_number(1000.0), default=80)
+    p.add_argument("--width", type=common.positive_number(8000.0), default=1200.0, metavar="PX",
+                   help="the GIF's width in pixels (default 1200)")
+    p.add_argument("--crop", choices=("grains", "walls"), default="grains",
+                   help="the view: the grains' extent over every frame (default), or every wall as well")
+    p.add_argument("--dpi", type=common.positive_number(1000.0), default=None, help="dots per inch (overrides --width)")
     p.add_argument("--scene", default=None, help="scene file to draw the walls from")
     p.add_argument("--force", action="store_true", help="replace the GIF if it exists")
     p.set_defaults(func=main)
@@ -51,8 +55,33 @@ def walls(res, scene_path=None):
     return np.zeros((0, 4)), np.zeros(0, dtype=bool)
 
 
-def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> Path:
-    """Write the GIF ``out`` of the run's frames; returns its path."""
+FIG_INCHES = 9.2      # the figure's width: 8 in of axes and 1.2 of colour bar
+
+
+def view_box(frames, seg, crop: str = "grains") -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) m of the view: the grains' extent over every frame, widened by 5 %
+    and a largest radius (``crop="grains"``: a slope tens of times the flow's size would shrink
+    millimetre grains to a pixel), or that and every wall (``"walls"``)."""
+    live = [p for _, p, _ in frames if len(p)]
+    rmax = max(float(p.r.max()) for p in live) if live else 0.0
+    xs = np.concatenate([p.x for p in live] or [np.zeros(0)])
+    ys = np.concatenate([p.y for p in live] or [np.zeros(0)])
+    if crop == "walls" or not len(xs):
+        xs = np.concatenate([xs, seg[:, 0], seg[:, 2]])
+        ys = np.concatenate([ys, seg[:, 1], seg[:, 3]])
+    if not len(xs):
+        return -1.0, 1.0, -1.0, 1.0
+    x0, x1, y0, y1 = float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max())
+    mx, my = 0.05 * (x1 - x0) + rmax, 0.05 * (y1 - y0) + rmax
+    if crop == "grains" and len(seg):      # the bed under the grains stays in view
+        my = max(my, 2.0 * rmax)
+    return x0 - mx, x1 + mx, y0 - my, y1 + my
+
+
+def animate(run_dir, out, color="speed", fps=10.0, dpi=None, scene_path=None, width: float = 1200.0,
+            crop: str = "grains") -> Path:
+    """Write the GIF ``out`` of the run's frames, ``width`` pixels wide (or at ``dpi``), the view
+    cropped to the grains or to the walls (:func:`view_box`); returns its path. Radii in mm."""
     from matplotlib.animation import PillowWriter
     from matplotlib.collections import EllipseCollection, LineCollection
 
@@ -64,19 +93,18 @@ def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> P
         raise RunoutError(f"{run_dir}: no frames (frames.pvd lists none) to animate")
     frames = [(t, *results.read_frame(p)) for t, p in res.frames]
     seg, dashed = walls(res, scene_path)
-    xs = np.concatenate([p.x for _, p, _ in frames] + [seg[:, 0], seg[:, 2]])
-    ys = np.concatenate([p.y for _, p, _ in frames] + [seg[:, 1], seg[:, 3]])
-    rmax = max(float(p.r.max()) for _, p, _ in frames if len(p))
-    xmin, xmax, ymin, ymax = xs.min() - rmax, xs.max() + rmax, ys.min() - rmax, ys.max() + rmax
+    rmax = max((float(p.r.max()) for _, p, _ in frames if len(p)), default=0.0)
+    xmin, xmax, ymin, ymax = view_box(frames, seg, crop)
     if color == "speed":
-        vmax = max(float(np.percentile(np.hypot(p.vx, p.vy), 99)) for _, p, _ in frames if len(p)) or 1.0
+        vmax = max((float(np.percentile(np.hypot(p.vx, p.vy), 99)) for _, p, _ in frames if len(p)), default=0.0) or 1.0
         vmin, label = 0.0, "speed (m/s)"
     else:
-        vmin = min(float(p.r.min()) for _, p, _ in frames if len(p))
-        vmax, label = max(rmax, vmin * 1.0001), "radius (m)"
-    w = 8.0
+        vmin = 1e3 * min((float(p.r.min()) for _, p, _ in frames if len(p)), default=0.0)
+        vmax, label = max(1e3 * rmax, vmin * 1.0001, 1e-9), "radius (mm)"
+    w = FIG_INCHES - 1.2
     h = float(np.clip(w * (ymax - ymin) / (xmax - xmin), 1.5, 6.0)) + 0.8
-    fig, ax = plt.subplots(figsize=(w + 1.2, h), dpi=dpi)
+    dpi = float(dpi) if dpi is not None else float(width) / FIG_INCHES
+    fig, ax = plt.subplots(figsize=(FIG_INCHES, h), dpi=dpi)
     if len(seg):
         lines = seg.reshape(-1, 2, 2)
         ax.add_collection(LineCollection(lines[~dashed], colors="0.2", linewidths=1.2, zorder=3))
@@ -89,7 +117,9 @@ def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> P
     ax.set_ylabel("y (m)")
     sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(vmin, vmax))
     fig.colorbar(sm, ax=ax, label=label, shrink=0.8)
+    ax.set_title("t = 0 s", fontsize=9)     # the frames' titles get their room in the layout
     fig.tight_layout()
+    fig.set_size_inches(FIG_INCHES, h)      # tight_layout keeps the size; the pixels are width exactly
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.part{out.suffix or '.gif'}")
@@ -103,7 +133,7 @@ def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> P
                 d = 2 * p.r
                 col = EllipseCollection(d, d, np.zeros_like(d), units="xy", offsets=np.stack([p.x, p.y], axis=1),
                                         offset_transform=ax.transData, cmap="viridis", norm=sm.norm, linewidths=0)
-                col.set_array(np.hypot(p.vx, p.vy) if color == "speed" else p.r)
+                col.set_array(np.hypot(p.vx, p.vy) if color == "speed" else 1e3 * p.r)
                 ax.add_collection(col)
                 ax.set_title(f"{res.info.get('scene', '')} ({res.engine}, seed {res.info.get('seed')}): "
                              f"t = {t:.3f} s", fontsize=9)
@@ -118,6 +148,7 @@ def animate(run_dir, out, color="speed", fps=10.0, dpi=80, scene_path=None) -> P
 
 def main(args):
     common.output_file(args.out, args.force, "GIF")
-    out = animate(args.run, args.out, color=args.color, fps=args.fps, dpi=args.dpi, scene_path=args.scene)
+    out = animate(args.run, args.out, color=args.color, fps=args.fps, dpi=args.dpi, scene_path=args.scene,
+                  width=args.width, crop=args.crop)
     print(f"animation: {out}")
     return 0

@@ -13,6 +13,8 @@ from .. import metrics as M
 # ----------------------------------------------------------------------------------------------
 # figures
 
+SEEDS_SHOWN = 3     # packings per group in final_positions.png (a row per group)
+
 
 def _colors(names):
     import matplotlib
@@ -154,47 +156,62 @@ def comparison_figures(report_dir: Path, groups: dict, ref: str) -> dict:
         fig.tight_layout()
         save(fig, "velocity_profiles.png", "Velocity profiles")
 
-    # final positions, one panel per group (its first run)
+    # final positions: a row per group, a panel per packing (its first SEEDS_SHOWN), radius in mm
     from .. import geometry as geometry_mod
     from ..plot import draw_scene
 
-    firsts = [(g, with_deposit[g][0]) for g in names if with_deposit[g]]
-    if not firsts:
+    shown = [(g, with_deposit[g][:SEEDS_SHOWN]) for g in names if with_deposit[g]]
+    if not shown:
         return out
-    xs = np.concatenate([rm.final.x for _, rm in firsts])
-    ys = np.concatenate([rm.final.y for _, rm in firsts])
-    rs = np.concatenate([rm.final.r for _, rm in firsts])
+    every = [rm for _, rms in shown for rm in rms]
+    xs = np.concatenate([rm.final.x for rm in every])
+    ys = np.concatenate([rm.final.y for rm in every])
+    rs = np.concatenate([rm.final.r for rm in every])
     xmin, xmax = float((xs - rs).min()), float((xs + rs).max())
     ymin, ymax = float((ys - rs).min()), float((ys + rs).max())
     padx, pady = 0.05 * (xmax - xmin), 0.15 * (ymax - ymin) + 1e-9
     aspect = (ymax - ymin + 2 * pady) / (xmax - xmin + 2 * padx)
-    h_panel = float(np.clip(10 * aspect, 1.2, 6.0)) + 0.6
-    fig, axes = plt.subplots(len(firsts), 1, figsize=(10, h_panel * len(firsts)), dpi=110, squeeze=False)
-    rmin, rmax = float(rs.min()), float(rs.max())
+    cols = max(len(rms) for _, rms in shown)
+    w_panel = min(10.0 / cols, 5.4 / max(aspect, 1e-3))     # a panel at most 10/cols wide and 5.4 tall
+    h_panel = float(np.clip(w_panel * aspect, 1.0, 6.0)) + 0.6
+    fig, axes = plt.subplots(len(shown), cols, figsize=(w_panel * cols + 1.4, h_panel * len(shown)), dpi=110,
+                             squeeze=False)
+    rmin, rmax = 1e3 * float(rs.min()), 1e3 * float(rs.max())
     last = None
-    for ax, (g, rm) in zip(axes[:, 0], firsts):
-        if rm.scene is not None:
-            geo = geometry_mod.build(rm.scene)
-            rel = (rm.scene.release.wall,) if rm.scene.release.kind == "gate" else ()
-            last = draw_scene(ax, geo, rm.final, released=rel)
-        else:
-            from matplotlib.collections import EllipseCollection
+    for row, (g, rms) in enumerate(shown):
+        for col in range(cols):
+            ax = axes[row, col]
+            if col >= len(rms):
+                ax.set_axis_off()
+                continue
+            rm = rms[col]
+            if rm.scene is not None:
+                geo = geometry_mod.build(rm.scene)
+                rel = (rm.scene.release.wall,) if rm.scene.release.kind == "gate" else ()
+                coll = draw_scene(ax, geo, rm.final, released=rel)
+            else:
+                from matplotlib.collections import EllipseCollection
 
-            d = 2 * rm.final.r
-            last = EllipseCollection(d, d, np.zeros_like(d), units="xy",
-                                     offsets=np.stack([rm.final.x, rm.final.y], axis=1),
-                                     offset_transform=ax.transData, cmap="viridis", linewidths=0)
-            last.set_array(rm.final.r)
-            ax.add_collection(last)
-        if last is not None:
-            last.set_clim(rmin, rmax if rmax > rmin else rmin * 1.0001)
-        ax.set_xlim(xmin - padx, xmax + padx)
-        ax.set_ylim(ymin - pady, ymax + pady)
-        ax.set_aspect("equal")
-        ax.set_title(f"{g}: seed {rm.seed}, final positions", fontsize=9)
-        ax.set_ylabel("y (m)")
-    axes[-1, 0].set_xlabel("x (m)")
+                d = 2 * rm.final.r
+                coll = EllipseCollection(d, d, np.zeros_like(d), units="xy",
+                                         offsets=np.stack([rm.final.x, rm.final.y], axis=1),
+                                         offset_transform=ax.transData, cmap="viridis", linewidths=0)
+                ax.add_collection(coll)
+            if coll is not None:
+                coll.set_array(1e3 * rm.final.r)
+                coll.set_clim(rmin, rmax if rmax > rmin else rmin * 1.0001)
+                last = coll
+            ax.set_xlim(xmin - padx, xmax + padx)
+            ax.set_ylim(ymin - pady, ymax + pady)
+            ax.set_aspect("equal")
+            ax.set_title(f"{g}: seed {rm.seed}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if col == 0:
+                ax.set_ylabel("y (m)", fontsize=8)
+            if row == len(shown) - 1:
+                ax.set_xlabel("x (m)", fontsize=8)
     if last is not None:
-        fig.colorbar(last, ax=list(axes[:, 0]), label="radius (m)", shrink=0.8)
+        fig.colorbar(last, ax=list(axes.ravel()), label="radius (mm)", shrink=min(0.8, 2.5 / len(shown)),
+                     fraction=0.04)
     save(fig, "final_positions.png", "Final positions coloured by radius")
     return out
