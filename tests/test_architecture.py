@@ -222,3 +222,42 @@ def test_the_exit_statuses_are_one_table_in_help_and_readme(capsys):
         cli(["--help"])
     shown = " ".join(capsys.readouterr().out.split())
     assert all(f"{code} {text}" in shown for code, text in common.EXIT_CODES)
+
+
+def _documented_commands():
+    """Every `runout ...` line of the sh blocks in README.md and docs/*.md (continuations joined,
+    comments cut), but those with placeholders (SCENE, KEY=LO:HI, <point>, ...)."""
+    import re
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    out = []
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        text = page.read_text()
+        for block in re.findall(r"```sh\n(.*?)```", text, flags=re.S):
+            block = block.replace("\\\n", " ")
+            for line in block.splitlines():
+                line = line.strip()
+                if not line.startswith("runout "):
+                    continue
+                try:
+                    words = shlex.split(line, comments=True)
+                except ValueError:
+                    words = shlex.split(line.split(" #")[0])
+                if any(re.search(r"[A-Z]{2,}|<|\.\.\.|\bI/N\b", w) and not w.startswith("-") for w in words[1:]):
+                    continue
+                out.append((page.name, words))
+    return out
+
+
+def test_every_documented_command_is_one_runout_accepts():
+    # the docs' commands are checked against the parser: a renamed or removed flag fails here, not for a reader
+    from toolkit.cli import parser
+
+    found = _documented_commands()
+    assert len(found) >= 20
+    for page, words in found:
+        try:
+            parser().parse_args(words[1:])
+        except SystemExit as exc:
+            raise AssertionError(f"{page}: `{' '.join(words)}` is refused by runout's parser") from exc
