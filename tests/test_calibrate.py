@@ -249,3 +249,14 @@ def test_a_key_beyond_its_range_is_named_even_when_another_target_is_flat():
     assert "m2" in r["flat"]
     assert "a" in r["beyond_range"]
     assert any("a" in n and "beyond the range" in n for n in r["notes"])
+
+
+def test_a_range_end_whose_runs_failed_keeps_a_target_from_being_called_unreachable():
+    # y = 10 u, the runs at u = 1 do not count: 8.5 lies beyond what was measured, not beyond the range
+    def evaluate(evals):
+        for e in evals:
+            u = e.x["p"]
+            e.values = {"m": [None, None, None] if u > 0.99 else [10.0 * u + 0.01 * j for j in range(3)]}
+
+    r = R.calibrate_core(evaluate, [R.Vary("p", 0.0, 1.0)], [R.Target("m", 8.5)], 3)
+    assert r["status"] != "unreachable"

@@ -92,14 +92,24 @@ def test_a_folder_without_a_record_and_a_run_folder_inside_the_case_are_refused(
         engines.import_case(emitted, emitted / "run")
 
 
-def test_a_case_never_run_imports_as_failed_not_as_a_traceback(emitted, tmp_path, capsys):
-    # no log, no dumps: the run is recorded as failed with the reason, exit 4 like a failed engine
+def test_a_case_never_run_is_refused_not_a_traceback(emitted, tmp_path, capsys):
+    # no log, no dumps: a named error, exit 2, and no run folder
+    rc = cli(["import", str(emitted), "-o", str(tmp_path / "out")])
+    assert rc == 2 and "no post/final.txt" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_a_case_whose_log_is_missing_imports_as_failed(emitted, tmp_path):
+    # the dumps are there but not the log that says how the run ended: failed, with the reason
+    (emitted / "post").mkdir(exist_ok=True)
+    (emitted / "post" / "final.txt").write_text("")
     rc = cli(["import", str(emitted), "-o", str(tmp_path / "out")])
     info = json.loads((tmp_path / "out" / "result.json").read_text())
     assert rc == 4 and info["status"] == "failed" and "LIGGGHTS" in info["message"]
 
 
 def test_a_truncated_packing_in_the_case_is_named(emitted, tmp_path):
+    (emitted / "post").mkdir(exist_ok=True)
+    (emitted / "post" / "final.txt").write_text("")         # as if run: the packing is read next
     data = emitted / "data" / "particles.data"
     data.write_text(data.read_text().split("\nVelocities")[0])
     with pytest.raises(RunoutError, match="no 'Velocities' section"):
@@ -153,3 +163,27 @@ def test_a_var_override_reaches_the_contacts_and_import_refuses_it(tmp_path, nam
     with pytest.raises(RunoutError, match=f"the run overrode {names[1]} = 0.1"):
         engines.import_case(tmp_path / "override", tmp_path / "imported")
     assert engines.import_case(tmp_path / "scene", tmp_path / "imported")["status"] == "ok"
+
+
+def test_a_run_folder_around_the_case_is_refused_before_anything_is_cleared(emitted, tmp_path):
+    # importing a run's own case/ into that run folder would clear the case as the last run's files
+    with pytest.raises(RunoutError, match="not around it"):
+        engines.import_case(emitted, emitted.parent)
+    assert (emitted / "runout-case.json").is_file() and (emitted / "in.runout").is_file()
+
+
+def test_a_case_without_its_final_dump_is_refused_not_read_as_ok(emitted, tmp_path):
+    # a case copied back without post/ (or never run) has no deposit to read
+    (emitted / "log.liggghts").write_text("LIGGGHTS (Version LIGGGHTS-PUBLIC 3.8.0)\n")
+    with pytest.raises(RunoutError, match="no post/final.txt"):
+        engines.import_case(emitted, tmp_path / "out")
+
+
+def test_a_symlinked_log_in_a_case_is_refused(emitted, tmp_path):
+    (emitted / "post").mkdir(exist_ok=True)
+    (emitted / "post" / "final.txt").write_text("")
+    secret = tmp_path / "secret.txt"
+    secret.write_text("a line the case should not reach\n")
+    (emitted / "log.liggghts").symlink_to(secret)
+    with pytest.raises(RunoutError, match="a symbolic link"):
+        engines.import_case(emitted, tmp_path / "out")

@@ -87,3 +87,32 @@ def test_a_hostile_scene_name_reaches_the_scene_copy_only_as_toml_data(tmp_path,
         sc.with_changes({"scene.name": "plain"}).sha256, "H")         # the header does not depend on the name
     assert all(line.startswith("# ") for line in head.splitlines())
     assert tomllib.loads(copy)["scene"]["name"] == text
+
+
+def test_a_scene_with_an_empty_array_of_tables_is_copied_and_runs(tmp_path):
+    # `wall = []` is a valid scene: its copy writes the empty array before any table
+    from toolkit.engines.codegen import toml_text
+
+    raw = tomllib.loads(textwrap.dedent(FEW))
+    raw["wall"] = []
+    assert tomllib.loads(toml_text(raw)) == raw
+    sc = write_scene(tmp_path / "s", FEW, GRAINS)
+    info = engines.simulate("ref", scene_mod.from_dict(raw, sc.path), tmp_path / "out", progress=False)
+    assert info["status"] == "ok"
+
+
+def test_a_reference_run_keeps_its_packing_where_its_own_scene_finds_it(tmp_path):
+    # calibrate and validate freeze packings as inputs/NAME of a run and read the run's scene from
+    # its folder: the packing file lies at inputs/NAME, and the copy loads from inputs/
+    from toolkit import compare, results
+
+    (tmp_path / "s" / "inputs").mkdir(parents=True)
+    (tmp_path / "s" / "inputs" / "frozen.csv").write_text(
+        "x,y,r\n" + "".join(f"{x!r},{y!r},{r!r}\n" for x, y, r in GRAINS))
+    (tmp_path / "s" / "scene.toml").write_text(
+        textwrap.dedent(FEW).replace('file = "particles.csv"', 'file = "inputs/frozen.csv"'))
+    sc = scene_mod.load(tmp_path / "s" / "scene.toml")
+    engines.simulate("ref", sc, tmp_path / "run", progress=False)
+    res = results.read(tmp_path / "run")
+    assert compare._scene_from_raw(compare.scene_raw(res), res.path) is not None
+    assert scene_mod.load(tmp_path / "run" / "inputs" / "scene.toml").sha256 == sc.sha256

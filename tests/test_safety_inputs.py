@@ -505,7 +505,7 @@ def test_huge_domain_is_estimated_and_refused_by_run(tmp_path, capsys, no_settli
     scene = write(tmp_path, text)
     rc = cli.main(["check", str(scene)])
     out = capsys.readouterr().out
-    assert rc == 2 and "cell lists" in out and "limit: runout run refuses" in out   # run's status too
+    assert rc == 0 and "cell lists" in out and "limit: runout run refuses" in out   # --allow-large would lift it
     mib = float(out.split("memory: about ")[1].split(" MiB")[0])
     assert mib > 100 * 1024
     rc, err = run_cli(["run", scene, "-o", tmp_path / "out"], capsys)

@@ -260,6 +260,8 @@ def _take(lock: Path, me: dict):
         try:
             os.link(tmp, lock)
         except FileExistsError:
+            if tmp.stat().st_nlink == 2:       # a retried link() after a lost reply: it is ours
+                return
             raise
         except OSError as exc:
             if tmp.stat().st_nlink == 2:       # the link was made; its reply was lost

@@ -424,6 +424,10 @@ def unreachable(evals, targets, parts, d: int, at_bound) -> dict:
         means = [e.mean(t.metric) for e in evals if e.mean(t.metric) is not None]
         if not means:
             continue
+        if d == 1:
+            ends = {round(float(e.u[0]), 6) for e in evals if e.mean(t.metric) is not None}
+            if not {0.0, 1.0} <= ends:
+                continue        # an end whose runs did not count: the range's reach is not known
         lo, hi = min(means), max(means)
         margin = 2.0 * math.sqrt(p["se_packings"] ** 2 + t.sigma ** 2)
         if t.value < lo - margin or t.value > hi + margin:

@@ -111,8 +111,9 @@ def main(args):
         print(f"warning: {w}")
     for r in s["refusals"]:
         print(f"limit: runout run refuses this scene: {r.words()}")
-    # the status run would give: a script's `runout check S && runout run S` stops here
-    return EXIT_ERROR if s["refusals"] else EXIT_OK
+    # a scene no flag lets run is an error here too (`runout check S && runout run S` stops); a cost
+    # --allow-large lifts is printed, and `check && run --allow-large` goes on
+    return EXIT_ERROR if any(r.lifted_by is None for r in s["refusals"]) else EXIT_OK
 
 
 def rolling_words(sc, parts) -> str:

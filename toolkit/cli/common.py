@@ -21,13 +21,16 @@ MAX_TIMEOUT = 30 * 86400   # s; leave --timeout out for no limit
 # keeps the two the same)
 EXIT_OK, EXIT_ERROR, EXIT_NOT_OK, EXIT_FAILED, EXIT_UNREACHABLE, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
 EXIT_CODES = (
-    (EXIT_OK, "done: every run ended ok, the calibration found its value; `check`: `run` would start the scene"),
+    (EXIT_OK, "done: every run ended ok, the calibration found its value; `check`: `run` would start the scene "
+              "(with --allow-large where a limit line says so)"),
     (1, "a bug in runout (a Python traceback): please report it"),
     (EXIT_ERROR, "refused or stopped with a message: bad input (the file, the key and what is wrong), a limit "
-                 "`runout check` lists, a folder runout may not write, a file the system refused"),
+                 "`runout check` lists (`check`: one no flag lifts), a folder runout may not write, a file the system "
+                 "refused"),
     (EXIT_NOT_OK, "ran, but a run did not end ok (unstable: its result.json says why), a sweep, validation or "
                   "calibration point did not, or a calibration gave no value"),
-    (EXIT_FAILED, "`run`: an engine failed (not installed, crashed, or ran past --timeout); its log is named"),
+    (EXIT_FAILED, "`run`, `import`: an engine failed (not installed, crashed, or ran past --timeout), or a case "
+                  "imported did not end; its log is named"),
     (EXIT_UNREACHABLE, "`calibrate`: a target lies beyond what the --vary range reaches (the range it did "
                        "reach is printed)"),
     (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept"),

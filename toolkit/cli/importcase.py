@@ -24,7 +24,9 @@ def add(sub):
 def main(args):
     common.check_writable(args.out)
     info = engines.import_case(args.case, args.out, use_nonempty=args.use_nonempty)
+    from ..errors import shown
+
     name = info["engine"] + (f" {info['engine_model']}" if info.get("engine_model") else "")
-    print(f"[{name}] {info['status']} ({info['stop']}): {info['message']}")
+    print(f"[{name}] {info['status']} ({info['stop']}): {shown(info['message'])}")   # it may quote the log
     print(f"imported {args.case} -> {args.out}")
     return {"ok": common.EXIT_OK, "unstable": common.EXIT_NOT_OK}.get(info["status"], common.EXIT_FAILED)

@@ -224,8 +224,12 @@ def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
                           f"{CASE_RECORD} records: the scene was changed after the case was written, so the "
                           "case's inputs are not this scene's")
     out = Path(out_dir)
-    if out.resolve() == case.resolve() or case.resolve() in out.resolve().parents:
-        raise RunoutError(f"-o {shown(out)}: the run folder must lie outside the case folder {shown(case)}")
+    o, c = out.resolve(), case.resolve()
+    if o == c or c in o.parents or o in c.parents:
+        # a run folder around the case would clear the case's files as the last run's
+        raise RunoutError(f"-o {shown(out)}: the run folder must lie outside the case folder {shown(case)} "
+                          "and not around it")
+    options = engine.check_import(scene, case, options)
     particles = engine.initial(case)     # the case's own packing (not settled again: it may differ)
     if len(particles) == 0:
         raise RunoutError(f"{shown(case)}: the case's packing holds no grain")

@@ -549,6 +549,11 @@ class ExternalEngine(Engine):
         return writer.finish(outcome.status, outcome.stop, outcome.message, outcome.final, **outcome.fields)
 
 
+    def check_import(self, scene, case: Path, options: dict) -> dict:
+        """Refuse (RunoutError) a case run by hand that is not this scene's run, before any file is
+        written; returns the options the run was made with (an engine may read them from its outputs)."""
+        return options
+
     def import_case(self, scene, particles, case: Path, out: Path, seed: int, options: dict,
                     record: dict) -> dict:
         """A case run by hand (outside runout) read into the run folder ``out``, as :meth:`run`
@@ -565,6 +570,10 @@ class ExternalEngine(Engine):
         state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
                  "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
         log = case / self.log_name if self.log_name else case / "(no log)"
+        if log.is_symlink():
+            from ..errors import RunoutError, shown
+
+            raise RunoutError(f"{shown(log)}: a symbolic link; a case's outputs are read only as files of its own")
         if self.log_name and log.is_file():
             from ..fileio import LIMITS, read_regular
 
@@ -573,7 +582,9 @@ class ExternalEngine(Engine):
                 self.parse_line(state, line)
             head = text.split("\n", 1)[0].strip()
             if head:
-                writer.info["engine_version"] = head[:200]
+                from ..errors import shown
+
+                writer.info["engine_version"] = shown(head[:200])
         launched = Launched(argv=["(run by hand)"], cwd=case, log=log, returncode=0)
         writer.info.update(command="(run by hand)", log=str(log),
                            imported={"case": str(case), "record": record})
@@ -613,8 +624,9 @@ def write_scene_copy(scene, case_dir) -> Path:
     if spec is not None:
         rel = PurePosixPath(str((scene.raw.get("packing") or {}).get("file", "")).replace("\\", "/"))
         target = case / rel
+        ours = {SCENE_COPY, CASE_RECORD, "log.lammps", "log.liggghts", "README", "README.md"}
         if rel.is_absolute() or ".." in rel.parts or not rel.parts or target.exists() or target.is_symlink() \
-                or rel.as_posix() == SCENE_COPY:
+                or rel.as_posix() in ours or rel.parts[0] in ("post", "out"):   # (written later, by the engine)
             left_out = "its packing file was not copied beside it (an absolute or outside path, or a name this case uses)"
         else:
             with atomic_open(target, "wb") as fh:

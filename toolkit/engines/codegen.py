@@ -134,8 +134,11 @@ def toml_text(raw: dict) -> str:
         k = str(k)
         return k if k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k) else value(k)
 
-    lines = []
+    # an empty array of tables is written as a key, before any table (a key after one belongs to it)
+    lines = [f"{key(name)} = []" for name, table in raw.items() if isinstance(table, list) and not table]
     for name, table in raw.items():
+        if isinstance(table, list) and not table:
+            continue
         if isinstance(table, list) and all(isinstance(t, dict) for t in table):
             for t in table:
                 lines.append(f"[[{key(name)}]]")

@@ -62,12 +62,19 @@ class FamilyEngine(ExternalEngine):
         """How the deck writes a variable's default (its tables' number format)."""
         raise NotImplementedError
 
-    def import_case(self, scene, particles, case, out, seed, options, record):
-        """As every engine, but a run whose -var changed a scene value is not the scene's: refused."""
+    def check_import(self, scene, case, options):
+        """A run whose -var changed a scene value is not the scene's, and one without its final dump did
+        not end (or was not copied back): refused."""
         from ..errors import RunoutError, shown
         from ..fileio import LIMITS, read_regular
 
         log = case / self.log_name
+        for f in (log, case / "post" / "final.txt"):
+            if f.is_symlink():      # a case may come from anyone: its outputs are files in it, not links out
+                raise RunoutError(f"{shown(f)}: a symbolic link; a case's outputs are read only as files of its own")
+        if not (case / "post" / "final.txt").is_file():
+            raise RunoutError(f"{shown(case)}: no post/final.txt: the run by hand did not finish, or its dumps "
+                              "(post/) were not copied back with the case")
         try:
             text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
         except (OSError, ValueError):
@@ -77,7 +84,7 @@ class FamilyEngine(ExternalEngine):
             raise RunoutError(f"{shown(log)}: the run overrode {', '.join(f'{k} = {shown(v)}' for k, v in changed.items())} "
                               "(-var), so it is not the scene in scene.toml: import a run without overrides, or "
                               "change the scene and write the case again")
-        return super().import_case(scene, particles, case, out, seed, options, record)
+        return options
 
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}

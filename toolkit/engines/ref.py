@@ -41,11 +41,19 @@ class Reference(Engine):
 def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
     """inputs/: the scene as this run read it (not the file it came from, which a sweep point changes
     and a cluster shard may not have), its packing file, and the grains it started from."""
+    from ..fileio import atomic_open
     from .base import write_scene_copy
     from .codegen import SCENE_COPY
 
     inputs = out_dir / "inputs"
     write_scene_copy(scene, inputs)
+    if scene.packing.file is not None:
+        # also under its own name, where the run folder's scene finds it (calibrate and validate freeze
+        # packings as inputs/NAME of the run)
+        dest = inputs / scene.packing.file.name
+        if not dest.exists():
+            with atomic_open(dest, "wb") as fh:
+                fh.write(scene.packing.file.read_bytes())
     write_csv(inputs / "initial.csv", particles)
     atomic_write_text(inputs / "README.md",
                       f"# Reference DEM run (packing seed {int(seed)})\n\n"

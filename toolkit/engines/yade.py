@@ -395,9 +395,9 @@ class Yade(ExternalEngine):
     def engine_dirs(self):
         return ("out",)
 
-    def import_case(self, scene, particles, case, out, seed, options, record):
-        """As every engine, but the model is the one the runner reports (a committed scene folder runs
-        with either runner), and a run a yade-batch table changed is not the scene's: refused."""
+    def check_import(self, scene, case, options):
+        """The model is the one the runner reports (a committed scene folder runs with either runner),
+        and a run a yade-batch table changed is not the scene's: refused."""
         path = case / "out" / "summary.json"
         try:
             from ..fileio import LIMITS, read_regular
@@ -411,7 +411,7 @@ class Yade(ExternalEngine):
             if summary.get("table"):
                 raise RunoutError(f"{path}: the run was made with a yade-batch table ({shown(summary['table'])}), "
                                   f"so it is not the scene in {SCENE_COPY}: import a run without one")
-        return super().import_case(scene, particles, case, out, seed, options, record)
+        return options
 
     def initial(self, case):
         """particles.txt: x y r vx vy omega mass inertia per grain."""

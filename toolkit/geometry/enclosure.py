@@ -2,9 +2,10 @@
 except through a wall.
 
 The domain is cut into square cells of the smallest radius; the cells a wall segment passes through
-are blocked and then widened by one cell, so a gap narrower than about a grain's diameter closes (a
-grain does not pass it); the free cells are joined to their four neighbours; a part that reaches no
-edge of the domain is enclosed. A gate is left out: it opens at the release. In a scene whose grains
+are blocked, so a gap narrower than about one cell (a radius: no grain passes it) closes, and a wider
+one may stay open -- the safe side: an open box only lets a grain that leaves count as lost; the free
+cells are joined to their four neighbours (a diagonal chain of blocked cells is a wall); a part that
+reaches no edge of the domain is enclosed. A gate is left out: it opens at the release. In a scene whose grains
 all start enclosed, a grain that leaves the domain went through a wall, whatever the engine says
 (LAMMPS reports it as lost), so a run counts it as tunnelling.
 """
@@ -38,7 +39,6 @@ def start_components(scene, geometry, x, y, rmin: float, resolve: bool = True) -
         j = np.floor((s[1] + t * (s[3] - s[1]) - y0) / cell).astype(np.int64)
         keep = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
         blocked[i[keep], j[keep]] = True
-    blocked = ndimage.binary_dilation(blocked, structure=np.ones((3, 3), bool))
     labels, count = ndimage.label(~blocked)
     edge = set(np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))) - {0}
     enclosed = np.array([lab not in edge for lab in range(count + 1)])

@@ -194,7 +194,8 @@ def slurm_resources(tasks, shards: int, jobs: int) -> tuple[int, int]:
         mem.append(est.memory_bytes)
     per_shard = -(-len(tasks) // shards)
     worst = sorted(cost, reverse=True)[:per_shard]
-    seconds = SLURM_STARTUP_S + SLURM_MARGIN * sum(worst) / (SLURM_RATE * max(jobs, 1))
+    # jobs processes share the shard's runs, but no faster than its longest run
+    seconds = SLURM_STARTUP_S + SLURM_MARGIN * (sum(worst) / max(jobs, 1) + max(worst, default=0.0)) / SLURM_RATE
     memory = int(SLURM_MARGIN * max(mem, default=0) * max(jobs, 1))
     return int(math.ceil(seconds)), memory
 
