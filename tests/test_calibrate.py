@@ -169,6 +169,37 @@ def test_a_target_on_a_plateau_of_the_response_is_reported_as_not_determined():
     assert lo < 0.75 and hi > 0.9   # a range of the plateau, not a point
 
 
+def test_determined_never_contradicts_a_note_that_the_target_does_not_determine_the_value():
+    # the plateau's slope is noise: the rank of its noisy slopes is full, but claiming the value
+    # determined (with a finite uncertainty) beside "does not determine" would be a wrong "ok"
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.4 + 3.0 * max(0.0, 0.5 - x), offset_sd=0.03, jitter=0.05),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 2.42, 0.05)], 3)
+    assert any("does not determine" in n for n in r["notes"])
+    assert r["determined"] is False
+    assert r["values"]["p"]["uncertainty"] is None and r["values"]["p"]["interval_95"] is None
+    assert not any("±" in line for line in C.summary_lines(r))
+
+
+def test_a_well_posed_target_is_determined_with_a_finite_uncertainty():
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.02, jitter=0.01),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 3.2, 0.0)], 3)
+    assert r["determined"] is True and r["values"]["p"]["uncertainty"] > 0
+
+
+def test_the_calibration_figure_of_a_candidate_whose_packings_all_failed_warns_nothing(tmp_path):
+    # numpy's "Mean of empty slice" must not reach the user's terminal from a failed candidate
+    import warnings
+
+    r = R.calibrate_core(synthetic(truth=lambda x: 2.0 + 3.0 * x, offset_sd=0.02, jitter=0.01),
+                         [R.Vary("p", 0.0, 1.0)], [R.Target("m", 3.2, 0.0)], 3)
+    r["evaluations"][1]["values"]["m"] = [None, None, None]
+    r["evaluations"][2]["values"]["m"] = [2.5]          # fewer packings than the others
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = C.plot(r, tmp_path / "calibration.png")
+    assert path.stat().st_size > 1000
+
+
 def test_two_keys_for_one_target_are_reported_as_not_determined():
     def evaluate(evals):
         for e in evals:

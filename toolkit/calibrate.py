@@ -411,12 +411,16 @@ def plot(result, path) -> Path:
             ax = axes[i][j]
             xs = np.array([e["x"][v["key"]] for e in evals])
             order = np.argsort(xs)
-            per = np.array([[np.nan if y is None else y for y in e["values"].get(t["metric"], [])] for e in evals], float)
+            per = _per_packing(evals, t["metric"], result["packings"])
             if per.size:
                 for s in range(per.shape[1]):
                     ax.plot(xs[order], per[order, s], "-", color=f"C{s % 10}", lw=0.6, alpha=0.5)
                     ax.plot(xs[order], per[order, s], ".", color=f"C{s % 10}", ms=4, alpha=0.7)
-                mean = np.nanmean(per, axis=1)
+                # a candidate none of whose packings counted has no mean (and numpy's warning would reach
+                # the terminal): NaN, not plotted
+                counted = np.isfinite(per).sum(axis=1)
+                mean = np.where(counted > 0, np.where(np.isfinite(per), per, 0.0).sum(axis=1) / np.maximum(counted, 1),
+                                np.nan)
                 ax.plot(xs[order], mean[order], "ko", ms=5, label="mean over the packings")
                 for e, x_, m_ in zip(evals, xs, mean):
                     ax.annotate(str(e["index"]), (x_, m_), fontsize=6, xytext=(3, 3), textcoords="offset points")
@@ -439,3 +443,14 @@ def plot(result, path) -> Path:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def _per_packing(evals, metric: str, k: int) -> np.ndarray:
+    """[candidate, packing] values of ``metric``, NaN where a packing did not count (rows padded to ``k``:
+    a candidate whose runs failed may hold fewer)."""
+    per = np.full((len(evals), max(int(k), 1)), np.nan)
+    for i, e in enumerate(evals):
+        for j, y in enumerate((e["values"].get(metric) or [])[:per.shape[1]]):
+            if y is not None and np.isfinite(y):
+                per[i, j] = float(y)
+    return per

@@ -345,7 +345,9 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
     out["values"] = vals
     out["beyond_range"] = beyond
     out["covariance"] = cov_x.tolist() if cov_x is not None else None
-    out["determined"] = final["determined"]
+    # a target flat within its noise fixes nothing, whatever the rank of its noisy slopes says: the
+    # value is then determined only if the other targets fix every key by themselves
+    out["determined"] = bool(final["determined"] and determined_without_flat(final["parts"], d))
     out["at_bound"] = at_bound
     out["flat"] = final.get("flat", [])
     out["error_budget"] = []
@@ -362,6 +364,11 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
         out["per_packing"] = per_packing_values(evals, keys[0], targets[0], float(final["u"][0]),
                                                 final.get("radius_u", np.inf), k)
     notes = []
+    if not out["determined"]:
+        for v in vals.values():
+            # no finite uncertainty can be claimed for a value the targets do not fix
+            v["uncertainty"], v["interval_95"] = None, None
+        out["covariance"] = None
     if not final["determined"]:
         notes.append("the targets do not fix every varied key (fewer independent targets than keys, or a flat "
                      "response): the values are the smallest change that meets them, without a finite uncertainty")
@@ -409,6 +416,12 @@ def result_dict(evals, rounds, final, keys, targets, k, status) -> dict:
         notes.append("widen --vary, vary another key, or check the target against what this scene can produce")
     out["notes"] = notes
     return out
+
+
+def determined_without_flat(parts, d: int) -> bool:
+    """Whether the targets whose slope stands out of its noise fix all ``d`` keys (their slopes' rank)."""
+    rows = [p["slope_u"] for p in parts if not p["flat"]]
+    return bool(rows) and int(np.linalg.matrix_rank(np.asarray(rows, float))) == d
 
 
 def unreachable(evals, targets, parts, d: int, at_bound) -> dict:
