@@ -64,6 +64,68 @@ def test_a_gap_in_the_layer_ends_the_continuous_deposit():
     assert V.deposit_front(x, np.full_like(x, 0.001)) == pytest.approx(0.050, abs=1e-9)
 
 
+def _block(x0, x1, layers, r=0.001):
+    """A block of touching grains, ``layers`` high, centred from x0 to x1: a step deposit."""
+    xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-12, 2 * r), r + 2 * r * np.arange(layers))
+    return xs.ravel(), ys.ravel(), np.full(xs.size, r)
+
+
+def _wedge(x0, length, height, r=0.001):
+    """Touching grains under the line from height ``height`` at x0 to 0 at x0 + length: a wedge deposit,
+    whose columns keep at least one grain (the layer on the floor) to its toe."""
+    cols = np.arange(x0, x0 + length + 1e-12, 2 * r)
+    x, y = [], []
+    for c in cols:
+        top = height * (1.0 - (c - x0) / length)
+        n = max(1, int(top / (2 * r)))
+        x += [c] * n
+        y += list(r + 2 * r * np.arange(n))
+    x = np.asarray(x)
+    return x, np.asarray(y), np.full(x.size, r)
+
+
+def test_the_front_of_a_step_deposit_is_its_edge():
+    # a block 10 grains high ends at its last grain's edge, whatever its height
+    x, _, r = _block(0.001, 0.079, 10)
+    assert V.deposit_front(x, r, start=0.0, gate=0.05) == pytest.approx(0.080, abs=1e-9)
+
+
+def test_the_front_of_a_wedge_is_its_toe():
+    # a wedge thinning to the one layer on the floor: the layer holds pi/4 of a diameter, above the
+    # half-diameter threshold, so the deposit runs to the toe's last grain
+    x, _, r = _wedge(0.001, 0.12, 0.03)
+    assert V.deposit_front(x, r, start=0.0, gate=0.05) == pytest.approx(0.001 + 0.12 + 0.001, abs=2e-3)
+
+
+def test_grains_strewn_ahead_of_a_wedge_do_not_move_its_front():
+    x, _, r = _wedge(0.001, 0.12, 0.03)
+    x = np.concatenate([x, 0.135 + 0.008 * np.arange(8), [0.3]])
+    r = np.full_like(x, 0.001)
+    assert V.deposit_front(x, r, start=0.0, gate=0.05) == pytest.approx(0.122, abs=2e-3)
+
+
+def test_the_deposit_front_is_never_behind_the_gate_while_mass_lies_beyond_it():
+    # a layer that thins out 2 cm short of a gate at 5 cm, and grains strewn past the gate (none of them
+    # a deposit): without the gate's ground the walk ends at 3.2 cm, a negative runout with mass beyond
+    # the gate; with it the front stays at the gate
+    x1, _, _ = _row(0.001, 0.031)
+    x = np.concatenate([x1, [0.040, 0.046, 0.060, 0.066, 0.072]])
+    r = np.full_like(x, 0.001)
+    assert V.deposit_front(x, r, start=0.0) == pytest.approx(0.032, abs=1e-9)
+    assert V.deposit_front(x, r, start=0.0, gate=0.05) == pytest.approx(0.05, abs=1e-9)
+
+
+def test_a_thin_place_in_the_column_s_ground_does_not_end_the_deposit():
+    # a column thinned to a gap at its foot behind the gate, and a layer from the gate to 10 cm: the
+    # column's ground is the deposit's by definition, so the front is the layer's end
+    x1, _, _ = _row(0.001, 0.031)
+    x2, _, _ = _row(0.041, 0.099)
+    x = np.concatenate([x1, x2])
+    r = np.full_like(x, 0.001)
+    assert V.deposit_front(x, r, start=0.0) == pytest.approx(0.032, abs=1e-9)
+    assert V.deposit_front(x, r, start=0.0, gate=0.05) == pytest.approx(0.100, abs=1e-9)
+
+
 def test_the_surface_height_of_a_flat_column_is_its_top():
     # three layers of touching grains: the top is 6 radii above the floor
     xs, ys = np.meshgrid(np.arange(0.001, 0.05, 0.002), [0.001, 0.003, 0.005])
@@ -153,6 +215,8 @@ def test_a_small_collapse_is_measured_at_its_settled_aspect_ratio(tmp_path):
     assert m["aspect"] == pytest.approx(1.0, rel=0.2)
     assert m["L0"] == pytest.approx(0.02, rel=0.01)
     assert 0.3 < m["runout"] < 5.0 and 0.2 < m["height"] < m["aspect"]
+    # the mass fronts, side by side with L_inf: q95 behind q99, both positive past the gate
+    assert 0.0 < m["runout_q95"] <= m["runout_q99"]
 
 
 @pytest.mark.slow
@@ -170,6 +234,12 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     md = (out / "validation.md").read_text()
     f = data["fits"]["all"]
     assert f is not None and f"{f['exponent']:.3g} [" in md and "1.2 (Lube; Lajeunesse)" in md
+    # every measure with its definition and its own fits, side by side
+    for label in ("(L∞ − L0)/L0", "q95 front / L0", "q99 front / L0", "H∞/L0"):
+        assert md.count(f"| {label} |") >= 1 and f"- {label}:" in md
+    for key in ("fits_runout_q95", "fits_runout_q99"):
+        assert data[key]["all"] is not None and f"{data[key]['all']['exponent']:.3g} [" in md
+    assert all(set(r) >= {"runout", "runout_q95", "runout_q99"} for r in saved_resolution(out))
     assert "quasi-2D" in md and "Does the result depend on the grain count?" in md
     saved = json.loads((out / "validation.json").read_text())
     assert len(saved["runs"]) == 6 and all(r["collapse"] for r in saved["runs"])
@@ -179,6 +249,12 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     log = io.StringIO()
     V.run_collapse(out, stream=log, **kw)
     assert log.getvalue().count("kept") == 6
+
+
+def saved_resolution(out):
+    import json
+
+    return json.loads((out / "validation.json").read_text())["resolution"]
 
 
 def test_the_effects_report_names_the_variant_runs_left_out_for_an_unsettled_baseline_packing():

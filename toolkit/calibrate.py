@@ -287,7 +287,7 @@ def metric_value(row, run_dir, metric: str):
     if metric in validate.COLLAPSE_METRICS:
         if not row.get("at_rest"):
             return None
-        m = validate.measure(run_dir, (row.get("scalars") or {}).get("front_q95"))
+        m = validate.measure(run_dir, row.get("scalars"))
         v = m.get(validate.COLLAPSE_METRICS[metric][0])
         return float(v) if v is not None else None
     try:

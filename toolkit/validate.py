@@ -54,8 +54,8 @@ from . import scene as scene_mod
 from .analysis.fits import law_fits, power_fit, prefactor_fit
 from .analysis.laws import CAVEAT, LAWS, SMALL_A, experiment_runout
 from .errors import RunoutError
-from .report.validation import (collapse_figures, collapse_markdown, collapse_xy, effects_figures, effects_markdown,
-                                runs_text)
+from .report.validation import (RUNOUT_MEASURES, collapse_figures, collapse_markdown, collapse_xy, effects_figures,
+                                effects_markdown, runs_text)
 
 # ----------------------------------------------------------------------------------------------
 # the published laws
@@ -149,9 +149,12 @@ def surface_height(x, y, r, lo: float, hi: float, bed=0.0, width=None) -> float:
 
 
 def deposit_front(x, r, start=None, window_diameters: float = 3.0, min_solid: float = 0.5,
-                  step_diameters: float = 0.25) -> float:
+                  step_diameters: float = 0.25, gate=None) -> float:
     """x (m) of the front of the continuous deposit: see the module's docstring. ``start``: where the
-    window's walk begins (default the rear of the grains)."""
+    window's walk begins (default the rear of the grains). ``gate`` (m): the column stood behind it, so
+    a window wholly behind it holds by definition (a thin place in the column's own ground does not end
+    the deposit), and while any grain reaches beyond it the front is not behind it: a monolayer column,
+    or one thinned at its foot, would otherwise give a negative runout with mass beyond the gate."""
     x, r = np.asarray(x, float), np.asarray(r, float)
     if len(x) == 0:
         return float("nan")
@@ -166,22 +169,28 @@ def deposit_front(x, r, start=None, window_diameters: float = 3.0, min_solid: fl
     hi = np.searchsorted(x, ends, side="right")
     solid = (cum[hi] - cum[lo]) / w
     ok = solid >= thr
+    if gate is not None:
+        ok |= ends <= float(gate)
     if not ok.any():
-        return float((x + r).max())
-    first = int(np.argmax(ok))
-    fails = np.flatnonzero(~ok[first:])
-    last = first + (int(fails[0]) - 1 if len(fails) else len(ok) - first - 1)
-    held = (x <= ends[last]) & (x > ends[last] - w)
-    return float((x[held] + r[held]).max()) if held.any() else float(ends[last])
+        front = float((x + r).max())
+    else:
+        first = int(np.argmax(ok))
+        fails = np.flatnonzero(~ok[first:])
+        last = first + (int(fails[0]) - 1 if len(fails) else len(ok) - first - 1)
+        held = (x <= ends[last]) & (x > ends[last] - w)
+        front = float((x[held] + r[held]).max()) if held.any() else float(ends[last])
+    if gate is not None and bool(np.any(x + r > float(gate))):
+        front = max(front, float(gate))
+    return front
 
 
-def measure(run_dir, front_q95=None) -> dict:
+def measure(run_dir, scalars=None) -> dict:
     """The collapse measures of one run folder (see the module's docstring); {} if it has no deposit.
 
     Keys: ``L0``, ``H0`` (m), ``aspect`` (H0/L0, settled), ``L_inf``, ``H_inf`` (m), ``runout``
     ((L_inf - L0)/L0), ``height`` (H_inf/L0), ``runout_q95`` (front_q95/L0, when the metrics have it),
-    ``t_rest_scaled`` (time_to_rest / sqrt(2 H0/g)). ``front_q95``: the run's metric if already taken
-    (m; else it is computed here)."""
+    ``runout_q99`` (front_q99/L0), ``t_rest_scaled`` (time_to_rest / sqrt(2 H0/g)). ``scalars``: the run's
+    metrics if already taken (``front_q95``, ``front_q99`` in m; those missing are computed here)."""
     from . import compare, metrics, results
 
     res = results.read(run_dir)
@@ -200,7 +209,7 @@ def measure(run_dir, front_q95=None) -> dict:
     L0 = x_gate - rear
     H0 = surface_height(p0.x, p0.y, p0.r, rear, x_gate, bed=axis.bed)
     p = res.final
-    front = deposit_front(p.x, p.r, start=rear)
+    front = deposit_front(p.x, p.r, start=rear, gate=x_gate)
     prof = metrics.depth_profile(p.x, p.y, p.r, bed=axis.bed)
     en = res.info.get("energy") or {}
     t_rest = metrics.time_to_rest(en.get("t", []), en.get("kinetic", []), compare.REST_FRACTION)
@@ -209,14 +218,18 @@ def measure(run_dir, front_q95=None) -> dict:
            "runout": (front - rear - L0) / L0, "height": prof["depth_max"] / L0, "n_particles": len(p0.x),
            "grains_across": L0 / (2.0 * float(p0.r.mean())), "lost": res.info.get("lost", 0),
            "t_rest_scaled": (t_rest / math.sqrt(2.0 * H0 / gmag)) if t_rest is not None and gmag > 0 else None}
-    q95 = front_q95
-    if q95 is None:
+    fronts = {k: (scalars or {}).get(k) for k in ("front_q95", "front_q99")}
+    if any(fronts.get(k) is None for k in ("front_q95", "front_q99")):
         try:
-            q95 = compare.run_metrics(res).scalars.get("front_q95")
-        except Exception:  # noqa: BLE001 -- the mass-quantile runout is an extra; the measures above stand
-            q95 = None
-    out["runout_q95"] = q95 / L0 if q95 is not None else None
+            sc_ = compare.run_metrics(res).scalars
+            fronts = {k: sc_.get(k) if fronts.get(k) is None else fronts[k] for k in ("front_q95", "front_q99")}
+        except Exception:  # noqa: BLE001 -- the mass-quantile runouts are extras; the measures above stand
+            pass
+    for k in ("95", "99"):
+        q = fronts.get(f"front_q{k}")
+        out[f"runout_q{k}"] = q / L0 if q is not None else None
     return out
+
 
 
 # the collapse measures a calibration can target (toolkit.calibrate), beside the metrics' names
@@ -377,8 +390,8 @@ def execute(tasks, jobs, stream) -> list:
     rows = sweep.execute_tasks([t for _, _, t in tasks], jobs, stream)
     for (pt, s, t), row in zip(tasks, rows):
         try:
-            q95 = (row.get("scalars") or {}).get("front_q95")   # taken by the sweep's worker already
-            row["collapse"] = measure(t.run_dir, q95) if row.get("status") == "ok" else {}
+            # the mass fronts were taken by the sweep's worker already
+            row["collapse"] = measure(t.run_dir, row.get("scalars")) if row.get("status") == "ok" else {}
         except Exception as exc:  # noqa: BLE001 -- one run that cannot be measured must not sink a study; say why
             row["collapse"] = {}
             row["message"] = f"{row.get('message', '')}; collapse measures: {type(exc).__name__}: {exc}"
@@ -410,7 +423,8 @@ def point_table(points, rows) -> list:
                  "runs": len(rs), "measured": len(ms),
                  "not_measured": [f"seed {r['seed']}: {r['status']}, stop {r.get('stop')} ({r.get('message', '')})"
                                   for r in rs if not r.get("collapse")]}
-        for k in ("aspect", "runout", "height", "runout_q95", "t_rest_scaled", "n_particles", "grains_across", "lost"):
+        for k in ("aspect", "runout", "height", "runout_q95", "runout_q99", "t_rest_scaled", "n_particles",
+                  "grains_across", "lost"):
             m, sd, n = _mean_sd([x.get(k) for x in ms])
             entry[k] = {"mean": m, "sd": sd, "n": n}
         entry["wall_seconds"] = float(sum(r.get("wall_seconds") or 0.0 for r in rs))
@@ -441,15 +455,15 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     table = point_table(points, rows)
     a, R = collapse_xy(rows)
     _, H = collapse_xy(rows, key="height")
-    aq, Rq = collapse_xy(rows, key="runout_q95")
     fits = law_fits(a, R, H)
-    fits_q95 = law_fits(aq, Rq)
+    # every fit for every measure: which front is taken can change the conclusion
+    fits_by = {key: law_fits(*collapse_xy(rows, key=key)) for key, _, _ in RUNOUT_MEASURES if key != "runout"}
     res = resolution_check(table)
     wall = time.perf_counter() - t0
     data = {"study": "collapse", "quick": quick, "seeds": seed_list, "jobs": jobs, "fixed": fixed,
             "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "laws": list(LAWS), "caveat": CAVEAT, "points": table, "fits": fits,
-            "fits_runout_q95": fits_q95, "resolution": res,
+            **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = collapse_figures(out / "figures", rows, table, fits)
     data["figures"] = {k_: str(Path(v).relative_to(out)) for k_, v in figs.items()}
@@ -477,7 +491,7 @@ def write_runs_csv(path, rows):
     import csv
     import io
 
-    keys = ("aspect", "runout", "height", "runout_q95", "t_rest_scaled", "L0", "H0", "L_inf", "H_inf",
+    keys = ("aspect", "runout", "height", "runout_q95", "runout_q99", "t_rest_scaled", "L0", "H0", "L_inf", "H_inf",
             "grains_across", "n_particles", "lost")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -500,7 +514,7 @@ def resolution_check(table) -> list:
         m = mains[e["nominal"]]
         row = {"nominal": e["nominal"], "coarse": m["label"], "fine": e["label"],
                "grains_across": [m["grains_across"]["mean"], e["grains_across"]["mean"]]}
-        for key in ("runout", "height", "aspect"):
+        for key in ("runout", "runout_q95", "runout_q99", "height", "aspect"):
             row[key] = [m[key]["mean"], e[key]["mean"]]
         out.append(row)
     return out

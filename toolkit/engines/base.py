@@ -285,13 +285,14 @@ class RunWriter:
         self._frames: FrameWriter | None = None
         self.closed = False        # every grain started enclosed by walls (:meth:`watch_enclosure`)
 
-    def watch_enclosure(self, particles):
+    def watch_enclosure(self, particles, geometry=None):
         """Note whether every grain starts enclosed by walls (toolkit.geometry.enclosure): then a grain
-        that leaves the domain went through a wall, and :meth:`finish` says so whatever the engine did."""
+        that leaves the domain went through a wall, and :meth:`finish` says so whatever the engine did.
+        ``geometry``: the run's walls where it has built them already (else built here)."""
         from ..geometry import build
         from ..geometry.enclosure import closed_in
 
-        self.closed = closed_in(self.scene, build(self.scene), particles)
+        self.closed = closed_in(self.scene, build(self.scene) if geometry is None else geometry, particles)
         self.info["closed_in"] = self.closed
 
     def frame(self, t: float, particles, ids, extra: dict | None = None):
@@ -554,6 +555,31 @@ class ExternalEngine(Engine):
         written; returns the options the run was made with (an engine may read them from its outputs)."""
         return options
 
+    def case_log(self, case: Path) -> str:
+        """The text of a case's log (``log_name``), "" where it has none; read once however often asked
+        (check_import and import_case both need it). A symbolic link is refused: a case may come from
+        anyone, and its outputs are read only as files of its own."""
+        from ..errors import RunoutError, shown
+        from ..fileio import LIMITS, read_regular
+
+        if not self.log_name:
+            return ""
+        log = Path(case) / self.log_name
+        if log.is_symlink():
+            raise RunoutError(f"{shown(log)}: a symbolic link; a case's outputs are read only as files of its own")
+        try:
+            st = log.stat()
+        except OSError:
+            return ""
+        key = (str(log), st.st_mtime_ns, st.st_size)
+        if getattr(self, "_case_log", (None, ""))[0] != key:
+            try:
+                text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
+            except (OSError, ValueError):
+                text = ""           # unreadable: the read says the run is not usable
+            self._case_log = (key, text)
+        return self._case_log[1]
+
     def import_case(self, scene, particles, case: Path, out: Path, seed: int, options: dict,
                     record: dict) -> dict:
         """A case run by hand (outside runout) read into the run folder ``out``, as :meth:`run`
@@ -570,14 +596,8 @@ class ExternalEngine(Engine):
         state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
                  "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
         log = case / self.log_name if self.log_name else case / "(no log)"
-        if log.is_symlink():
-            from ..errors import RunoutError, shown
-
-            raise RunoutError(f"{shown(log)}: a symbolic link; a case's outputs are read only as files of its own")
-        if self.log_name and log.is_file():
-            from ..fileio import LIMITS, read_regular
-
-            text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
+        text = self.case_log(case)
+        if text:
             for line in text.splitlines():
                 self.parse_line(state, line)
             head = text.split("\n", 1)[0].strip()

@@ -66,19 +66,15 @@ class FamilyEngine(ExternalEngine):
         """A run whose -var changed a scene value is not the scene's, and one without its final dump did
         not end (or was not copied back): refused."""
         from ..errors import RunoutError, shown
-        from ..fileio import LIMITS, read_regular
 
         log = case / self.log_name
-        for f in (log, case / "post" / "final.txt"):
-            if f.is_symlink():      # a case may come from anyone: its outputs are files in it, not links out
-                raise RunoutError(f"{shown(f)}: a symbolic link; a case's outputs are read only as files of its own")
-        if not (case / "post" / "final.txt").is_file():
+        final = case / "post" / "final.txt"
+        if final.is_symlink():      # a case may come from anyone: its outputs are files in it, not links out
+            raise RunoutError(f"{shown(final)}: a symbolic link; a case's outputs are read only as files of its own")
+        text = self.case_log(case)  # refuses a linked log too
+        if not final.is_file():
             raise RunoutError(f"{shown(case)}: no post/final.txt: the run by hand did not finish, or its dumps "
                               "(post/) were not copied back with the case")
-        try:
-            text = read_regular(log, LIMITS["log"]).decode("utf-8", "replace")
-        except (OSError, ValueError):
-            text = ""           # no log: the read says the run is not usable
         changed = lf.overridden(text, self.variables(scene), self.var_format)
         if changed:
             raise RunoutError(f"{shown(log)}: the run overrode {', '.join(f'{k} = {shown(v)}' for k, v in changed.items())} "

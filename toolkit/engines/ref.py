@@ -34,7 +34,7 @@ class Reference(Engine):
 
         sim = Simulation(scene, particles, threads=options.get("threads"))
         writer = RunWriter(out, scene, self.name, self.version(), seed)
-        writer.watch_enclosure(particles)
+        writer.watch_enclosure(particles, sim.geometry)
         return run_simulation(scene, particles, writer, progress, sim=sim)
 
 

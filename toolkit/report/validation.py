@@ -13,6 +13,28 @@ from .. import fileio
 from ..analysis.laws import CAVEAT, LARGE_A, LAWS, SMALL_A, experiment_height, experiment_runout
 
 
+# The runout measures a collapse report puts side by side, each with its definition: a law's exponent,
+# or a trend with the grain count, can depend on which one is taken (the deposit's thin tip).
+RUNOUT_MEASURES = (
+    ("runout", "(L∞ − L0)/L0",
+     "L∞, the front of the **continuous deposit** from the back wall: a window of 3 mean diameters walks "
+     "forward; the deposit goes on while the grains in the window hold at least half a mean diameter of solid "
+     "(Σπr² / window width; a layer of touching grains holds π/4 diameter, a grain alone about 1/4). The "
+     "column's own ground behind the gate always counts, and the front is never behind the gate while a grain "
+     "reaches beyond it. One grain, or a few strewn ahead, cannot move it; the papers too measure the end of "
+     "the continuous deposit"),
+    ("runout_q95", "q95 front / L0",
+     "the **q95 mass front** (`front_q95`/L0, grain centres, from the gate): 95 % of the deposited mass lies "
+     "behind it; it leaves out the deposit's thin tip"),
+    ("runout_q99", "q99 front / L0",
+     "the **q99 mass front** (`front_q99`/L0, from the gate): 99 % of the mass lies behind it, so it reaches "
+     "into the tip (at 10³ grains, the last ten or so)"),
+)
+HEIGHT_MEASURE = ("height", "H∞/L0",
+                  "H∞, the deposit's largest height: the top of the highest grain per bin of 3 mean diameters, "
+                  "over the bins holding at least half a diameter of solid (the metrics' `depth_max`)")
+
+
 def collapse_xy(rows, role="main", variant="baseline", key="runout"):
     """(aspect ratios, values of ``key``) of the collapse measures of the runs of one role and variant."""
     a, y = [], []
@@ -44,6 +66,7 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
     a, R = collapse_xy(rows)
     _, H = collapse_xy(rows, key="height")
     aq, Rq = collapse_xy(rows, key="runout_q95")
+    a99, R99 = collapse_xy(rows, key="runout_q99")
     grid = np.geomspace(0.3, 12, 200)
 
     fig, ax = plt.subplots(figsize=(6.2, 4.4))
@@ -54,6 +77,8 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
     ax.loglog(a, R, "o", color="C0", ms=5, alpha=0.8, label="model: front of the continuous deposit")
     if len(aq):
         ax.loglog(aq, Rq, "s", color="C2", ms=4, alpha=0.6, mfc="none", label="model: q95 mass front")
+    if len(a99):
+        ax.loglog(a99, R99, "^", color="C4", ms=4, alpha=0.6, mfc="none", label="model: q99 mass front")
     for r in rows:
         c = r.get("collapse") or {}
         if r.get("role") == "resolution" and c.get("runout") is not None:
@@ -64,7 +89,7 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
         ax.loglog(grid, f["prefactor"] * grid ** f["exponent"], "-", color="C0", lw=1,
                   label=f"fit: {f['prefactor']:.2f} a^{f['exponent']:.2f}")
     ax.set_xlabel("a = H0/L0 (settled)")
-    ax.set_ylabel("(L∞ − L0)/L0")
+    ax.set_ylabel("runout / L0: (L∞ − L0)/L0, q95 or q99 front / L0")
     ax.set_title("Runout of a 2D column collapse: model against experiments", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
@@ -87,6 +112,8 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
     ax.semilogx(a, ratio, "o", color="C0", label="front of the continuous deposit")
     if len(aq):
         ax.semilogx(aq, Rq / experiment_runout(aq), "s", color="C2", mfc="none", label="q95 mass front")
+    if len(a99):
+        ax.semilogx(a99, R99 / experiment_runout(a99), "^", color="C4", mfc="none", label="q99 mass front")
     ax.axhline(1.0, color="k", lw=1)
     ax.set_xlabel("a = H0/L0 (settled)")
     ax.set_ylabel("model / experiments")
@@ -103,9 +130,13 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
             es = sorted([e for e in table if e["nominal"] == nominal and e["role"] in ("main", "resolution")],
                         key=lambda e: e["grains_across"]["mean"] or 0)
             n = [e["grains_across"]["mean"] for e in es]
-            for key, mk, lab in (("runout", "o-", "front of the continuous deposit"), ("runout_q95", "s--", "q95 mass front")):
-                ax.errorbar(n, [e[key]["mean"] for e in es], yerr=[e[key]["sd"] or 0.0 for e in es], fmt=mk,
-                            color=f"C{k_}", capsize=3, mfc="none" if key == "runout_q95" else None,
+            for key, mk, lab in (("runout", "o-", "front of the continuous deposit"), ("runout_q95", "s--", "q95 mass front"),
+                                 ("runout_q99", "^-.", "q99 mass front")):
+                ys = [(e.get(key) or {}).get("mean") for e in es]
+                if None in ys:
+                    continue
+                ax.errorbar(n, ys, yerr=[e[key]["sd"] or 0.0 for e in es], fmt=mk,
+                            color=f"C{k_}", capsize=3, mfc="none" if key != "runout" else None,
                             label=f"a = {nominal:g}: {lab}")
             ax.axhline(float(experiment_runout(es[0]["aspect"]["mean"])), color=f"C{k_}", lw=0.8, ls=":")
         ax.set_xscale("log")
@@ -113,7 +144,7 @@ def collapse_figures(fig_dir, rows, table, fits) -> dict:
         ax.set_xticks(ticks, [str(t) for t in ticks])
         ax.minorticks_off()
         ax.set_xlabel("mean grain diameters across L0")
-        ax.set_ylabel("(L∞ − L0)/L0")
+        ax.set_ylabel("runout / L0 (each measure)")
         ax.set_title("Does the runout depend on the grain count? (dotted: experiments)", fontsize=10)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
@@ -174,21 +205,15 @@ def collapse_markdown(data) -> str:
                                            "friction 0.5, wall friction 0.5, rolling resistance 0.1, restitution "
                                            "0.5, quasi-2D spheres)"), ""]
     page += ["## How it is measured", "",
-          "- a = H0/L0 **after settling**: H0 the mean height of the settled column's top (top of the highest "
-          "grain per bin of one mean diameter across the column), L0 the gate minus the rear of the column.",
-          "- L∞: the front of the **continuous deposit**, from the deposit's mass: a window of 3 mean diameters "
-          "walks forward from the back wall; the deposit goes on while the grains in the window hold at least "
-          "half a mean diameter of solid (Σπr² / window width; a layer of touching grains holds π/4 diameter, "
-          "a grain alone about 1/4). One grain, or a few strewn ahead, cannot move it; the papers too measure "
-          "the end of the continuous deposit.",
-          "- H∞: the deposit's largest height (top of the highest grain per bin of 3 diameters, over the bins "
-          "holding at least half a diameter of solid: the metrics' `depth_max`).",
-          "- Also shown: the q95 mass front (`front_q95`/L0, grain centres): 95 % of the deposited mass lies "
-          "behind it. It sits behind L∞ by the deposit's thin tip.", ""]
+             "- a = H0/L0 **after settling**: H0 the mean height of the settled column's top (top of the highest "
+             "grain per bin of one mean diameter across the column), L0 the gate minus the rear of the column."]
+    page += [f"- {label}: {text}." for _, label, text in RUNOUT_MEASURES + (HEIGHT_MEASURE,)]
+    page += ["", "The three runouts are shown side by side, with every fit for each: where they disagree, the "
+             "conclusion depends on the definition.", ""]
     page += ["## Runout and height against the experiments", "",
-          "| a nominal | a settled | grains across L0 | N | runs | (L∞−L0)/L0 | q95 front / L0 | experiments | "
-          "model / exp. | H∞/L0 | exp. (a, a^(2/5)) | t_rest / √(2H0/g) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| a nominal | a settled | grains across L0 | N | runs | (L∞−L0)/L0 | q95 front / L0 | q99 front / L0 | "
+          "experiments | model (L∞) / exp. | H∞/L0 | exp. (a, a^(2/5)) | t_rest / √(2H0/g) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in points:
         am = e["aspect"]["mean"]
         R = e["runout"]["mean"]
@@ -196,7 +221,7 @@ def collapse_markdown(data) -> str:
         page.append("| " + " | ".join([
             f"{e['nominal']:g}" + (" (resolution)" if e["role"] == "resolution" else ""),
             _pm(e["aspect"]), _fmt(e["grains_across"]["mean"]), _fmt(e["n_particles"]["mean"], 4),
-            f"{e['measured']}/{e['runs']}", _pm(e["runout"]), _pm(e["runout_q95"]), _fmt(ex),
+            f"{e['measured']}/{e['runs']}", _pm(e["runout"]), _pm(e["runout_q95"]), _pm(e.get("runout_q99")), _fmt(ex),
             _fmt(R / ex if R is not None and ex else None), _pm(e["height"]),
             _fmt(float(experiment_height(am)) if am is not None else None), _pm(e["t_rest_scaled"])]) + " |")
     page += ["", "Each cell: mean ± sample sd over the packings. Experiments: 1.2 a up to a = 2.3, 1.9 a^(2/3) above "
@@ -206,34 +231,34 @@ def collapse_markdown(data) -> str:
     if bad:
         page += ["Runs not measured (not ok or not at rest):", *bad, ""]
     page += ["## Fitted laws (95 % confidence intervals, scipy.stats)", "",
-          "| fit | over | runs | exponent | prefactor | experiments |", "|---|---|---|---|---|---|"]
+             "| measure | fit | over | runs | exponent | prefactor | experiments |", "|---|---|---|---|---|---|---|"]
     rows_ = (("all", "power law, every a", "1 to 2/3 (piecewise); Balmforth & Kerswell 0.9 wide, 0.65 narrow",
-              "exponent", "prefactor"),
-             ("small_linear", f"prefactor at exponent 1, a ≤ {SMALL_A}", "1.2 (Lube; Lajeunesse)", None, "prefactor"),
-             ("large", f"power law, a ≥ {LARGE_A}", "2/3, prefactor 1.9 (Lube)", "exponent", "prefactor"),
+              "exponent"),
+             ("small_linear", f"prefactor at exponent 1, a ≤ {SMALL_A}", "1.2 (Lube; Lajeunesse)", None),
+             ("large", f"power law, a ≥ {LARGE_A}", "2/3, prefactor 1.9 (Lube)", "exponent"),
              ("large_two_thirds", f"prefactor at exponent 2/3, a ≥ {LARGE_A}", "1.9 (Lube; another reading 1.8)",
-              None, "prefactor"),
-             ("height_large", f"H∞/L0 power law, a ≥ {LARGE_A}", "2/5 (Lube)", "exponent", "prefactor"))
-    for key, over, exp, ek, pk in rows_:
-        f = fits.get(key)
-        if not f:
-            page.append(f"| {key} | {over} | – | – | – | {exp} |")
-            continue
-        page.append(f"| {key} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
-                 f"{_ci(f, 'exponent') if ek else _fixed(f)} | {_ci(f, 'prefactor')} | {exp} |")
-    fq = data.get("fits_runout_q95", {}).get("all")
-    if fq:
-        page += ["", f"With the q95 mass front instead of L∞: exponent {_ci(fq, 'exponent')}, prefactor "
-              f"{_ci(fq, 'prefactor')}."]
+              None))
+    for mkey, label, _ in RUNOUT_MEASURES:
+        mfits = fits if mkey == "runout" else (data.get(f"fits_{mkey}") or {})
+        page += [_fit_row(label, mfits.get(key), over, exp, ek) for key, over, exp, ek in rows_]
+    page.append(_fit_row(HEIGHT_MEASURE[1], fits.get("height_large"), f"power law, a ≥ {LARGE_A}", "2/5 (Lube)",
+                         "exponent"))
     page += ["", "## Does the result depend on the grain count?", ""]
     if data["resolution"]:
         for r in data["resolution"]:
-            c, f = r["runout"], r["height"]
+            f = r["height"]
             page.append(f"- a = {r['nominal']:g} (nominal): {_fmt(r['grains_across'][0])} → {_fmt(r['grains_across'][1])} grains "
-                     f"across L0: runout {_fmt(c[0])} → {_fmt(c[1])}"
-                     + (f" ({100 * (c[1] - c[0]) / c[0]:+.0f} %)" if None not in c else "")
-                     + f", H∞/L0 {_fmt(f[0])} → {_fmt(f[1])}, settled a {_fmt(r['aspect'][0])} → {_fmt(r['aspect'][1])}"
-                     + _resolution_verdict(data, r))
+                        f"across L0; H∞/L0 {_fmt(f[0])} → {_fmt(f[1])}, settled a {_fmt(r['aspect'][0])} → "
+                        f"{_fmt(r['aspect'][1])}")
+            for mkey, label, _ in RUNOUT_MEASURES:
+                c = r.get(mkey) or [None, None]
+                page.append(f"  - {label}: {_fmt(c[0])} → {_fmt(c[1])}"
+                            + (f" ({100 * (c[1] - c[0]) / c[0]:+.0f} %)" if None not in c and c[0] else "")
+                            + _resolution_verdict(data, r, mkey))
+        signs = _resolution_signs(data)
+        if len(signs) > 1:
+            page += ["", "The measures disagree on the direction of the grain count's effect "
+                     f"({', '.join(signs)}): the conclusion depends on the definition."]
     else:
         page.append("- no resolution point in this study")
     page += ["", "## Sources", ""] + [f"- **{x['id']}** ({x['what']}): {x['law']}. {x['source']}."
@@ -245,18 +270,48 @@ def collapse_markdown(data) -> str:
     return "\n".join(page)
 
 
-def _resolution_verdict(data, r) -> str:
-    """The Welch interval of the fine minus the coarse runout, from the runs."""
+def _resolution_runs(data, r, key):
+    """The coarse and the fine point's values of ``key``, run by run."""
+    def of(label):
+        return [x["collapse"][key] for x in data["runs"] if x["point"] == label and x.get("collapse")
+                and x["collapse"].get(key) is not None]
+    return of(r["coarse"]), of(r["fine"])
+
+
+def _resolution_verdict(data, r, key: str = "runout") -> str:
+    """The Welch interval of the fine minus the coarse value of ``key``, from the runs."""
     from .. import stats as S
 
-    runs = data["runs"]
-    xs = [x["collapse"]["runout"] for x in runs if x["point"] == r["coarse"] and x.get("collapse")]
-    ys = [x["collapse"]["runout"] for x in runs if x["point"] == r["fine"] and x.get("collapse")]
+    xs, ys = _resolution_runs(data, r, key)
     if len(xs) < 2 or len(ys) < 2:
         return " (too few runs for an interval)"
     d = S.difference(np.asarray(xs, float), np.asarray(ys, float))
     return (f"; difference {float(d['estimate']):+.2f}, 95 % interval [{float(d['low']):+.2f}, "
             f"{float(d['high']):+.2f}] (Welch)")
+
+
+def _resolution_signs(data) -> list:
+    """The measures whose finer-grain change is significant, as "NAME up|down at a = A"; more than one
+    direction among them means the measures disagree."""
+    from .. import stats as S
+
+    seen = {}
+    for r in data["resolution"]:
+        for mkey, label, _ in RUNOUT_MEASURES:
+            xs, ys = _resolution_runs(data, r, mkey)
+            if len(xs) < 2 or len(ys) < 2:
+                continue
+            d = S.difference(np.asarray(xs, float), np.asarray(ys, float))
+            if float(d["low"]) > 0 or float(d["high"]) < 0:
+                seen.setdefault("up" if float(d["low"]) > 0 else "down", []).append(f"{label} at a = {r['nominal']:g}")
+    return [f"{', '.join(v)} {k}" for k, v in seen.items()] if len(seen) > 1 else []
+
+
+def _fit_row(label, f, over, exp, exponent_key) -> str:
+    if not f:
+        return f"| {label} | {over} | – | – | – | – | {exp} |"
+    return (f"| {label} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
+            f"{_ci(f, 'exponent') if exponent_key else _fixed(f)} | {_ci(f, 'prefactor')} | {exp} |")
 
 
 def _fixed(f):
