@@ -50,7 +50,7 @@ def path_pieces(geometry, skip=()) -> list:
     """[(id, vertices (n, 2))] of the curves the flow follows, ordered by x: the slope curves; a scene
     without curves (a column on a floor) uses its walls gentler than 45 degrees (``skip``: wall ids
     left out, e.g. a released gate). Empty when there is neither."""
-    pieces = [(c.id, geometry.polyline(c.id)) for c in geometry.info if c.kind != "wall"]
+    pieces = [(c.id, _bed_top(geometry, c.id)) for c in geometry.info if c.kind != "wall"]
     if not pieces:
         for c in geometry.info:
             if c.id in skip:
@@ -62,6 +62,18 @@ def path_pieces(geometry, skip=()) -> list:
     pieces = [(i, p if p[0, 0] <= p[-1, 0] else p[::-1]) for i, p in pieces]
     pieces.sort(key=lambda ip: ip[1][0, 0])
     return pieces
+
+
+def _bed_top(geometry, curve_id: str) -> np.ndarray:
+    """A curve's vertices (m); on a rough base (centres on the curve) lifted by the base grains' radius,
+    so that depths are measured from the base's top, as chute and collapse studies measure them."""
+    pl = geometry.polyline(curve_id)
+    base = getattr(geometry, "base", None)
+    if base is not None and len(base):
+        mine = base.owner == geometry.owners.index(curve_id)
+        if mine.any():
+            pl = pl + np.array([0.0, float(base.r[mine].max())])
+    return pl
 
 
 def slope_path(geometry) -> np.ndarray | None:

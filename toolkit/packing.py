@@ -77,6 +77,13 @@ def generate(scene, seed: int | None = None, geometry=None) -> Particles:
     pts = np.stack([x, y], axis=1)
     for s in geometry.seg:
         keep &= distance_to_segment(pts, s[:2], s[2:]) >= r
+    base = geometry.base
+    if len(base):
+        from scipy.spatial import cKDTree
+
+        # clear of a rough base's grains as of the walls
+        d, k = cKDTree(np.stack([base.x, base.y], axis=1)).query(pts, k=1)
+        keep &= d >= r + base.r[k]
     if not keep.any():
         raise SceneError(scene.label, "packing.region", [list(p) for p in spec.region],
                          f"no grain of radius up to {rmax:g} m fits inside the region")

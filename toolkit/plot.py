@@ -25,6 +25,14 @@ def draw_scene(ax, geometry, particles=None, color=None, cmap="viridis", release
         xs = np.concatenate([s[:, 0], s[-1:, 2]])
         ys = np.concatenate([s[:, 1], s[-1:, 3]])
         ax.plot(xs, ys, "--" if owner in released else "-", color="0.2", lw=1.2, zorder=3)
+    base = getattr(geometry, "base", None)
+    if base is not None and len(base):
+        # a rough base's fixed grains: grey, true size, under the walls' lines
+        db = 2 * np.asarray(base.r)
+        ax.add_collection(EllipseCollection(db, db, np.zeros_like(db), units="xy",
+                                            offsets=np.stack([base.x, base.y], axis=1),
+                                            offset_transform=ax.transData, facecolors="0.55", linewidths=0,
+                                            zorder=2))
     if particles is not None and len(particles):
         d = 2 * np.asarray(particles.r)
         col = EllipseCollection(d, d, np.zeros_like(d), units="xy",
@@ -50,7 +58,9 @@ def scene_png(path, scene, geometry, particles, title=None):
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"{scene.name}: {len(particles)} particles, {geometry.n_segments} segments")
+    nb = len(getattr(geometry, "base", ()))
+    ax.set_title(title or f"{scene.name}: {len(particles)} particles, {geometry.n_segments} segments"
+                 + (f", {nb} fixed grains of a rough base (grey)" if nb else ""))
     fig.tight_layout()
     from .fileio import atomic_path
 

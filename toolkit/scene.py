@@ -68,6 +68,15 @@ class Material:
 
 
 @dataclass(frozen=True)
+class Roughness:
+    """A rough base: fixed grains glued along a curve (toolkit.geometry.roughness), the bed of chute and
+    collapse studies (Silbert et al. 2001; Staron & Hinch 2005). Not integrated, not in any metric or mass."""
+    radius: float           # m
+    spacing: float          # m, between neighbouring centres along the curve
+    friction: float | None  # grain-base Coulomb coefficient (default material.friction: the base is grains)
+
+
+@dataclass(frozen=True)
 class Curve:
     id: str
     kind: str               # spline | pchip | polyline
@@ -75,6 +84,7 @@ class Curve:
     tolerance: float | None  # m, largest curve-chord distance (spline, pchip)
     segments: int | None    # uniform-in-arc-length segment count (spline, pchip)
     friction: float | None  # overrides material.wall_friction
+    roughness: Roughness | None = None
 
 
 @dataclass(frozen=True)
@@ -189,6 +199,33 @@ class Scene:
 # reading
 
 
+MAX_BASE_GRAINS = 1_000_000    # grains of every rough base together: a spacing of nanometres is a typo
+
+
+def _roughness(v, c: dict, key: str, pts) -> Roughness | None:
+    """slope[i].roughness = {radius, spacing[, friction]}, or None; ``pts``: the curve's checked points."""
+    if "roughness" not in c:
+        return None
+    where = f"{key}.roughness"
+    t = c["roughness"]
+    if not isinstance(t, dict):
+        raise SceneError(v.file, where, t, "must be a table {radius = R, spacing = S[, friction = MU]} (m)")
+    check_keys(v, t, where, {"radius", "spacing", "friction"})
+    radius = v.number(t, f"{where}.radius", required=True, positive=True)
+    spacing = v.number(t, f"{where}.spacing", required=True, positive=True)
+    if spacing < 0.5 * radius:
+        raise SceneError(v.file, f"{where}.spacing", spacing,
+                         f"must be at least half the radius ({0.5 * radius:g} m): closer, the grains are one rod")
+    # the control polygon is no longer than the curve: a lower bound of the grains it will hold
+    reach = sum(math.dist(a, b) for a, b in zip(pts, pts[1:]))
+    if reach / spacing > MAX_BASE_GRAINS:
+        raise SceneError(v.file, f"{where}.spacing", spacing,
+                         f"lays about {reach / spacing:.3g} grains along the curve ({reach:.4g} m), more than "
+                         f"{MAX_BASE_GRAINS:,}: is the spacing in metres?")
+    return Roughness(radius=radius, spacing=spacing,
+                     friction=v.number(t, f"{where}.friction", default=None, minimum=0.0))
+
+
 def load(path) -> Scene:
     """Read and validate a scene file; raise SceneError for any problem."""
     from . import fileio
@@ -259,7 +296,7 @@ def from_dict(raw: dict, path) -> Scene:
     curves, late_warnings = [], []
     for i, c in enumerate(v.array_of_tables(raw, "slope")):
         key = f"slope[{i}]"
-        check_keys(v, c, key, {"id", "kind", "points", "tolerance", "segments", "friction"})
+        check_keys(v, c, key, {"id", "kind", "points", "tolerance", "segments", "friction", "roughness"})
         kind = v.choice(c, f"{key}.kind", CURVE_KINDS, default="spline")
         pts = v.points(c, f"{key}.points", required=True, min_count=2,
                        max_count=MAX_SEGMENTS + 1 if kind == "polyline" else MAX_SPLINE_POINTS)
@@ -292,7 +329,15 @@ def from_dict(raw: dict, path) -> Scene:
                                      f"{cross[1]}): grains at the crossing touch two faces at once")
         curves.append(Curve(id=v.identifier(c, f"{key}.id", default=f"slope{i}"), kind=kind, points=pts,
                             tolerance=tol, segments=nseg,
-                            friction=v.number(c, f"{key}.friction", default=None, minimum=0.0)))
+                            friction=v.number(c, f"{key}.friction", default=None, minimum=0.0),
+                            roughness=_roughness(v, c, key, pts)))
+
+    rough = {c.id: (material.friction if c.roughness.friction is None else c.roughness.friction)
+             for c in curves if c.roughness is not None}
+    if len(set(rough.values())) > 1:
+        raise SceneError(v.file, "slope[].roughness.friction", sorted(set(rough.values())),
+                         "every rough base of a scene has one friction (the reference DEM keeps one grain-base "
+                         f"coefficient): {', '.join(f'{k} {m:g}' for k, m in rough.items())}")
 
     walls = []
     for i, w in enumerate(v.array_of_tables(raw, "wall")):

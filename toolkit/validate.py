@@ -82,13 +82,17 @@ def write_scene(raw: dict, path, header: str = "") -> Path:
 def collapse_raw(aspect: float, grains_across: float = GRAINS_ACROSS, spread: float = SPREAD,
                  L0: float = L0_DEFAULT, friction: float = 0.5, wall_friction: float = 0.5,
                  basal_friction: float | None = None, rolling_friction: float = 0.1, shape: str = "sphere",
-                 restitution: float = 0.5, seed: int = 1, name: str | None = None) -> dict:
+                 restitution: float = 0.5, seed: int = 1, name: str | None = None,
+                 base_roughness: float | None = None) -> dict:
     """The raw tables of a column collapse (SI units): a column of nominal aspect ratio ``aspect``
     (settled it is about :data:`SETTLED_FRACTION` of it) and width ``L0`` (m) against a back wall,
     behind a gate removed at t = 0, on a floor long enough for the runout; ``grains_across`` mean
     diameters across L0, radii uniform in r_mean x [1 - spread, 1 + spread]; ``basal_friction`` the
     floor's own friction (default ``wall_friction``); ``shape`` sphere, or disk of thickness one mean
-    diameter. Material and run settings otherwise as the ``column-collapse`` template."""
+    diameter; ``base_roughness`` f: a rough floor instead of a smooth one, fixed grains of radius
+    f r_mean touching along it (spacing 2 f r_mean; Staron & Hinch 2005, Silbert et al. 2001), their
+    tops at y = 0 and their friction the floor's. Material and run settings otherwise as the
+    ``column-collapse`` template."""
     if not aspect > 0 or not grains_across >= 2 or not 0 <= spread < 1:
         raise RunoutError(f"collapse: aspect {aspect}, grains_across {grains_across}, spread {spread}: need "
                           "aspect > 0, grains_across >= 2, 0 <= spread < 1")
@@ -103,6 +107,17 @@ def collapse_raw(aspect: float, grains_across: float = GRAINS_ACROSS, spread: fl
     floor = {"id": "floor", "points": [[-0.1 * L0, 0.0], [x_end, 0.0]]}
     if basal_friction is not None:
         floor["friction"] = float(basal_friction)
+    y0 = 0.0
+    slope = []
+    if base_roughness is not None:
+        if not base_roughness > 0:
+            raise RunoutError(f"collapse: base_roughness {base_roughness}: must be > 0 (base radius / mean radius)")
+        rb = float(base_roughness) * r_mean
+        y0 = -rb        # the base grains' centres on the floor, their tops at y = 0 as the smooth floor's
+        mu = float(wall_friction if basal_friction is None else basal_friction)
+        slope = [{"id": "floor", "kind": "polyline", "points": [[-0.1 * L0, y0], [x_end, y0]],
+                  "roughness": {"radius": rb, "spacing": 2.0 * rb, "friction": mu}}]
+        floor = None
     sc = {"name": name or f"collapse a={aspect:g}", "gravity": [0.0, -9.81], "shape": shape}
     if shape == "disk":
         sc["thickness"] = 2.0 * r_mean
@@ -111,9 +126,10 @@ def collapse_raw(aspect: float, grains_across: float = GRAINS_ACROSS, spread: fl
         "material": {"density": 2650.0, "kn": 1.0e4, "kt": 5.0e3, "friction": float(friction),
                      "wall_friction": float(wall_friction), "restitution": float(restitution),
                      "damping": "viscous", "rolling_friction": float(rolling_friction)},
-        "wall": [floor,
-                 {"id": "back", "points": [[0.0, 0.0], [0.0, height]]},
-                 {"id": "gate", "points": [[L0, 0.0], [L0, height]]}],
+        **({"slope": slope} if slope else {}),
+        "wall": ([floor] if floor else [])
+        + [{"id": "back", "points": [[0.0, y0], [0.0, height]]},
+           {"id": "gate", "points": [[L0, y0], [L0, height]]}],
         "packing": {"region": [[0.0, 0.0], [L0, 0.0], [L0, h], [0.0, h]],
                     "radius": [r_mean * (1.0 - spread), r_mean * (1.0 + spread)], "seed": int(seed),
                     "settle": True},
@@ -294,15 +310,18 @@ def _label(aspect, settings):
     return ",".join(parts)
 
 
-def collapse_points(quick: bool = False, aspects=None, resolution=None, grains_across=None) -> list:
+def collapse_points(quick: bool = False, aspects=None, resolution=None, grains_across=None,
+                    base_roughness=None) -> list:
     spec = STUDIES["collapse"]["quick" if quick else "full"]
     aspects = spec[0] if aspects is None else tuple(aspects)
     n = spec[2] if grains_across is None else grains_across
     resolution = spec[3] if resolution is None else resolution
     base = {} if n == GRAINS_ACROSS else {"grains_across": n}
+    rough = {} if base_roughness is None else {"base_roughness": float(base_roughness)}
+    base.update(rough)
     pts = [Point(_label(a, base), a, settings=dict(base)) for a in aspects]
     for a, n2 in resolution:
-        s = {"grains_across": n2}
+        s = {"grains_across": n2, **rough}
         pts.append(Point(_label(a, s), a, role="resolution", variant=f"grains_across={n2}", settings=s))
     return pts
 
@@ -433,7 +452,8 @@ def point_table(points, rows) -> list:
 
 
 def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, jobs=None, fixed=None,
-                 force: bool = False, aspects=None, resolution=None, grains_across=None, stream=None) -> dict:
+                 force: bool = False, aspects=None, resolution=None, grains_across=None, stream=None,
+                 base_roughness=None) -> dict:
     """The validation study: collapses over a (settled) from about 0.5 to 8, each with ``seeds``
     packings, plus the resolution point(s) with twice the grains across L0; writes OUT/validation.md,
     OUT/validation.json, OUT/runs.csv and OUT/figures/*.png. Returns the JSON's dict."""
@@ -445,7 +465,7 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     spec = STUDIES["collapse"]["quick" if quick else "full"]
     k = spec[1] if seeds is None else int(seeds)
     seed_list = [first_seed + i for i in range(k)]
-    points = collapse_points(quick, aspects, resolution, grains_across)
+    points = collapse_points(quick, aspects, resolution, grains_across, base_roughness)
     fixed = dict(fixed or {})
     tasks = _tasks(points, out, seed_list, fixed, force)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
@@ -461,6 +481,7 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     res = resolution_check(table)
     wall = time.perf_counter() - t0
     data = {"study": "collapse", "quick": quick, "seeds": seed_list, "jobs": jobs, "fixed": fixed,
+            "base_roughness": base_roughness,
             "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "laws": list(LAWS), "caveat": CAVEAT, "points": table, "fits": fits,
             **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,

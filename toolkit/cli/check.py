@@ -63,6 +63,27 @@ def crossing_warnings(sc, geo) -> list:
     return out
 
 
+def rough_base_lines(sc, geo) -> list:
+    """What a rough base holds, and which engines run it."""
+    from ..engines import REGISTRY, get
+
+    out = []
+    for c in sc.slope:
+        if c.roughness is None:
+            continue
+        k = geo.owners.index(c.id)
+        n = int((geo.base.owner == k).sum())
+        mu = sc.material.friction if c.roughness.friction is None else c.roughness.friction
+        out.append(f"rough base on '{c.id}': {n} fixed grains of radius {c.roughness.radius:g} m every "
+                   f"{c.roughness.spacing:g} m, centres on the curve, grain-base friction {mu:g}; not integrated, "
+                   "in no metric or mass")
+    if out:
+        no = [name for name in REGISTRY if get(name).refuses(sc)]
+        if no:
+            out.append(f"  engines that refuse it (not built there yet): {', '.join(no)}")
+    return out
+
+
 def main(args):
     sc = load_scene(args.scene)
     s = summary(sc)
@@ -88,6 +109,8 @@ def main(args):
                     f"{'tolerance' if cv.tolerance is not None else 'chord error'} {limit:.3g} m"
                     + (' (kind = "pchip" keeps each span within its points)' if c.kind == "spline" else ""))
     print(f"  total {geo.n_segments} segments, {len(geo.vert)} vertices")
+    for line in rough_base_lines(sc, geo):
+        print(line)
     print(f"particles: {len(parts)} ({s['origin']}); radius {parts.r.min():.4g}-{parts.r.max():.4g} m; "
           f"mass {m.sum():.4g} kg (each {m.min():.3g}-{m.max():.3g} kg)")
     md = s["modes"]

@@ -54,6 +54,8 @@ def add(sub):
                            help="leave out the point with twice the grains across L0")
             q.add_argument("--grains-across", type=common.positive_number(1000), default=None, metavar="N",
                            help="mean diameters across L0 (default: 20; 12 with --quick)")
+            q.add_argument("--rough-base", type=common.positive_number(10.0), default=None, metavar="F",
+                           help="a rough floor: fixed grains of F x the mean radius, touching (reference DEM)")
         q.set_defaults(func=main)
     s = vs.add_parser("scene", help="write one of the validation's collapse scenes (to calibrate, or to run)",
                       description="Write the validation's column-collapse scene at a nominal aspect ratio.")
@@ -62,6 +64,8 @@ def add(sub):
     s.add_argument("--spread", type=float, default=None, help="radii r_mean x [1 - s, 1 + s] (default 0.2)")
     s.add_argument("--width", type=common.positive_number(10.0), default=None, metavar="L0",
                    help="column width L0 in m (default 0.05)")
+    s.add_argument("--rough-base", type=common.positive_number(10.0), default=None, metavar="F",
+                   help="a rough floor: fixed grains of F x the mean radius, touching")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene change")
     s.add_argument("-o", "--out", required=True, help="scene file to write")
     s.add_argument("--force", action="store_true", help="replace the scene file if it exists")
@@ -87,7 +91,7 @@ def main(args):
         data = validate.run_collapse(args.out, quick=args.quick, seeds=args.seeds, first_seed=args.seed,
                                      jobs=args.jobs, fixed=fixed, force=args.force, aspects=args.aspects,
                                      resolution=() if args.no_resolution else None,
-                                     grains_across=args.grains_across)
+                                     grains_across=args.grains_across, base_roughness=args.rough_base)
         f = data["fits"].get("all")
         if f:
             print(f"runout = {f['prefactor']:.3g} a^{f['exponent']:.3g} (exponent 95 % interval "
@@ -113,6 +117,8 @@ def main_scene(args):
         kw["spread"] = args.spread
     if args.width is not None:
         kw["L0"] = args.width
+    if args.rough_base is not None:
+        kw["base_roughness"] = args.rough_base
     raw = validate.collapse_raw(args.aspect, **kw)
     out = Path(args.out)
     try:

@@ -15,7 +15,7 @@ from numba import prange
 from .jit import inline_kernel, kernel, parallel_kernel
 from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, D_ELASTIC, D_MAXOV, D_WHAT, D_WHO, FX, FY, ID, INVI, INVM,
                      I_NSEG, I_NSTRIP, I_THREADS, NC_ACC, NSACC_CLEAR, OK, ORDER, P_C0, P_DT, P_EPSD, P_ETAR, P_KN,
-                     P_KRF, P_KT, P_MAXOV, P_MU, P_MUR, P_NOTENSION, P_ROTATION, R, S_ELASTIC, S_MAXOV, S_STATUS,
+                     P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, R, S_ELASTIC, S_MAXOV, S_STATUS,
                      S_TOUCH, S_WHAT, S_WHO, S_WORST, TQ, U, VX, VY, W, X, Y)
 from .law import contact_law, fail, rocking_inverse_inertia, rolling_dashpot, rolling_spring, rolling_torque
 from .integration import integrate_strips
@@ -34,7 +34,8 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
     x, y, vx, vy, w, r = state[X], state[Y], state[VX], state[VY], state[W], state[R]
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
-    dt, kn, kt, c0, mu, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MU], prm[P_MUR]
+    dt, kn, kt, c0, mu_gg, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MU], prm[P_MUR]
+    mub = prm[P_MUB]
     epsd, krf, etar = prm[P_EPSD] > 0.0, prm[P_KRF], prm[P_ETAR]
     ids = iw[ID]
     no_tension = prm[P_NOTENSION] > 0.0
@@ -57,6 +58,13 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
                 j = U(pp_j[k])
                 if not alive[j]:
                     continue
+                # a rough base's grains (1/m = 0) are fixed: two of them never interact, and a grain on
+                # one has the base's friction
+                mu = mu_gg
+                if invm[i] == 0.0 or invm[j] == 0.0:
+                    if invm[i] == invm[j]:
+                        continue
+                    mu = mub
                 dx = x[j] - x[i]
                 dy = y[j] - y[i]
                 rs = r[i] + r[j]

@@ -45,8 +45,8 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
         fx[i] = 0.0
         fy[i] = 0.0
         tq[i] = 0.0
-        if not alive[i]:
-            continue
+        if not alive[i] or invm[i] == 0.0:
+            continue            # gone, or a rough base's fixed grain: never moved, no energy of its own
         m = 1.0 / invm[i]
         ax = Fx0 * invm[i] + gx
         ay = Fy0 * invm[i] + gy

@@ -26,10 +26,11 @@ NIROWS = 10
 # slots of prm (float64)
 # P_EPSD: 1 for the elastic-plastic spring-dashpot rolling law, 0 for the constant torque; P_KRF: its
 # rolling stiffness as a factor of kt*r_eff^2; P_ETAR: its dashpot's ratio to critical
+# P_MUB: the Coulomb coefficient of a grain on a rough base's fixed grain
 (P_DT, P_KN, P_KT, P_C0, P_MU, P_MUR, P_ALPHA, P_GX, P_GY, P_SKIN, P_CELL, P_XMIN, P_YMIN, P_XMAX,
  P_YMAX, P_MAXOV, P_NOTENSION, P_ROTATION, P_EREF, P_ETOL, P_WCELL, P_WXMIN, P_WYMIN, P_EPSD, P_KRF,
- P_ETAR) = range(26)
-NPRM = 26
+ P_ETAR, P_MUB) = range(27)
+NPRM = 27
 
 # slots of iprm (int64); I_NRANK .. I_AXIS are written by every list build; I_THREADS: how many
 # runs of strips a contact pass is cut into (the threads; the result does not depend on it)

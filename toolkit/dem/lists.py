@@ -11,7 +11,7 @@ from __future__ import annotations
 from numba import prange
 
 from .jit import inline_kernel, kernel, parallel_kernel
-from .layout import (CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, D_NEED, D_NPAIRS, D_NWALL, D_REBUILDS, D_SORTS,
+from .layout import (CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, INVM, D_NEED, D_NPAIRS, D_NWALL, D_REBUILDS, D_SORTS,
                      GROW_PAIRS, GROW_WALLS, ID, I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG, I_NSTRIP,
                      I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK, ORDER, PREV,
                      P_CELL, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMIN, P_YMIN, R, RANK, X, X0, Y, Y0)
@@ -217,9 +217,12 @@ def count_contacts(state, iw, prm, iprm, line_start, wg_start, wg_feat, seg, ver
     for task in prange(ntask):
         for ln in range(cut(line_start, 0, nline, task, ntask), cut(line_start, 0, nline, task + 1, ntask)):
             scan_line(ln, x, y, r, order, cross, line_start, nline, skin, cnt_p, pp_start, pp_j, False)
+    invm = state[INVM]
     for c in prange((nrank + CHUNK - 1) // CHUNK):
         for q in range(c * CHUNK, min(nrank, (c + 1) * CHUNK)):
-            cnt_w[q] = scan_walls(order[q], x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, -1)
+            # a rough base's fixed grain (1/m = 0) sits on its curve: it has no wall contacts
+            cnt_w[q] = 0 if invm[order[q]] == 0.0 else scan_walls(order[q], x, y, r, prm, iprm, wg_start, wg_feat,
+                                                                  seg, vert, pw_f, -1)
 
 
 @inline_kernel
@@ -270,7 +273,8 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
                 pp_s[k] = old_s[p] if p >= 0 else 0.0
                 pp_m[k] = old_m[p] if p >= 0 else 0.0
             w0 = pw_start[q]
-            scan_walls(i, x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, w0)
+            if pw_start[q + 1] > w0:    # none for a base grain (count_contacts)
+                scan_walls(i, x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, w0)
             ra = old_rank[a]
             p = wold_start[ra] if ra >= 0 else 0
             pend = wold_start[ra + 1] if ra >= 0 else 0

@@ -64,19 +64,26 @@ class Simulation:
         self.geometry = build_geometry(scene) if geometry is None else geometry
         g = self.geometry
         n = len(particles)
-        self.n = n
+        self.n = n                      # the grains; a rough base's fixed grains follow them in the arrays
+        base = g.base
+        nall = n + len(base)
+        self.n_all = nall
         r = np.asarray(particles.r, float)
         m = physics.mass(scene, r)
         inertia = physics.inertia(scene, r, m)
-        st = np.zeros((L.NROWS, n))
-        st[L.X], st[L.Y], st[L.R] = particles.x, particles.y, r
-        st[L.VX], st[L.VY], st[L.W] = particles.vx, particles.vy, particles.omega
-        st[L.INVM], st[L.INVI] = 1.0 / m, 1.0 / inertia
-        st[L.X0], st[L.Y0] = particles.x, particles.y
+        st = np.zeros((L.NROWS, nall))
+        st[L.X, :n], st[L.Y, :n], st[L.R, :n] = particles.x, particles.y, r
+        st[L.VX, :n], st[L.VY, :n], st[L.W, :n] = particles.vx, particles.vy, particles.omega
+        st[L.INVM, :n], st[L.INVI, :n] = 1.0 / m, 1.0 / inertia
+        # base grains: infinite mass and inertia (1/m = 0), so the kernels never move them and a contact
+        # with one is a contact with a fixed grain (m_eff the moving grain's mass)
+        st[L.X, n:], st[L.Y, n:], st[L.R, n:] = base.x, base.y, base.r
+        st[L.X0], st[L.Y0] = st[L.X], st[L.Y]
         self.state = st
-        self.alive = np.ones(n, dtype=np.uint8)
-        self.iw = np.zeros((L.NIROWS, n), dtype=np.int32)
-        self.iw[L.ID] = np.arange(n)
+        self.r_min, self.r_max = (float(r.min()), float(r.max())) if n else (0.0, 0.0)
+        self.alive = np.ones(nall, dtype=np.uint8)
+        self.iw = np.zeros((L.NIROWS, nall), dtype=np.int32)
+        self.iw[L.ID] = np.arange(nall)
         self.ncontact = self.iw[L.CONTACTS]  # contacts of each particle at the last step (kernel order)
         self.dt, self.dt_crit = physics.time_step(scene, float(r.min()))
         mat = scene.material
@@ -84,7 +91,8 @@ class Simulation:
         self.vert_mu = g.vert_friction.copy()
         self.seg_active = np.ones(g.n_segments, dtype=np.uint8)
 
-        rmax, rmin = float(r.max()), float(r.min())
+        rall = st[L.R]
+        rmax, rmin = float(rall.max()), float(rall.min())
         skin = physics.neighbour_skin(rmin, rmax)
         cell = 2.0 * rmax + skin
         (xmin, ymin), (xmax, ymax) = scene.domain.bounds
@@ -92,6 +100,7 @@ class Simulation:
         prm[L.P_DT], prm[L.P_KN], prm[L.P_KT] = self.dt, mat.kn, mat.kt
         prm[L.P_C0] = float(physics.dashpot(scene, 1.0))  # cn / sqrt(m_eff)
         prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
+        prm[L.P_MUB] = float(base.mu[0]) if len(base) else mat.friction
         prm[L.P_EPSD] = 1.0 if physics.epsd(mat) else 0.0
         prm[L.P_KRF], prm[L.P_ETAR] = mat.rolling_stiffness, mat.rolling_damping
         alpha = mat.local_damping if mat.local else 0.0
@@ -101,7 +110,7 @@ class Simulation:
         prm[L.P_XMIN], prm[L.P_YMIN], prm[L.P_XMAX], prm[L.P_YMAX] = xmin, ymin, xmax, ymax
         prm[L.P_MAXOV] = max_overlap
         prm[L.P_NOTENSION] = 1.0 if mat.no_tension else 0.0
-        frictions = [mat.friction, float(g.seg_friction.max(initial=0.0))]
+        frictions = [mat.friction, float(g.seg_friction.max(initial=0.0)), float(base.mu.max(initial=0.0))]
         if scene.release.kind == "friction_drop":
             frictions += [scene.release.friction or 0.0, scene.release.wall_friction or 0.0]
         # model only what the scene needs: without friction no torque ever acts
@@ -120,19 +129,19 @@ class Simulation:
         iy = np.clip(((st[L.Y] - ymin) / cell).astype(np.int64), 0, iprm[L.I_NCY] - 1)
         self.iw[L.ORDER] = np.lexsort((ix, iy))
         self.iw[L.RANK] = -1
-        iprm[L.I_NRANK] = n
+        iprm[L.I_NRANK] = nall
         self.iprm = iprm
-        self._wall_grid(rmax + skin, cell, n)
+        self._wall_grid(rmax + skin, cell, nall)
         self.diag = np.zeros(L.NDIAG)
         self.diag[L.D_NEED] = 1.0
         # a settled 2D packing has ~2.2 listed pairs per particle (half list, with the skin): start
         # at 3 and grow by 30 % when a rebuild finds more
-        self._alloc_pairs(3 * n + 16)
+        self._alloc_pairs(3 * nall + 16)
         self._alloc_walls(n // 2 + 16)
         self.line_start = np.zeros(max(iprm[L.I_NCX], iprm[L.I_NCY]) + 2, INDEX)
         self.strip_start = np.zeros(L.MAX_STRIPS + 1, INDEX)
         self.sacc = np.zeros((L.MAX_STRIPS, L.NSACC))
-        self.cacc = np.zeros(((n + L.CHUNK - 1) // L.CHUNK, L.NCACC))
+        self.cacc = np.zeros(((nall + L.CHUNK - 1) // L.CHUNK, L.NCACC))
         self.t = 0.0
         self.steps = 0
         # load the compiled step loop now (0.7-1.6 s from the cache here), so that the first step
@@ -143,7 +152,7 @@ class Simulation:
     # -- set-up -------------------------------------------------------------------------------
 
     def _alloc_pairs(self, cap):
-        n = self.n
+        n = self.n_all
         old = getattr(self, "pp_start", None)
         self.pp_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pp_j = np.zeros(cap, np.int32)
@@ -160,7 +169,7 @@ class Simulation:
         self.pp_j[:npp], self.pp_s[:npp], self.pp_m[:npp] = keep_j[:npp], keep_s[:npp], keep_m[:npp]
 
     def _alloc_walls(self, cap):
-        n = self.n
+        n = self.n_all
         old = getattr(self, "pw_start", None)
         self.pw_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pw_f = np.zeros(cap, np.int32)
@@ -238,12 +247,14 @@ class Simulation:
             self.remove_wall(self.scene.release.wall)
 
     def set_friction(self, friction=None, wall_friction=None):
-        """Change the Coulomb coefficients (a friction drop); wall_friction applies to every wall."""
+        """Change the Coulomb coefficients (a friction drop); wall_friction applies to every wall and
+        to a rough base's grains (they are the bed)."""
         if friction is not None:
             self.prm[L.P_MU] = friction
         if wall_friction is not None:
             self.seg_mu[:] = wall_friction
             self.vert_mu[:] = wall_friction
+            self.prm[L.P_MUB] = wall_friction
 
     # -- stepping -----------------------------------------------------------------------------
 
@@ -371,7 +382,8 @@ class Simulation:
         (xmin, ymin), (xmax, ymax) = self.scene.domain.bounds
         gx, gy = self.scene.gravity
         corners = [(xmin, ymin), (xmin, ymax), (xmax, ymin), (xmax, ymax)]
-        mass = float(physics.mass(self.scene, self.state[L.R][self.alive > 0]).sum())
+        grains = (self.alive > 0) & (self.state[L.INVM] > 0.0)     # a base grain holds no energy
+        mass = float(physics.mass(self.scene, self.state[L.R][grains]).sum())
         floor = mass * min(-(gx * cx + gy * cy) for cx, cy in corners)
         available = max(e - self.diag[L.D_ELOST] - floor, 0.0)
         self.prm[L.P_EREF] = e
@@ -406,8 +418,9 @@ class Simulation:
 
     def _input_order(self, only_alive: bool):
         """Kernel indices of the particles in input order (only the live ones if asked), and their ids."""
-        where = np.empty(self.n, np.int64)
-        where[self.iw[L.ID]] = np.arange(self.n)
+        where = np.empty(self.n_all, np.int64)
+        where[self.iw[L.ID]] = np.arange(self.n_all)
+        where = where[:self.n]          # the grains; the base's fixed grains are geometry
         if not only_alive:
             return where, np.arange(self.n)
         live = self.alive[where] > 0

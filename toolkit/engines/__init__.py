@@ -120,6 +120,9 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     if why is not None:
         raise EngineError(f"engine '{name}' is not available: {why}")
     options = check_options(name, options)
+    refused = engine.refuses(scene)
+    if refused:
+        raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
     with RunFolder(out_dir, allow_foreign=use_nonempty, what="run folder") as folder:
         particles = packing.initial(scene, seed, progress=progress)
@@ -151,6 +154,9 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     if engine.inputs_folder is None:
         engine.write(scene, None, case_dir, seed)   # raises: says how this engine is run instead
     inputs = engine.input_options(check_options(name, options))
+    refused = engine.refuses(scene)
+    if refused:
+        raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
     with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)

@@ -416,6 +416,18 @@ class Engine:
         """What this engine does not reproduce exactly for ``scene`` (with sizes); [] when nothing."""
         return []
 
+    # a rough base's fixed grains (toolkit.geometry.roughness): which engines build them
+    rough_base = False
+
+    def refuses(self, scene) -> str | None:
+        """Why this engine cannot run ``scene`` at all (None: it can): a scene it would run as another
+        scene is refused by name, never run with the difference hidden."""
+        rough = [c.id for c in scene.slope if c.roughness is not None]
+        if rough and not self.rough_base:
+            return (f"engine '{self.name}' does not build a rough base yet (slope {', '.join(rough)}: roughness); "
+                    "the reference DEM (--engine ref) does")
+        return None
+
     def write(self, scene, particles, case_dir, seed) -> Path:
         """Write a self-contained case into ``case_dir``; return the path of its main input."""
         raise EngineError(f"engine '{self.name}' has no input files to write")

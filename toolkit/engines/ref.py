@@ -19,6 +19,7 @@ from .base import Engine, Interrupted, RunWriter, _Signals, stop_message
 class Reference(Engine):
     name = "ref"
     options = ("threads",)  # the kernels' threads; the result does not depend on them, bit for bit
+    rough_base = True
 
     def version(self) -> str:
         return f"runout-ref {__version__}"
@@ -105,14 +106,12 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
 
 def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
     """Step to rest, to run.duration or until every grain has left; (status, stop, message)."""
-    from ..dem import layout as L
     from ..dem.solver import Unstable
 
     total, out_every, sample, drop_step = plan.total, plan.out_every, plan.sample, plan.drop_step
-    watch = physics.RestWatch(physics.rest_rule(scene, float(sim.state[L.R].min()), float(sim.state[L.R].max()),
-                                                plan))
+    watch = physics.RestWatch(physics.rest_rule(scene, sim.r_min, sim.r_max, plan))
     stop = "duration"
-    problem = physics.step_problem(scene, float(sim.state[L.R].min()))
+    problem = physics.step_problem(scene, sim.r_min)
     if problem:
         raise Unstable(f"unstable at step 0 (t = 0 s): {problem}", 0)
     dropped = drop_step < 0
@@ -146,7 +145,7 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
             next_out += out_every
         rate = sim.steps / max(time.perf_counter() - t0, 1e-9)
         bar.update(sim.t, rate, unit=f"steps/s ({rate * sim.n:.3g} particle-steps/s)")
-        if sim.steps > watch.rule.after_step and sim.alive.sum() == 0:
+        if sim.steps > watch.rule.after_step and sim.lost >= sim.n:
             stop = "all_lost"
             break
         if watch.check(sim.steps, ke, sim.max_speed()):

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .roughness import Base, build_base
 from .spline import ParametricSpline, chord_error, cut_by_tolerance, cut_uniform, overshoot
 
 
@@ -33,7 +34,8 @@ class Geometry:
 
     seg (S, 4): x0, y0, x1, y1 per segment; seg_vert (S, 2): vertex index of each end;
     seg_friction (S,): Coulomb coefficient; seg_owner (S,): index into ``owners``;
-    vert (V, 2): vertex coordinates; vert_friction (V,): mean of the adjacent segments'.
+    vert (V, 2): vertex coordinates; vert_friction (V,): mean of the adjacent segments';
+    base: the fixed grains of the rough curves (toolkit.geometry.roughness).
     """
     seg: np.ndarray
     seg_vert: np.ndarray
@@ -43,6 +45,7 @@ class Geometry:
     vert_friction: np.ndarray
     owners: list                       # ids, in order: slope curves, then walls
     info: list = field(default_factory=list)
+    base: Base = field(default_factory=Base)
 
     @property
     def n_segments(self) -> int:
@@ -110,7 +113,8 @@ def build(scene) -> Geometry:
     np.add.at(count, seg_vert.ravel(), 1.0)
     vert_friction /= count
     return Geometry(seg=seg, seg_vert=seg_vert, seg_friction=seg_friction, seg_owner=seg_owner,
-                    vert=vert, vert_friction=vert_friction, owners=owners, info=info)
+                    vert=vert, vert_friction=vert_friction, owners=owners, info=info,
+                    base=build_base(scene, chains, owners))
 
 
 def stl_mesh(geometry: Geometry, segments, z_half: float):

@@ -203,7 +203,10 @@ def collapse_markdown(data) -> str:
           "- changes on every column: " + (", ".join(f"`{k} = {v}`" for k, v in data["fixed"].items())
                                            if data["fixed"] else "none (the column-collapse template's material: "
                                            "friction 0.5, wall friction 0.5, rolling resistance 0.1, restitution "
-                                           "0.5, quasi-2D spheres)"), ""]
+                                           "0.5, quasi-2D spheres)"),
+             "- floor: " + (f"**rough**: fixed grains of {data['base_roughness']:g} x the mean radius, touching, their "
+                            "tops at the smooth floor's height (`--rough-base`)" if data.get("base_roughness")
+                            else "smooth (a wall)"), ""]
     page += ["## How it is measured", "",
              "- a = H0/L0 **after settling**: H0 the mean height of the settled column's top (top of the highest "
              "grain per bin of one mean diameter across the column), L0 the gate minus the rear of the column."]

@@ -1,0 +1,219 @@
+"""A rough base: fixed grains glued along a curve (slope[i].roughness). They are geometry -- never
+moved, in no metric or mass -- and a grain meets one as it meets a grain of infinite mass."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import write_scene
+from toolkit import engines, packing, results
+from toolkit import scene as scene_mod
+from toolkit.dem import layout as L
+from toolkit.dem.solver import Simulation
+from toolkit.errors import EngineError, SceneError
+from toolkit.geometry import build
+from toolkit.geometry.roughness import lay
+
+RB = 0.001        # m, base grains
+R = 0.001         # m, the grain on them
+SPACING = 0.0022  # m, so the pocket between two base grains holds a grain at sin(alpha) = 1.1 / 2
+
+
+def rough_scene(tmp_path, parts, theta_deg=0.0, friction=0.0, duration=0.5, spacing=SPACING, extra="",
+                gravity=9.81, roughness=None):
+    """A horizontal floor with a rough base, gravity tilted by theta (so the base is a slope of theta)."""
+    th = math.radians(theta_deg)
+    rough = roughness or f"{{ radius = {RB!r}, spacing = {spacing!r} }}"
+    toml = f"""
+    [scene]
+    name = "rough"
+    gravity = [{gravity * math.sin(th)!r}, {-gravity * math.cos(th)!r}]
+    shape = "sphere"
+    [material]
+    density = 2650.0
+    kn = 1.0e4
+    kt = 5.0e3
+    friction = {friction!r}
+    wall_friction = {friction!r}
+    restitution = 0.5
+    rolling_friction = 0.0
+    {extra}
+    [[slope]]
+    id = "floor"
+    kind = "polyline"
+    points = [[0.0, 0.0], [0.1, 0.0]]
+    roughness = {rough}
+    [packing]
+    file = "particles.csv"
+    [domain]
+    bounds = [[-0.01, -0.01], [0.11, 0.05]]
+    [run]
+    duration = {duration!r}
+    stop_when_kinetic_below = 0.0
+    dt_fraction = 0.2
+    output_interval = 0.01
+    """
+    return write_scene(tmp_path, toml, parts)
+
+
+def pocket(sc, k=20):
+    """(x, y) of a grain of radius R resting in the pocket between base grains k and k + 1."""
+    b = build(sc).base
+    half = 0.5 * (b.x[k + 1] - b.x[k])
+    return 0.5 * (b.x[k] + b.x[k + 1]), math.sqrt((R + RB) ** 2 - half ** 2)
+
+
+def test_base_grains_are_laid_one_spacing_apart_half_a_spacing_in_from_the_ends():
+    # 0.1 m at 0.0022 m: 45 grains, the 0.001 m left over shared by both ends
+    pts = lay(np.array([[0.0, 0.0], [0.04, 0.0], [0.1, 0.0]]), 0.0022)
+    assert len(pts) == 45
+    assert np.allclose(np.diff(pts[:, 0]), 0.0022) and np.allclose(pts[:, 1], 0.0)
+    assert pts[0, 0] == pytest.approx(0.1 - pts[-1, 0])
+
+
+def test_base_grains_follow_a_bent_curve_at_equal_arc_length():
+    # along an L: every neighbour one spacing apart measured along the curve
+    pts = lay(np.array([[0.0, 0.0], [0.05, 0.0], [0.05, 0.05]]), 0.005)
+    s = np.array([p[0] if p[1] == 0.0 else 0.05 + p[1] for p in pts])
+    assert np.allclose(np.diff(s), 0.005)
+
+
+def test_a_frictionless_grain_stays_in_its_pocket_below_the_pocket_angle(tmp_path):
+    # a frictionless grain between two fixed grains stands while the slope is below the pocket's
+    # angle alpha, sin(alpha) = (spacing / 2) / (R + RB): 33.4 degrees here
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], theta_deg=30.0)
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R)], theta_deg=30.0)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    sim.step(int(0.5 / sim.dt))
+    p, _ = sim.particles()
+    assert math.hypot(p.x[0] - x, p.y[0] - y) < 0.05 * R
+
+
+def test_a_frictionless_grain_leaves_its_pocket_above_the_pocket_angle(tmp_path):
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], theta_deg=37.0)
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R)], theta_deg=37.0)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    sim.step(int(0.5 / sim.dt))
+    p, _ = sim.particles(only_alive=False)
+    assert p.x[0] - x > 2 * SPACING       # downhill, over the next base grains (and off the floor's end)
+
+
+def test_a_head_on_impact_on_a_base_grain_rebounds_exactly_as_on_a_wall(tmp_path):
+    # the base grain has infinite mass: the contact's m_eff is the moving grain's, as at a wall, so the
+    # rebound is the wall's to round-off (both near the restitution 0.5; ten steps a contact)
+    def rebound(scene, x, y):
+        (tmp_path / "particles.csv").write_text(f"x,y,r,vx,vy,omega\n{float(x)!r},{float(y)!r},{R!r},0.0,-0.1,0.0\n")
+        sc_ = scene_mod.load(scene)
+        sim = Simulation(sc_, packing.initial(sc_), threads=1)
+        sim.step(int(0.02 / sim.dt))
+        p, _ = sim.particles()
+        return p.vx[0], p.vy[0] / 0.1
+
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], gravity=0.0)
+    bx = build(sc).base.x[20]
+    on_base = rebound(sc.path, bx, RB + R + 0.0002)
+    smooth = (tmp_path / "scene.toml").read_text().replace("roughness = ", "# roughness = ")
+    (tmp_path / "smooth.toml").write_text(smooth)
+    on_wall = rebound(tmp_path / "smooth.toml", bx, R + 0.0002)
+    assert on_base[1] == pytest.approx(on_wall[1], abs=1e-9) and on_base[1] == pytest.approx(0.5, abs=0.03)
+    assert abs(on_base[0]) < 1e-12
+
+
+def test_base_grains_never_move_and_are_not_particles(tmp_path):
+    # geometry, not grains: the run reports only the grains given, and the base rows stay put
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], theta_deg=37.0)
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R)], theta_deg=37.0, friction=0.5)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    b = build(sc).base
+    sim.step(2000)
+    p, ids = sim.particles()
+    assert len(p) == 1 and list(ids) == [0] and sim.n == 1 and sim.n_all == 1 + len(b)
+    base = sim.state[L.INVM] == 0.0
+    order = np.argsort(sim.iw[L.ID][base])
+    assert np.array_equal(sim.state[L.X][base][order], b.x) and np.array_equal(sim.state[L.Y][base][order], b.y)
+    assert np.all(sim.state[L.VX][base] == 0.0) and np.all(sim.state[L.W][base] == 0.0)
+
+
+def test_a_run_on_a_rough_base_writes_only_the_grains_and_their_mass(tmp_path):
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)])
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R), (x + SPACING, y, R)], duration=0.05)
+    info = engines.simulate("ref", sc, tmp_path / "run", progress=False)
+    res = results.read(tmp_path / "run")
+    assert info["status"] == "ok" and info["n_particles"] == 2 and len(res.final) == 2
+
+
+def test_a_rough_base_run_is_bit_identical_on_one_and_two_threads(tmp_path):
+    # the base grains enter the strips like grains: the sums stay in one order whatever the count
+    rows = [(0.005 + 0.0021 * i, 0.003 + 0.0021 * j, 0.001, 0.0, 0.0, 0.0) for i in range(30) for j in range(6)]
+    sc = rough_scene(tmp_path, rows, theta_deg=20.0, friction=0.5, duration=0.05)
+    out = []
+    for threads in (1, 2):
+        sim = Simulation(sc, packing.initial(sc), threads=threads)
+        sim.step(int(0.05 / sim.dt))
+        p, _ = sim.particles()
+        out.append(np.stack([p.x, p.y, p.vx, p.vy, p.omega]))
+    assert np.array_equal(out[0], out[1])
+
+
+@pytest.mark.nojit
+def test_a_grain_rests_on_a_rough_base_in_plain_python(tmp_path):
+    # the kernels' base-grain branches, also as plain Python (`make test-nojit`)
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)])
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y + 0.0001, R)], friction=0.5)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    sim.step(300)
+    p, _ = sim.particles()
+    assert abs(p.x[0] - x) < 1e-6 and y - 0.01 * R < p.y[0] < y + 0.0001
+
+
+def test_the_base_friction_is_its_own(tmp_path):
+    # a grain-base friction of 0 against grains of 0.5: a two-grain stack on the base slides apart
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], roughness=f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = 0.0 }}",
+                     friction=0.5)
+    assert build(sc).base.mu[0] == 0.0
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    assert sim.prm[L.P_MUB] == 0.0 and sim.prm[L.P_MU] == 0.5
+
+
+@pytest.mark.parametrize("rough, words", [
+    ("{ radius = -0.001, spacing = 0.002 }", "radius"),
+    ("{ radius = 0.001, spacing = 0.0001 }", "at least half the radius"),
+    ("{ radius = 0.001, spacing = 1e-9 }", "spacing"),
+    ("{ radius = 0.001 }", "spacing"),
+    ("{ radius = 0.001, spacing = 0.002, size = 3 }", "size"),
+    ("0.001", "must be a table"),
+])
+def test_a_bad_roughness_is_a_named_error(tmp_path, rough, words):
+    with pytest.raises(SceneError, match="roughness") as e:
+        rough_scene(tmp_path, [(0.05, 0.003, R)], roughness=rough)
+    assert words in str(e.value)
+
+
+def test_external_engines_refuse_a_rough_base_by_name_before_any_work(tmp_path):
+    # a scene they would run as another scene (a smooth floor) is refused, never run with it hidden
+    sc = rough_scene(tmp_path, [(0.05, 0.003, R)])
+    assert engines.get("ref").refuses(sc) is None
+    for name in ("yade", "liggghts", "lammps"):
+        assert "rough base" in engines.get(name).refuses(sc)
+        if engines.get(name).unavailable() is None:
+            with pytest.raises(EngineError, match="does not build a rough base"):
+                engines.simulate(name, sc, tmp_path / name, progress=False)
+            assert not (tmp_path / name).exists()
+
+
+def test_a_scene_without_roughness_has_no_base():
+    sc = scene_mod.load(engines_template("column-collapse"))
+    assert len(build(sc).base) == 0
+
+
+def engines_template(name):
+    from toolkit import templates
+
+    return templates.path(name)

@@ -1,0 +1,63 @@
+"""A rough base: fixed grains glued along a slope curve, the bed of chute and collapse studies (Silbert
+et al. 2001, Phys. Rev. E 64; Staron & Hinch 2005, JFM 545; MercuryDPM's chute drivers).
+
+The grains are laid on the curve as cut into segments (so every engine, reading the same segments,
+reads the same grains): centres on the curve, one every ``spacing`` of arc length, the first and the
+last half a spacing in from the curve's ends. They are geometry, not particles: never integrated (no
+gravity, no motion), in no metric, no mass, no count of grains. A grain touching one feels it as a
+grain of infinite mass: the contact law of two grains with m_eff the moving grain's own mass.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Base:
+    """The base grains of every rough curve (SI units): centres x, y (m), radius r (m), the grain-base
+    friction mu, and the index of their curve in the geometry's owners."""
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    r: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    mu: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    owner: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def lay(verts: np.ndarray, spacing: float) -> np.ndarray:
+    """Points (n, 2) along the polyline ``verts`` (m), one every ``spacing`` (m) of its length, the
+    first and last half a spacing in from its ends (a curve shorter than a spacing holds one, at its
+    middle)."""
+    verts = np.asarray(verts, float)
+    seg = np.diff(verts, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    s = np.concatenate([[0.0], np.cumsum(length)])
+    total = float(s[-1])
+    n = max(1, int(np.floor(total / spacing + 1e-9)))
+    at = (total - (n - 1) * spacing) / 2.0 + spacing * np.arange(n)
+    return np.stack([np.interp(at, s, verts[:, 0]), np.interp(at, s, verts[:, 1])], axis=1)
+
+
+def build_base(scene, chains, owners) -> Base:
+    """The base grains of the scene's rough curves, laid on their cut polylines ``chains`` (in the order
+    of ``owners``)."""
+    xs, ys, rs, mus, own = [], [], [], [], []
+    for c in scene.slope:
+        if c.roughness is None:
+            continue
+        k = owners.index(c.id)
+        pts = lay(chains[k], c.roughness.spacing)
+        mu = scene.material.friction if c.roughness.friction is None else c.roughness.friction
+        xs.append(pts[:, 0])
+        ys.append(pts[:, 1])
+        rs.append(np.full(len(pts), c.roughness.radius))
+        mus.append(np.full(len(pts), mu))
+        own.append(np.full(len(pts), k, np.int32))
+    if not xs:
+        return Base()
+    return Base(np.concatenate(xs), np.concatenate(ys), np.concatenate(rs), np.concatenate(mus),
+                np.concatenate(own))
