@@ -364,3 +364,22 @@ def test_the_run_summary_says_how_the_threads_were_chosen_and_ignores_a_forged_f
     for forged in (None, [], {"auto": False, "threads": 2}, {"auto": True, "steps_on": {"2": "x"}},
                    {"auto": True, "steps_on": {"\x1b[2J": 5}}, {"auto": True, "steps_on": {"2": True}}):
         assert _threads_line(forged) is None
+
+
+def test_the_kernels_compile_cache_is_named_for_every_dem_source():
+    # numba re-checks only a kernel's own file: a cache shared across versions of the callees would run
+    # old code after a change elsewhere in dem/ (a git pull), so the folder is keyed on all of them
+    import hashlib
+    import os
+    from pathlib import Path
+
+    import numba
+
+    from toolkit.dem import jit
+
+    h = hashlib.sha256()
+    for f in sorted((Path(jit.__file__).parent).glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    assert jit.kernel_sources_hash() == h.hexdigest()
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        assert Path(numba.config.CACHE_DIR).name == f"numba-{h.hexdigest()[:16]}"

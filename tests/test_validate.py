@@ -219,6 +219,29 @@ def test_a_small_collapse_is_measured_at_its_settled_aspect_ratio(tmp_path):
     assert 0.0 < m["runout_q95"] <= m["runout_q99"]
 
 
+def test_a_collapse_on_a_rough_base_is_measured_from_the_base_s_top(tmp_path):
+    """The same column on touching base grains (tops at y = 0): it settles to about the same a, since
+    heights are measured from the base's top, and it is measured like the smooth one."""
+    from toolkit import engines
+    from toolkit.geometry import build
+
+    raw = V.collapse_raw(1.0, grains_across=8, L0=0.02, base_roughness=1.0)
+    path = V.write_scene(raw, tmp_path / "scene.toml")
+    sc = scene_mod.load(path)
+    base = build(sc).base
+    assert len(base) > 50 and float((base.y + base.r).max()) == pytest.approx(0.0, abs=1e-12)
+    engines.simulate("ref", sc, tmp_path / "run", progress=False)
+    m = V.measure(tmp_path / "run")
+    assert m["aspect"] == pytest.approx(1.0, rel=0.2) and m["L0"] == pytest.approx(0.02, rel=0.01)
+    assert 0.0 < m["runout"] < 5.0 and 0.2 < m["height"] < m["aspect"]
+    # the base is geometry: the run counts, writes and measures only the column's grains
+    from toolkit import packing, results
+
+    res = results.read(tmp_path / "run")
+    n = len(packing.initial(sc))
+    assert res.info["n_particles"] == m["n_particles"] == n and len(res.final) + res.info.get("lost", 0) == n
+
+
 @pytest.mark.slow
 def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(tmp_path):
     """A miniature study (6 and 12 grains across, two aspect ratios, two packings): the report states

@@ -48,6 +48,29 @@ elif _asked.strip().lower() not in NUMBA_LAYERS:
 
 THREADS_ENV = "RUNOUT_THREADS"   # caps the reference DEM's threads (e.g. when runs share the cores)
 
+
+def kernel_sources_hash() -> str:
+    """sha256 of every module of dem/ together: the kernels' code as compiled."""
+    import hashlib
+    from pathlib import Path
+
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+# numba keys a cached kernel on its own file's time stamp only, and a kernel holds the code of the kernels
+# it calls from other files: after a change to integration.py alone (a `git pull`, an edit) the cached
+# step loop of kernels.py kept the old integration and ran it, silently (seen here: a changed kernel ran
+# the old code, a NaN at step 1). So the cache lives in a folder named for all of dem/'s sources: any
+# change compiles afresh (~60 s once). NUMBA_CACHE_DIR in the environment still wins.
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    from pathlib import Path as _Path
+
+    _root = _Path(os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache") / "runout"
+    numba.config.CACHE_DIR = str(_root / f"numba-{kernel_sources_hash()[:16]}")
+
 PARALLEL_KERNELS = []            # every kernel with a prange loop, for the test that none runs serially
 
 
