@@ -89,3 +89,34 @@ def test_grains_driven_out_of_a_closed_box_are_tunnelling_in_every_engine(tmp_pa
     info = engines.simulate(name, sc, tmp_path / "out", progress=False)
     assert info["status"] == "unstable", info["message"]
     assert any(w in info["message"] for w in ("tunnelling", "overlap exceeded", "crossed", "went through"))
+
+
+def stray_box(tmp_path):
+    """The box with its packing given as a file: six grains inside, one above the lid."""
+    rows = [(0.02 + 0.01 * k, 0.02, 0.002) for k in range(6)] + [(0.05, 0.07, 0.002)]
+    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="").replace(
+        'region = [[0.01, 0.01], [0.09, 0.01], [0.09, 0.04], [0.01, 0.04]]\n    radius = [0.002, 0.003]\n'
+        '    settle = false', 'file = "particles.csv"')
+    return write_scene(tmp_path, text, rows)
+
+
+@pytest.mark.parametrize("name", engines.names())
+def test_a_run_whose_grain_starts_outside_the_closed_box_is_refused_in_every_engine(tmp_path, name):
+    # the stray falls out of the domain, and a grain leaving a closed box could no longer be told from
+    # one that tunnelled: the run would end "ok" on a scene that is not what was meant
+    why = engines.get(name).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{name}' not available: {why}")
+    sc = stray_box(tmp_path / "s")
+    info = engines.simulate(name, sc, tmp_path / "out", progress=False)
+    assert info["status"] == "failed" and "1 grain start outside the walls" in info["message"]
+    assert "not started" in info["message"]
+
+
+def test_check_refuses_a_grain_outside_the_closed_box_with_no_flag_to_lift_it(tmp_path, capsys):
+    from toolkit.cli import main as cli_main
+
+    stray_box(tmp_path)
+    rc = cli_main(["check", str(tmp_path / "scene.toml")])
+    out = capsys.readouterr().out
+    assert rc == 2 and "start outside the walls that close the others in" in out and "no flag lifts it" in out

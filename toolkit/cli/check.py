@@ -8,7 +8,7 @@ import numpy as np
 from .. import budget, packing, particles, physics
 from ..geometry import build
 from ..geometry.crossing import polyline_crossing
-from ..geometry.enclosure import strays
+from ..geometry.enclosure import stray_words, strays
 from .common import EXIT_ERROR, EXIT_OK, load_scene
 
 
@@ -38,15 +38,15 @@ def summary(sc) -> dict:
     modes = physics.critical_time_step(sc, float(parts.r.min()))
     steps = math.ceil(sc.run.duration / dt)
     warnings = list(sc.warnings) + packing.check_warnings(sc, parts, geo) + crossing_warnings(sc, geo)
+    est = budget.estimate(sc, particles=parts, geometry=geo)
+    refusals = budget.refusals(sc, est)
     stray = strays(sc, geo, parts)
     if stray:
-        warnings.append(f"{sc.label}: packing: {stray} grains start outside the walls that close the others in: "
-                        "they fall out of the domain or sit apart (a run counts a grain that leaves a closed box "
-                        "as tunnelling only where every grain starts inside it)")
-    est = budget.estimate(sc, particles=parts, geometry=geo)
+        # run refuses them too (engines.simulate, on the packing it starts from): no flag lifts it
+        refusals.append(budget.Refusal(f"packing: {stray_words(stray)}", None))
     return {"geometry": geo, "particles": parts, "origin": origin, "mass": m, "dt": dt, "dt_crit": dtc,
             "modes": modes, "steps": steps, "warnings": warnings, "estimate": est,
-            "memory_bytes": est.memory_bytes, "refusals": budget.refusals(sc, est)}
+            "memory_bytes": est.memory_bytes, "refusals": refusals}
 
 
 def crossing_warnings(sc, geo) -> list:

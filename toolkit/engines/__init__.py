@@ -112,6 +112,7 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     from .. import packing, physics
     from ..fileio import atomic_write_text
     from ..geometry import build
+    from ..geometry.enclosure import stray_words, strays
     from ..runfolder import RunFolder
     from .base import RunWriter
 
@@ -127,8 +128,14 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     with RunFolder(out_dir, allow_foreign=use_nonempty, what="run folder") as folder:
         particles = packing.initial(scene, seed, progress=progress)
         out = Path(out_dir)
+        geometry = build(scene)
         # the walls beside every run, so metrics and pictures need no engine-specific file
-        atomic_write_text(out / "segments.csv", build(scene).to_csv())
+        atomic_write_text(out / "segments.csv", geometry.to_csv())
+        stray = strays(scene, geometry, particles)
+        if stray:
+            writer = RunWriter(out, scene, name, engine.version(), seed)
+            writer.info.update(n_particles=len(particles))
+            return writer.finish("failed", "failed", f"{stray_words(stray)} (not started)")
         if engine.program is not None and len(particles):
             # what no engine can run right is refused before starting one (the reference does it itself)
             problem = physics.step_problem(scene, float(particles.r.min()))
