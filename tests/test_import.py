@@ -187,3 +187,17 @@ def test_a_symlinked_log_in_a_case_is_refused(emitted, tmp_path):
     (emitted / "log.liggghts").symlink_to(secret)
     with pytest.raises(RunoutError, match="a symbolic link"):
         engines.import_case(emitted, tmp_path / "out")
+
+
+def test_a_case_whose_scene_asks_for_a_rough_base_the_engine_does_not_build_is_refused(emitted, tmp_path):
+    # a run by hand of a smooth floor is not the rough scene's run, whatever its record says
+    from toolkit import scene as scene_mod
+
+    path = emitted / "scene.toml"
+    text = path.read_text().replace('kind = "polyline"',
+                                    'kind = "polyline"\nroughness = { radius = 0.001, spacing = 0.002 }', 1)
+    path.write_text(text)
+    _forge(emitted, scene_sha256=scene_mod.load(path).sha256)
+    with pytest.raises(RunoutError, match="does not build a rough base"):
+        engines.import_case(emitted, tmp_path / "out")
+    assert not (tmp_path / "out").exists()

@@ -381,5 +381,20 @@ def test_the_kernels_compile_cache_is_named_for_every_dem_source():
     for f in sorted((Path(jit.__file__).parent).glob("*.py")):
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     assert jit.kernel_sources_hash() == h.hexdigest()
-    if not os.environ.get("NUMBA_CACHE_DIR"):
-        assert Path(numba.config.CACHE_DIR).name == f"numba-{h.hexdigest()[:16]}"
+    assert Path(jit.cache_folder()).name == f"numba-{h.hexdigest()[:16]}"
+    # set in the environment too, so numba's reload of its configuration keeps it
+    numba.core.config.reload_config()
+    assert numba.config.CACHE_DIR == os.environ["NUMBA_CACHE_DIR"]
+
+
+def test_the_compile_cache_falls_back_to_a_temporary_folder_without_a_writable_home(tmp_path):
+    # numba's own fallback is the folder beside the sources: the stale one
+    import subprocess
+    import sys
+
+    (tmp_path / "a-file").write_text("")     # a home below a file cannot be made, not even by root
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    env.update(HOME=str(tmp_path / "a-file" / "home"), TMPDIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", "from toolkit.dem import jit; print(jit.cache_folder())"],
+                         env=env, capture_output=True, text=True, check=True).stdout.strip()
+    assert out.startswith(str(tmp_path / "runout-")) and out.endswith(f"numba-{jit.kernel_sources_hash()[:16]}")

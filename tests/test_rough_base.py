@@ -173,13 +173,24 @@ def test_a_grain_rests_on_a_rough_base_in_plain_python(tmp_path):
     assert abs(p.x[0] - x) < 1e-6 and y - 0.01 * R < p.y[0] < y + 0.0001
 
 
-def test_the_base_friction_is_its_own(tmp_path):
-    # a grain-base friction of 0 against grains of 0.5: a two-grain stack on the base slides apart
-    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], roughness=f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = 0.0 }}",
-                     friction=0.5)
-    assert build(sc).base.mu[0] == 0.0
+@pytest.mark.parametrize("mu_base", [0.0, 0.3])
+def test_the_base_friction_is_its_own(tmp_path, mu_base):
+    # a grain pressed onto the top of a base grain and sliding across it: the tangential force is the
+    # Coulomb limit of the base's own coefficient, not the grains' 0.5
+    rough = f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = {mu_base!r} }}"
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], roughness=rough, friction=0.5, gravity=0.0)
+    bx = build(sc).base.x[20]
+    delta = 1e-5
+    sc = rough_scene(tmp_path, [(bx, RB + R - delta, R, 1.0, 0.0)], roughness=rough, friction=0.5, gravity=0.0)
     sim = Simulation(sc, packing.initial(sc), threads=1)
-    assert sim.prm[L.P_MUB] == 0.0 and sim.prm[L.P_MU] == 0.5
+    sim.step(3)                               # the spring kt v dt passes mu fn at once: at the limit
+    sim.evaluate_forces()
+    k = int(np.flatnonzero(sim.iw[L.ID] == 0)[0])
+    f = np.array([sim.state[L.FX, k], sim.state[L.FY, k]])
+    n = np.array([sim.state[L.X, k] - bx, sim.state[L.Y, k]])
+    n /= np.hypot(*n)
+    fn, ft = float(f @ n), float(f @ np.array([-n[1], n[0]]))
+    assert fn > 0 and abs(ft) == pytest.approx(mu_base * fn, rel=1e-6, abs=1e-12)
 
 
 @pytest.mark.parametrize("rough, words", [
@@ -217,3 +228,29 @@ def engines_template(name):
     from toolkit import templates
 
     return templates.path(name)
+
+
+def test_a_friction_drop_reaches_the_base_as_it_reaches_what_the_base_follows(tmp_path):
+    # the base is the bed: wall_friction sets it; where its coefficient is the grains' by default, a drop
+    # of the grains' friction alone sets it too; its own coefficient stays unless wall_friction is given
+    sc = rough_scene(tmp_path, [(0.05, 0.003, R)], friction=0.5)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    sim.set_friction(friction=0.2)
+    assert sim.prm[L.P_MUB] == 0.2
+    sim.set_friction(wall_friction=0.1)
+    assert sim.prm[L.P_MUB] == 0.1
+    own = rough_scene(tmp_path / "own", [(0.05, 0.003, R)], friction=0.5,
+                      roughness=f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = 0.4 }}")
+    sim = Simulation(own, packing.initial(own), threads=1)
+    sim.set_friction(friction=0.2)
+    assert sim.prm[L.P_MUB] == 0.4
+
+
+def test_an_overlap_with_a_base_grain_is_named_as_one(tmp_path):
+    # the message names the base grain and its curve, not a particle id the run does not have
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], gravity=0.0)
+    bx = build(sc).base.x[20]
+    sc = rough_scene(tmp_path, [(bx, RB + R - 0.0012, R)], gravity=0.0)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    with pytest.raises(Exception, match="base grain 20 of the rough curve 'floor'"):
+        sim.step(5)

@@ -151,16 +151,21 @@ def estimate(scene, seed: int | None = None, particles=None, geometry=None) -> E
             settle_steps = phases * int(math.ceil(MAX_SETTLE_TIME / (SETTLE_DT_FRACTION * dtc)))
 
     mem = {"interpreter": BASE_BYTES}
-    solver = n * (PARTICLE_BYTES + PAIR_SLOTS * PAIR_BYTES + WALL_SLOTS * WALL_BYTES)
+    # a rough base's fixed grains are rows of the kernels' arrays too (and size the cells)
+    nb = len(geo.base)
+    solver = n * (PARTICLE_BYTES + PAIR_SLOTS * PAIR_BYTES + WALL_SLOTS * WALL_BYTES) \
+        + nb * (PARTICLE_BYTES + PAIR_SLOTS * PAIR_BYTES)
     cells, grid = (0, 0), (0, 0)
     if not math.isnan(rmax):
+        if nb:
+            rmin, rmax = min(rmin, float(geo.base.r.min())), max(rmax, float(geo.base.r.max()))
         skin = physics.neighbour_skin(rmin, rmax)
         cell = 2.0 * rmax + skin
         (xmin, ymin), (xmax, ymax) = scene.domain.bounds
         ncx, ncy = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
         cells = (ncx, ncy)
         mem["cell lists"] = 4 * (2 * ncx + ncy)
-        wcells, entries, box_peak = _wall_grid(scene, geo, rmax + skin, cell, n)
+        wcells, entries, box_peak = _wall_grid(scene, geo, rmax + skin, cell, n + nb)
         grid = (wcells, entries)
         mem["wall grid"] = 4 * (wcells + 1) + GRID_ENTRY_BYTES * entries + GRID_BOX_BYTES * box_peak
     mem["particles and contacts"] = int(solver)

@@ -72,7 +72,12 @@ def _bed_top(geometry, curve_id: str) -> np.ndarray:
     if base is not None and len(base):
         mine = base.owner == geometry.owners.index(curve_id)
         if mine.any():
-            pl = pl + np.array([0.0, float(base.r[mine].max())])
+            # the tops lie r_b off the curve along its normal: r_b / cos(theta) straight above it, theta
+            # the mean inclination of the segments meeting at each vertex
+            d = np.diff(pl, axis=0)
+            cos = np.abs(d[:, 0]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-300)
+            at = np.concatenate([cos[:1], 0.5 * (cos[:-1] + cos[1:]), cos[-1:]])
+            pl = pl + np.stack([np.zeros(len(pl)), float(base.r[mine].max()) / np.maximum(at, 0.05)], axis=1)
     return pl
 
 

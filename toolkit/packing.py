@@ -81,9 +81,12 @@ def generate(scene, seed: int | None = None, geometry=None) -> Particles:
     if len(base):
         from scipy.spatial import cKDTree
 
-        # clear of a rough base's grains as of the walls
-        d, k = cKDTree(np.stack([base.x, base.y], axis=1)).query(pts, k=1)
-        keep &= d >= r + base.r[k]
+        # clear of a rough base's grains as of the walls: every one within reach, radii may differ
+        tree = cKDTree(np.stack([base.x, base.y], axis=1))
+        reach = float(r.max()) + float(base.r.max())
+        for q, near in enumerate(tree.query_ball_point(pts, reach)):
+            if near and keep[q]:
+                keep[q] = bool(np.all(np.hypot(base.x[near] - x[q], base.y[near] - y[q]) >= r[q] + base.r[near]))
     if not keep.any():
         raise SceneError(scene.label, "packing.region", [list(p) for p in spec.region],
                          f"no grain of radius up to {rmax:g} m fits inside the region")

@@ -65,11 +65,35 @@ def kernel_sources_hash() -> str:
 # step loop of kernels.py kept the old integration and ran it, silently (seen here: a changed kernel ran
 # the old code, a NaN at step 1). So the cache lives in a folder named for all of dem/'s sources: any
 # change compiles afresh (~60 s once). NUMBA_CACHE_DIR in the environment still wins.
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    from pathlib import Path as _Path
+def cache_folder() -> str:
+    """Where the compiled kernels go: ``$XDG_CACHE_HOME/runout/numba-<hash>`` (else ~/.cache), or a
+    folder of this user's under the temporary directory where that cannot be written (no home, a
+    read-only one): numba's own fallback is the folder beside the sources, the stale one."""
+    import tempfile
+    from pathlib import Path
 
-    _root = _Path(os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache") / "runout"
-    numba.config.CACHE_DIR = str(_root / f"numba-{kernel_sources_hash()[:16]}")
+    name = f"numba-{kernel_sources_hash()[:16]}"
+    places = []
+    try:
+        places.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "runout" / name)
+    except (RuntimeError, KeyError):     # no home directory for this user
+        pass
+    places.append(Path(tempfile.gettempdir()) / f"runout-{os.getuid() if hasattr(os, 'getuid') else 'user'}" / name)
+    for place in places:
+        try:
+            place.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(place, os.W_OK | os.X_OK):
+            return str(place)
+    return str(places[-1])
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    # in the environment too: numba reloads its configuration from it when a NUMBA_* variable changes
+    # (the threading layer above), which would otherwise reset the folder
+    os.environ["NUMBA_CACHE_DIR"] = cache_folder()
+    numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 PARALLEL_KERNELS = []            # every kernel with a prange loop, for the test that none runs serially
 

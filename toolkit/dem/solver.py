@@ -101,6 +101,8 @@ class Simulation:
         prm[L.P_C0] = float(physics.dashpot(scene, 1.0))  # cn / sqrt(m_eff)
         prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
         prm[L.P_MUB] = float(base.mu[0]) if len(base) else mat.friction
+        # the base's coefficient is the grains' unless a rough curve gives its own
+        self._base_is_grains = all(c.roughness.friction is None for c in scene.slope if c.roughness is not None)
         prm[L.P_EPSD] = 1.0 if physics.epsd(mat) else 0.0
         prm[L.P_KRF], prm[L.P_ETAR] = mat.rolling_stiffness, mat.rolling_damping
         alpha = mat.local_damping if mat.local else 0.0
@@ -248,9 +250,12 @@ class Simulation:
 
     def set_friction(self, friction=None, wall_friction=None):
         """Change the Coulomb coefficients (a friction drop); wall_friction applies to every wall and
-        to a rough base's grains (they are the bed)."""
+        to a rough base's grains (they are the bed); friction applies to the base too where its
+        coefficient is the grains' by default (no roughness.friction), unless wall_friction is given."""
         if friction is not None:
             self.prm[L.P_MU] = friction
+            if self._base_is_grains:
+                self.prm[L.P_MUB] = friction
         if wall_friction is not None:
             self.seg_mu[:] = wall_friction
             self.vert_mu[:] = wall_friction
@@ -358,10 +363,10 @@ class Simulation:
         detail = ""
         ids = self.iw[L.ID]  # the kernels name particles by their place in the arrays: say their input ids
         if who >= 0:
-            detail = f", particle {ids[who]}"
+            detail = f", {self._grain(ids[who])}"
             if status == L.BAD_OVERLAP:
                 if what >= 0:
-                    detail += f" and particle {ids[what]} (overlap {self.diag[L.D_MAXOV]:.0%})"
+                    detail += f" and {self._grain(ids[what])} (overlap {self.diag[L.D_MAXOV]:.0%})"
                 else:
                     detail += f" and {self._feature(-1 - what, nseg)} (overlap {self.diag[L.D_MAXOV]:.0%})"
             elif status == L.BAD_TUNNEL:
@@ -369,6 +374,16 @@ class Simulation:
         frac = self.scene.run.dt_fraction
         return (f"unstable at step {self.steps} (t = {self.t:.6g} s): {cause}{detail}; "
                 f"dt = {self.dt:.4g} s = {frac:g} x dt_crit: try run.dt_fraction = {min(frac / 2, 0.2):g}")
+
+    def _grain(self, ident: int) -> str:
+        """A row's name in a message: its input id, or which base grain of which rough curve it is."""
+        if ident < self.n:
+            return f"particle {ident}"
+        g = self.geometry
+        k = int(ident - self.n)
+        owner = int(g.base.owner[k])
+        first = int(np.flatnonzero(g.base.owner == owner)[0])
+        return f"base grain {k - first} of the rough curve '{g.owners[owner]}'"
 
     def _feature(self, f, nseg) -> str:
         g = self.geometry
@@ -433,6 +448,12 @@ class Simulation:
         sel, ids = self._input_order(only_alive)
         p = Particles(s[L.X][sel], s[L.Y][sel], s[L.R][sel], s[L.VX][sel], s[L.VY][sel], s[L.W][sel])
         return p, ids
+
+    def max_contacts(self) -> int:
+        """The most contacts any grain had at the last step (a rough base's fixed grains left out: they
+        have no motion to go unstable)."""
+        grains = self.state[L.INVM] > 0.0
+        return int(self.ncontact[grains].max(initial=0))
 
     def contacts(self, only_alive: bool = True) -> np.ndarray:
         """Contacts of each particle at the last step, in the order of :meth:`particles`."""

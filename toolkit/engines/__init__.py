@@ -232,6 +232,9 @@ def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
     if not isinstance(sha, str):
         raise bad("scene_sha256", "must be text")
     scene = scene_mod.load(case / SCENE_COPY)
+    refused = engine.refuses(scene)
+    if refused:     # a case by hand of a scene the engine does not build is not that scene's run
+        raise RunoutError(f"{shown(case / SCENE_COPY)}: {refused}")
     if scene.sha256 != sha:
         raise RunoutError(f"{shown(case / SCENE_COPY)}: its sha256 {scene.sha256[:12]} is not the {shown(sha[:12])} "
                           f"{CASE_RECORD} records: the scene was changed after the case was written, so the "

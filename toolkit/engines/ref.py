@@ -134,7 +134,7 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
             target = drop_step
         sim.step(target - sim.steps)
         drop_when_due()
-        problem = physics.multi_contact_problem(scene, int(sim.ncontact.max(initial=0)))
+        problem = physics.multi_contact_problem(scene, sim.max_contacts())
         if problem:
             raise Unstable(f"unstable at step {sim.steps} (t = {sim.t:.6g} s): {problem}", sim.steps)
         ke = sim.kinetic_energy()

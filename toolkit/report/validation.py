@@ -243,9 +243,9 @@ def collapse_markdown(data) -> str:
               None))
     for mkey, label, _ in RUNOUT_MEASURES:
         mfits = fits if mkey == "runout" else (data.get(f"fits_{mkey}") or {})
-        page += [_fit_row(label, mfits.get(key), over, exp, ek) for key, over, exp, ek in rows_]
-    page.append(_fit_row(HEIGHT_MEASURE[1], fits.get("height_large"), f"power law, a ≥ {LARGE_A}", "2/5 (Lube)",
-                         "exponent"))
+        page += [_fit_row(label, key, mfits.get(key), over, exp, ek) for key, over, exp, ek in rows_]
+    page.append(_fit_row(HEIGHT_MEASURE[1], "height_large", fits.get("height_large"), f"power law, a ≥ {LARGE_A}",
+                         "2/5 (Lube)", "exponent"))
     page += ["", "## Does the result depend on the grain count?", ""]
     if data["resolution"]:
         for r in data["resolution"]:
@@ -310,10 +310,11 @@ def _resolution_signs(data) -> list:
     return [f"{', '.join(v)} {k}" for k, v in seen.items()] if len(seen) > 1 else []
 
 
-def _fit_row(label, f, over, exp, exponent_key) -> str:
+def _fit_row(label, key, f, over, exp, exponent_key) -> str:
+    """One row of the fitted-laws table: measure | fit | over | runs | exponent | prefactor | experiments."""
     if not f:
-        return f"| {label} | {over} | – | – | – | – | {exp} |"
-    return (f"| {label} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
+        return f"| {label} | {key} | {over} | – | – | – | {exp} |"
+    return (f"| {label} | {key} | {over} (a {f['a_range'][0]:.2g}–{f['a_range'][1]:.2g}) | {f['n']} | "
             f"{_ci(f, 'exponent') if exponent_key else _fixed(f)} | {_ci(f, 'prefactor')} | {exp} |")
 
 
