@@ -79,7 +79,7 @@ def strays(scene, geometry, particles) -> int:
     comp, enclosed = start_components(scene, geometry, particles.x, particles.y, float(np.min(particles.r)))
     ok = comp >= 0
     if not ok.any():
-        return int(len(comp))
+        return 0            # every grain outside the domain: no enclosure to stray from
     main = np.bincount(comp[ok]).argmax()
     if not enclosed[main]:
         return 0
