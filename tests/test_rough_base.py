@@ -80,25 +80,26 @@ def test_base_grains_follow_a_bent_curve_at_equal_arc_length():
     assert np.allclose(np.diff(s), 0.005)
 
 
+def stepped_in_pocket(folder, theta_deg: float, seconds: float = 0.5):
+    """A grain of radius R placed in a pocket of a base inclined at ``theta_deg`` and stepped for
+    ``seconds``: (where it started (x, y), the grain afterwards, lost ones included)."""
+    x, y = pocket(rough_scene(folder, [(0.0, 0.0, R)], theta_deg=theta_deg))
+    sc = rough_scene(folder, [(x, y, R)], theta_deg=theta_deg)
+    sim = Simulation(sc, packing.initial(sc), threads=1)
+    sim.step(int(seconds / sim.dt))
+    p, _ = sim.particles(only_alive=False)
+    return (x, y), p
+
+
 def test_a_frictionless_grain_stays_in_its_pocket_below_the_pocket_angle(tmp_path):
     # a frictionless grain between two fixed grains stands while the slope is below the pocket's
     # angle alpha, sin(alpha) = (spacing / 2) / (R + RB): 33.4 degrees here
-    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], theta_deg=30.0)
-    x, y = pocket(sc)
-    sc = rough_scene(tmp_path, [(x, y, R)], theta_deg=30.0)
-    sim = Simulation(sc, packing.initial(sc), threads=1)
-    sim.step(int(0.5 / sim.dt))
-    p, _ = sim.particles()
+    (x, y), p = stepped_in_pocket(tmp_path, 30.0)
     assert math.hypot(p.x[0] - x, p.y[0] - y) < 0.05 * R
 
 
 def test_a_frictionless_grain_leaves_its_pocket_above_the_pocket_angle(tmp_path):
-    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], theta_deg=37.0)
-    x, y = pocket(sc)
-    sc = rough_scene(tmp_path, [(x, y, R)], theta_deg=37.0)
-    sim = Simulation(sc, packing.initial(sc), threads=1)
-    sim.step(int(0.5 / sim.dt))
-    p, _ = sim.particles(only_alive=False)
+    (x, y), p = stepped_in_pocket(tmp_path, 37.0)
     assert p.x[0] - x > 2 * SPACING       # downhill, over the next base grains (and off the floor's end)
 
 

@@ -75,6 +75,15 @@ class Roughness:
     spacing: float          # m, between neighbouring centres along the curve
     friction: float | None  # grain-base Coulomb coefficient (default material.friction: the base is grains)
 
+    @property
+    def is_grains(self) -> bool:
+        """Whether the base's friction is the grains' own (no roughness.friction given)."""
+        return self.friction is None
+
+    def friction_with(self, material) -> float:
+        """The grain-base Coulomb coefficient, given the scene's ``material`` (-)."""
+        return material.friction if self.friction is None else self.friction
+
 
 @dataclass(frozen=True)
 class Curve:
@@ -332,7 +341,7 @@ def from_dict(raw: dict, path) -> Scene:
                             friction=v.number(c, f"{key}.friction", default=None, minimum=0.0),
                             roughness=_roughness(v, c, key, pts)))
 
-    rough = {c.id: (material.friction if c.roughness.friction is None else c.roughness.friction)
+    rough = {c.id: c.roughness.friction_with(material)
              for c in curves if c.roughness is not None}
     if len(set(rough.values())) > 1:
         raise SceneError(v.file, "slope[].roughness.friction", sorted(set(rough.values())),

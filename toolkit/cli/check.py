@@ -73,7 +73,7 @@ def rough_base_lines(sc, geo) -> list:
             continue
         k = geo.owners.index(c.id)
         n = int((geo.base.owner == k).sum())
-        mu = sc.material.friction if c.roughness.friction is None else c.roughness.friction
+        mu = c.roughness.friction_with(sc.material)
         out.append(f"rough base on '{c.id}': {n} fixed grains of radius {c.roughness.radius:g} m every "
                    f"{c.roughness.spacing:g} m, centres on the curve, grain-base friction {mu:g}; not integrated, "
                    "in no metric or mass")

@@ -102,7 +102,7 @@ class Simulation:
         prm[L.P_MU], prm[L.P_MUR] = mat.friction, mat.rolling_friction
         prm[L.P_MUB] = float(base.mu[0]) if len(base) else mat.friction
         # the base's coefficient is the grains' unless a rough curve gives its own
-        self._base_is_grains = all(c.roughness.friction is None for c in scene.slope if c.roughness is not None)
+        self._base_is_grains = all(c.roughness.is_grains for c in scene.slope if c.roughness is not None)
         prm[L.P_EPSD] = 1.0 if physics.epsd(mat) else 0.0
         prm[L.P_KRF], prm[L.P_ETAR] = mat.rolling_stiffness, mat.rolling_damping
         alpha = mat.local_damping if mat.local else 0.0

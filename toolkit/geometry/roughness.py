@@ -51,7 +51,7 @@ def build_base(scene, chains, owners) -> Base:
             continue
         k = owners.index(c.id)
         pts = lay(chains[k], c.roughness.spacing)
-        mu = scene.material.friction if c.roughness.friction is None else c.roughness.friction
+        mu = c.roughness.friction_with(scene.material)
         xs.append(pts[:, 0])
         ys.append(pts[:, 1])
         rs.append(np.full(len(pts), c.roughness.radius))
