@@ -7,7 +7,7 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
 YADE_MODEL ?= native
 
-.PHONY: setup engines test test-fast test-nojit lint demo inputs bench study
+.PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test,dask]'
@@ -22,16 +22,22 @@ engines:
 	  echo "note: yade/liggghts/lammps missing and not root: their tests will be skipped"; \
 	fi
 
-# on every core (pytest-xdist), a test module's tests on one worker so that its shared fixtures
-# (the templates run to rest, the settled packings) are built once
+# the suite, on every core (pytest-xdist), a test module's tests on one worker so that its shared
+# fixtures (the settled packings) are built once; the studies run as tests are left to test-studies
 test: setup
-	$(PY) -m pytest -q -ra -n $(JOBS) --dist loadscope
+	$(PY) -m pytest -q -ra -m "not study" -n $(JOBS) --dist loadscope
 	$(MAKE) test-nojit
+
+# the studies run as tests (the `study` marker: every template run to rest, the engines against the
+# reference's seed-to-seed spread, the verdicts over 20 packings, YADE's exact law on columns);
+# .ci/run runs them after the suite; after `make setup` once
+test-studies:
+	$(PY) -m pytest -q -ra -m study -n $(JOBS) --dist loadscope
 
 # the inner loop: no YADE, LIGGGHTS or LAMMPS run and no slow physics (tests/conftest.py marks the
 # tests that run an engine); after `make setup` once
 test-fast:
-	$(PY) -m pytest -q -m "not engine and not slow" -p no:cacheprovider -n $(JOBS) --dist loadscope
+	$(PY) -m pytest -q -m "not engine and not slow and not study" -p no:cacheprovider -n $(JOBS) --dist loadscope
 
 # pyflakes' and pycodestyle's checks (ruff) and the types of physics, scene and engines (mypy); their
 # config is in pyproject.toml; after `make setup` once

@@ -1,7 +1,10 @@
 """Shared helpers: tiny scenes written to a temporary folder, and the engine parametrization."""
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
+import re
 import shutil
 import textwrap
 from pathlib import Path
@@ -69,11 +72,28 @@ def _needs_an_engine(item) -> bool:
     return any(e in name for e in EXTERNAL)
 
 
+def _engine_of(item) -> str | None:
+    """The engine a parametrized test runs in (an engine parameter, alone or first of a tuple), if any."""
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    for v in params.values():
+        first = v[0] if isinstance(v, (tuple, list)) and v else v
+        if isinstance(first, str) and first in engines.names():
+            return first
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
-    # the `engine` marker is set here, so that `make test-fast` (-m "not engine") needs no list kept by hand
+    # the `engine` marker is set here, so that `make test-fast` (-m "not engine") needs no list kept by hand;
+    # `study_in("yade", ...)` makes a test a study only in those engines (YADE's exact law is a Python
+    # callback, ~50x slower than the others on a column), so the suite keeps it in the rest
     for item in items:
         if _needs_an_engine(item):
             item.add_marker(pytest.mark.engine)
+        case = getattr(getattr(item, "callspec", None), "id", "")
+        for m in item.iter_markers("study_in"):
+            # an engine, or a case id of the parametrization ("yade-exact": YADE in its exact model)
+            if _engine_of(item) in m.args or any(re.search(rf"(^|-){re.escape(a)}(-|$)", case) for a in m.args):
+                item.add_marker(pytest.mark.study)
 
 
 @pytest.fixture(params=engines.with_inputs())
@@ -133,36 +153,55 @@ output_interval = 0.05
 """
 
 
-# settled small-column packings, one file per seed, shared by the whole session (see small_column)
+# settled small-column packings, one file per seed, shared by the whole test run (see small_column)
 _SHARED_PACKINGS: Path | None = None
+
+
+def _run_wide(tmp_path_factory, name: str) -> Path:
+    """A folder of this test run shared by all of xdist's workers (their base folders are side by side
+    in one folder of this run alone), or of this session without xdist."""
+    base = tmp_path_factory.getbasetemp()
+    folder = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / name
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """An exclusive lock on ``path`` (the other workers wait); released when the block ends or raises."""
+    with open(path, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _shared_packings(tmp_path_factory):
     global _SHARED_PACKINGS
-    _SHARED_PACKINGS = tmp_path_factory.mktemp("small-column-packings")
+    _SHARED_PACKINGS = _run_wide(tmp_path_factory, "small-column-packings")
     yield
     _SHARED_PACKINGS = None
 
 
 def _share_settled_packing(sc, seed: int):
     """Put the settled packing of ``seed`` in the scene's own cache (.runout-cache beside it), settled
-    once a session: settling is deterministic and keyed by what it depends on, so the copy is the very
-    file the test would have settled itself (about 2 s each, in some 40 tests)."""
+    once a test run (by whichever xdist worker asks first): settling is deterministic and keyed by what
+    it depends on, so the copy is the very file the test would have settled itself (about 2 s each, in
+    some 40 tests)."""
     if _SHARED_PACKINGS is None or "RUNOUT_CACHE" in os.environ:   # a test's own cache stays its own
         return
     key = packing.packing_key(sc, seed)
-    found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
-    if not found:
-        os.environ["RUNOUT_CACHE"] = str(_SHARED_PACKINGS)
-        try:
-            packing.initial(sc, seed, progress=False)
-        finally:
-            del os.environ["RUNOUT_CACHE"]
+    with _locked(_SHARED_PACKINGS / f"{key}-{seed}.lock"):     # one worker settles, the others wait
         found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
-        if not found:  # the key hashes the settling code: it changed between the key and the write
-            raise RuntimeError(f"settling wrote no packing under key {key}: was toolkit/ edited while the "
-                               "tests ran? (the cache key hashes the settling code)")
+        if not found:
+            os.environ["RUNOUT_CACHE"] = str(_SHARED_PACKINGS)
+            try:
+                packing.initial(sc, seed, progress=False)
+            finally:
+                del os.environ["RUNOUT_CACHE"]
+            found = sorted(_SHARED_PACKINGS.glob(f"packing-{key}-*.csv"))
+            if not found:  # the key hashes the settling code: it changed between the key and the write
+                raise RuntimeError(f"settling wrote no packing under key {key}: was toolkit/ edited while the "
+                                   "tests ran? (the cache key hashes the settling code)")
     own = packing.cache_dir(sc)
     own.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(found[0], own / found[0].name)
@@ -170,26 +209,68 @@ def _share_settled_packing(sc, seed: int):
 
 def small_column(folder: Path, seed: int = 1, settled: bool = True):
     """A column collapse of about 300 grains (a ~ 1.8 after settling), gate release. ``settled``: its
-    packing already settled in its cache (from the session's shared one); False for tests of settling."""
+    packing already settled in its cache (from the test run's shared one); False for tests of settling."""
     sc = write_scene(folder, SMALL_COLUMN.format(seed=seed))
     if settled:
         _share_settled_packing(sc, seed)
     return sc
 
 
+# small-column runs shared by the whole test run, across xdist's workers too (see small_column_run)
+_SHARED_RUNS: Path | None = None
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_runs(tmp_path_factory):
+    global _SHARED_RUNS
+    _SHARED_RUNS = _run_wide(tmp_path_factory, "small-column-runs")
+    yield
+    _SHARED_RUNS = None
+
+
+def small_column_run(engine: str, seed: int = 1, **options):
+    """The small column of ``seed`` run to its end in ``engine`` with ``options``, once a test run: the
+    first test to ask runs it (the others wait on a lock, in any xdist worker), later ones read the same
+    folder. Each run is deterministic from its scene and packing, so which test ran it changes no
+    number. Returns (scene, run folder); read the folder, never write into it."""
+    assert _SHARED_RUNS is not None, "small_column_run needs the session's shared folder (a test, not import time)"
+    tag = "-".join([engine, str(seed)] + [f"{k}={options[k]}" for k in sorted(options)])
+    folder = _SHARED_RUNS / tag
+    with _locked(_SHARED_RUNS / f"{tag}.lock"):
+        done = folder / "done"
+        if done.exists():           # never rewritten: other tests may be reading it
+            return scene_mod.load(folder / "scene" / "scene.toml"), folder / "run"
+        sc = small_column(folder / "scene", seed)
+        engines.simulate(engine, sc, folder / "run", progress=False, **options)
+        done.write_text("")
+    return sc, folder / "run"
+
+
+# the small column at about half its height (about 160 grains) and a coarser step: the scene of the
+# tests of many runs whose numbers are judged against each other, not against physics (plans, shards,
+# clusters, the verdicts' fixture)
+SHORT_COLUMN = (SMALL_COLUMN.replace("[0.033, 0.1], [0.0, 0.1]]", "[0.033, 0.055], [0.0, 0.055]]")
+                .replace("dt_fraction = 0.2", "dt_fraction = 0.3").replace("output_interval = 0.05", "output_interval = 0.1"))
+
+
+def short_column(folder: Path, seed: int = 1):
+    """The short column (SHORT_COLUMN) of ``seed``; its packing not settled yet."""
+    return write_scene(folder, SHORT_COLUMN.format(seed=seed))
+
+
 COLUMN_REFERENCE_SEEDS = (1, 2, 3, 4)
 
 
 @pytest.fixture(scope="session")
-def column_reference(tmp_path_factory):
-    """The reference DEM's small-column runs of packings 1-4, run once a session for the engine tests
+def column_reference():
+    """The reference DEM's small-column runs of packings 1-4 (shared by the test run) for the engine tests
     that judge an engine against their seed-to-seed spread: seed -> run folder (read it, never write)."""
-    root = tmp_path_factory.mktemp("column-reference")
     out = {}
     for s in COLUMN_REFERENCE_SEEDS:
-        info = engines.simulate("ref", small_column(root / f"scene-{s}", s), root / f"ref-{s}", progress=False)
+        _, folder = small_column_run("ref", s)
+        info = results.read(folder).info
         assert info["status"] == "ok", info["message"]
-        out[s] = root / f"ref-{s}"
+        out[s] = folder
     return MappingProxyType(out)
 
 

@@ -234,7 +234,7 @@ def _small_scene(folder, aspect=1.5):
     return V.write_scene(V.collapse_raw(aspect, **SMALL), folder / "scene.toml")
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_planted_rolling_resistance_is_recovered_within_its_uncertainty(tmp_path):
     """The target: the travel of the collapse's centre of mass with mu_r = 0.2, measured on three
     *other* packings (a measurement, with its own sigma); the calibration, on packings 1-3, must find

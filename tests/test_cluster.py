@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import small_column
+from conftest import short_column
 from toolkit.cli import main as cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,9 +43,9 @@ def _tables(folder: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def local(tmp_path_factory):
-    """One local sweep: 2 friction values x 2 packings of the small column, the reference to match."""
+    """One local sweep: 2 friction values x 2 packings of the short column, the reference to match."""
     root = tmp_path_factory.mktemp("cluster")
-    small_column(root / "col")
+    short_column(root / "col")
     scene = str(root / "col" / "scene.toml")
     old = os.environ.get("RUNOUT_CACHE")
     os.environ["RUNOUT_CACHE"] = str(root / "local-cache")

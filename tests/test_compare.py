@@ -15,7 +15,7 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import SMALL_COLUMN, in_processes, settle_packing, simulate_ref, write_scene
+from conftest import in_processes, settle_packing, short_column, simulate_ref, write_scene
 from toolkit import compare, fileio, metrics, results
 from toolkit.analysis import verdicts
 from toolkit.report import markdown
@@ -27,8 +27,6 @@ from toolkit.particles import Particles, write_csv
 PNG = b"\x89PNG\r\n\x1a\n"
 HEADLINE = [m.key for m in verdicts.METRICS if m.role == "headline"]
 
-COLUMN = (SMALL_COLUMN.replace("[0.033, 0.1], [0.0, 0.1]]", "[0.033, 0.055], [0.0, 0.055]]")
-          .replace("dt_fraction = 0.2", "dt_fraction = 0.3").replace("output_interval = 0.05", "output_interval = 0.1"))
 SLICK = {"material.friction": 0.3, "material.wall_friction": 0.3}
 ICE = {"material.friction": 0.1, "material.wall_friction": 0.1}
 
@@ -57,7 +55,7 @@ def ensure_stop(run_dir, scene):
 @pytest.fixture(scope="session")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("verdicts")
-    sc = write_scene(root / "scene", COLUMN.format(seed=1))
+    sc = short_column(root / "scene")
     out = {"base": [], "slick": [], "ice": [], "root": root, "scene": sc}
     seeds = range(1, 21)
     in_processes(settle_packing, [(str(sc.path), s) for s in seeds])   # then every run finds its packing
@@ -98,7 +96,7 @@ def planted(runs):
 
 # --- the physics bears the verdicts out ----------------------------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_two_disjoint_sets_of_packings_of_one_scene_never_differ_on_the_robust_metrics(same):
     # the same physics from other packings differs only by the scatter it is judged against
     # (Holm keeps the chance of any false differ among the pair's metrics below 5 %)
@@ -108,7 +106,7 @@ def test_two_disjoint_sets_of_packings_of_one_scene_never_differ_on_the_robust_m
     assert any(verdicts[m]["verdict"] == "equivalent" for m in HEADLINE)
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_planted_friction_change_is_called_differ_with_the_stated_power(planted, runs):
     """Friction 0.5 -> 0.3 lets the collapsed column spread farther: over 10 packings the mass fronts
     front_q90 and the centre-of-mass travel grew by about 2 standard deviations of one run (front_q95 by
@@ -129,7 +127,7 @@ def test_a_planted_friction_change_is_called_differ_with_the_stated_power(plante
     assert v["h_over_l"]["verdict"] != "equivalent" and v["h_over_l"]["difference"] < 0
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_group_of_two_physics_is_flagged_as_two_clusters_and_gets_no_verdict(runs):
     # five runs with friction 0.5 and five with 0.1 in one group: its mean describes no run
     rep, data = report({"friction 0.5": runs["base"][:10], "mixed": runs["base"][15:20] + runs["ice"]}, "mixed",
@@ -142,7 +140,7 @@ def test_a_group_of_two_physics_is_flagged_as_two_clusters_and_gets_no_verdict(r
     assert not data["groups"]["friction 0.5"]["stats"]["front_q95"]["clusters"]["split"]
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_group_statistics_are_the_runs_own_mass_fronts(same, runs):
     # front_q95 of each run recomputed from final.csv: the mass quantile of x along the floor, from the gate
     sc = runs["scene"]
@@ -158,7 +156,7 @@ def test_group_statistics_are_the_runs_own_mass_fronts(same, runs):
     assert row["tolerance"] == pytest.approx(0.05 * st["mean"]) and row["tolerance_spec"] == "5 % of front_q95"
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_inconclusive_verdicts_name_the_packings_that_would_settle_them(same):
     # the small column scatters by ~8 % per run: 10 packings cannot show its fronts equivalent within 5 %
     v = rows(same[1])
@@ -176,7 +174,7 @@ def test_inconclusive_verdicts_name_the_packings_that_would_settle_them(same):
     assert not any("agree" in ln for ln in lines)
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_the_report_leads_with_the_mass_based_headline_table(same):
     rep, _ = same
     text = rep.read_text()
@@ -190,7 +188,7 @@ def test_the_report_leads_with_the_mass_based_headline_table(same):
     assert "agree" not in text
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_holm_runs_within_each_family_so_secondary_metrics_do_not_dilute_the_headline(same):
     # 4 headline p-values are adjusted among themselves: a secondary metric changes none of them
     _, data = same
@@ -202,7 +200,7 @@ def test_holm_runs_within_each_family_so_secondary_metrics_do_not_dilute_the_hea
     assert {r["family"] for r in v["rows"]} == {"headline", "secondary"}
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_users_question_declares_its_own_headline_family(runs, capsys):
     # --metrics: the metrics a question is about are the family Holm runs over, and lead the report
     from toolkit.cli import main as cli
@@ -219,7 +217,7 @@ def test_a_users_question_declares_its_own_headline_family(runs, capsys):
         assert words in capsys.readouterr().err
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_runs_of_two_engines_from_the_same_packings_are_judged_by_the_paired_test(runs):
     # a copy of each run as another engine, its deposit shifted by 1 +- 0.2 mm: the packing-to-packing
     # scatter (mm) cancels in the paired differences, which Welch's test cannot do
@@ -250,7 +248,7 @@ def test_runs_of_two_engines_from_the_same_packings_are_judged_by_the_paired_tes
 
 # --- runs dropped by how they ended -----------------------------------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_result_without_stop_is_excluded_as_failed_and_named(runs):
     # nothing says how it ended: its message is not read, and it does not count
     bad = runs["root"] / "no-stop"
@@ -266,7 +264,7 @@ def test_a_result_without_stop_is_excluded_as_failed_and_named(runs):
     assert "has no 'stop'" in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_unstable_runs_are_excluded_with_their_reason(runs):
     # an unstable run has no trustworthy deposit; it must not bias the means but must be seen
     bad = runs["root"] / "unstable-run"
@@ -279,7 +277,7 @@ def test_unstable_runs_are_excluded_with_their_reason(runs):
     assert "the total energy grew by more than 5 %" in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_run_still_moving_at_its_duration_is_dropped_from_the_deposit_verdicts_only(runs):
     # its deposit is not final (it depends on the chosen duration); its energy peak is a fact
     moving = runs["root"] / "moving"
@@ -392,7 +390,7 @@ def test_mass_fronts_of_hand_written_deposits_are_their_mass_quantiles_from_the_
 
 # --- refusals, figures, files, CLI ----------------------------------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_runs_of_different_scenes_are_refused_naming_them(runs):
     # comparing different scenes as if they were one would call physics a code difference
     with pytest.raises(RunoutError, match="different scenes") as err:
@@ -401,14 +399,14 @@ def test_runs_of_different_scenes_are_refused_naming_them(runs):
     assert not (runs["root"] / "refused" / "report.md").exists()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_a_parameter_study_names_the_scene_keys_that_differ(planted):
     rep, data = planted
     assert set(data["differing_keys"]) == {"material.friction", "material.wall_friction"}
     assert "`material.friction`" in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_figures_exist_and_are_nonempty_pngs(same):
     rep, data = same
     names = set(data["figures"].values())
@@ -420,7 +418,7 @@ def test_figures_exist_and_are_nonempty_pngs(same):
         assert f"]({name})" in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_metrics_json_round_trips_and_keeps_the_verdict_rows(same):
     # what the report says can be reloaded and rewritten without loss; each row carries its numbers
     rep, data = same
@@ -435,7 +433,7 @@ def test_metrics_json_round_trips_and_keeps_the_verdict_rows(same):
     assert data["runs"][run]["stop"] == "at_rest" and data["runs"][run]["final"] is True
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_declared_differences_are_repeated_in_the_report(runs):
     # what an engine says it cannot reproduce belongs next to its numbers
     fake = runs["root"] / "declared"
@@ -447,7 +445,7 @@ def test_declared_differences_are_repeated_in_the_report(runs):
     assert "- other: disks have sphere inertia" in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_scene_keys_come_from_scene_files_when_result_json_lacks_them(runs):
     # older runs hold no scene_raw; the scene files given to compare name the differing key
     folders = []
@@ -465,7 +463,7 @@ def test_scene_keys_come_from_scene_files_when_result_json_lacks_them(runs):
     assert "material.friction" in data["differing_keys"]
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_cli_compare_prints_the_verdicts_and_takes_tolerances(runs, capsys):
     # OUT of `runout run --seeds K` is one argument; the verdict words are the three, never "agree"
     out = runs["root"] / "cli-report"
@@ -509,7 +507,7 @@ def test_tolerance_specs_are_percentages_or_absolute_values():
             verdicts.parse_tolerance(bad)
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_animate_writes_a_gif_with_a_frame_per_output(runs):
     from PIL import Image
 
@@ -520,7 +518,7 @@ def test_animate_writes_a_gif_with_a_frame_per_output(runs):
         assert im.n_frames == len(results.read(runs["base"][0]).frames)
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_two_models_of_one_engine_are_two_groups_never_pooled(runs):
     # YADE's exact and native models are different physics: pooled into one "yade" group their
     # spread would be the models' difference, and each model's declared differences its own
@@ -538,7 +536,7 @@ def test_two_models_of_one_engine_are_two_groups_never_pooled(runs):
     assert "| yade native | yade native | " in rep.read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_the_report_and_metrics_json_say_what_made_them(same, runs):
     # a number in a report traces to the code, the command and the engines that made it
     import toolkit

@@ -187,6 +187,7 @@ def collapse_fronts():
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.study_in("yade")
 def test_column_collapse_with_hard_contact_parameters(engine, tmp_path, settled, variant, collapse_fronts):
     # the same released column: every variant must run at dt_fraction 0.2 (e = 0.05 at 0.06, where its
     # dashpot is resolved), keep its grains in the box,
@@ -242,6 +243,7 @@ def dense_bidisperse(seed=4, width=0.03, height=0.02, big=0.003, small=0.0003):
     return pts
 
 
+@pytest.mark.study_in("yade")
 def test_polydisperse_dense_packing_rmax_over_rmin_10(engine, tmp_path):
     # a tenfold size range: the step is set by the smallest grain, cells by the largest; nothing may
     # leak through the walls or between the big grains' contacts, and no energy may be created

@@ -13,7 +13,7 @@ from toolkit.cli import main as cli_main
 from toolkit.errors import RunoutError
 from toolkit.sweep import manifest
 from toolkit.sweep.grid import SweepError
-from conftest import small_column, write_scene
+from conftest import short_column, small_column, write_scene
 from test_run_folders import ONE_GRAIN
 
 
@@ -95,7 +95,7 @@ def test_a_genuine_rerun_still_clears_its_own_files(tmp_path, scene):
 def plan_dir(tmp_path_factory):
     """A small plan (two friction values, one packing each) to forge copies of."""
     root = tmp_path_factory.mktemp("hostile-plan")
-    small_column(root / "col")
+    short_column(root / "col")
     assert cli_main(["sweep", str(root / "col" / "scene.toml"), "--vary", "material.friction=0.3,0.5",
                      "--seeds", "1", "--jobs", "1", "--plan", str(root / "plan")]) == 0
     return root / "plan"

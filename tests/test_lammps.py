@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import TEMPLATES, run, small_column, trajectories, write_scene
+from conftest import TEMPLATES, run, small_column, small_column_run, trajectories, write_scene
 from test_engine_physics import impact_scene, measured
 import test_codegen_safety as safety
-from toolkit import engines, packing, physics
+from toolkit import engines, packing, physics, results
 from toolkit import scene as scene_mod
 from toolkit.engines import codegen
 from toolkit.engines.lammps import case, walls
@@ -484,17 +484,18 @@ def _front(folder):
 
 
 @needs_lammps
-def test_small_column_serial_and_reference_spread(tmp_path, column_reference):
+@pytest.mark.study
+def test_small_column_serial_and_reference_spread(column_reference):
     """About 300 grains collapse to rest in LAMMPS; compared with the reference DEM over the same three
     packings on the mass front front_q90: means within three standard errors and 15 %."""
     seeds = (1, 2, 3)
     r, g = [], []
     for s in seeds:
-        sc = small_column(tmp_path / f"seed-{s}", s)
-        info = run("lammps", sc, tmp_path / f"seed-{s}" / "lammps").info
+        _, folder = small_column_run("lammps", s)          # seed 1's is the rest rule's too
+        info = results.read(folder).info
         assert info["status"] == "ok" and info["at_rest"], info["message"]
         r.append(_front(column_reference[s]))
-        g.append(_front(tmp_path / f"seed-{s}" / "lammps"))
+        g.append(_front(folder))
     r, g = np.array(r), np.array(g)
     se = math.sqrt(r.var(ddof=1) / len(r) + g.var(ddof=1) / len(g))
     print(f"\nref front_q90 {r}, lammps {g}; difference {g.mean() - r.mean():+.4f} (3 SE = {3 * se:.4f})")

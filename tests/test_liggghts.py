@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import TEMPLATES, run, small_column, trajectories, write_scene
+from conftest import TEMPLATES, run, small_column, small_column_run, trajectories, write_scene
 from toolkit import engines, packing, physics, results
 from toolkit import scene as scene_mod
 
@@ -130,6 +130,7 @@ def _deposit(info):
 
 
 @needs_liggghts
+@pytest.mark.study
 def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference):
     """About 300 grains collapse to rest in LIGGGHTS serially and with np = 2 (read back from the common
     layout); compared with the reference DEM over the same three packings.
@@ -143,9 +144,8 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference
     seeds = (1, 2, 3)
     ref, lig = {}, {}
     for s in seeds:
-        sc = small_column(tmp_path / f"seed-{s}", s)
         ref[s] = results.read(column_reference[s]).info
-        lig[s] = run("liggghts", sc, tmp_path / f"seed-{s}" / "lig").info
+        lig[s] = results.read(small_column_run("liggghts", s)[1]).info    # seed 1's is the rest rule's too
         assert lig[s]["status"] == "ok", lig[s]["message"]
         assert lig[s]["message"].startswith("at rest"), lig[s]["message"]
     sc1 = small_column(tmp_path / "seed-1", 1)
@@ -175,6 +175,7 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference
 
 
 @needs_liggghts
+@pytest.mark.study
 def test_spline_slope_loses_no_particle_through_the_mesh(tmp_path, settled_templates):
     # the template's own settled packing (cached beside it; run settings are not part of its key)
     sc = scene_mod.load(TEMPLATES / "spline-slope" / "scene.toml").with_changes({"run.duration": 0.6})

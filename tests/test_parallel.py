@@ -151,6 +151,7 @@ def _argument(name, sim):
 
 @pytest.mark.slow  # compiles every parallel kernel afresh: ~15 s
 @pytest.mark.skipif(JIT_OFF, reason="needs the JIT: it checks what numba makes of each prange loop")
+@pytest.mark.study
 def test_no_parallel_loop_runs_serially(tmp_path):
     # numba runs a prange loop it cannot parallelise (an early return, an assertion) serially, with
     # only a NumbaPerformanceWarning: compile every parallel kernel afresh with that warning an error,

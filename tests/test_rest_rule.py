@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from toolkit import engines, physics
-from conftest import run, small_column, trajectories, write_scene
+from toolkit import engines, physics, results
+from conftest import run, small_column_run, trajectories, write_scene
 
 R = 0.001          # m
 KN = 1.0e4         # N/m
@@ -147,13 +147,14 @@ def test_a_grain_that_settles_is_called_at_rest_within_the_window(case, tmp_path
     assert res.info["rest"]["ended_by"].startswith("rest: ")
 
 
-def test_a_pile_that_has_stopped_is_called_at_rest_within_a_window_of_the_energy_rule(case, tmp_path):
+@pytest.mark.study_in("yade-exact")
+def test_a_pile_that_has_stopped_is_called_at_rest_within_a_window_of_the_energy_rule(case):
     # a collapsed column whose grains all stop: the energy part of the rule alone (the old rule) would
     # have stopped it at the first check below the threshold; the new one stops within a window of the
-    # first check where every grain is slow too
+    # first check where every grain is slow too (the run the engine tests judge against the reference)
     name, options = case
-    sc = small_column(tmp_path / "scene")
-    res = run(name, sc, tmp_path / "out", **options)
+    sc, folder = small_column_run(name, 1, **options)
+    res = results.read(folder)
     assert res.info["stop"] == "at_rest", res.info["message"]
     en = res.info["energy"]
     rest = res.info["rest"]

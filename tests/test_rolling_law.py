@@ -76,6 +76,7 @@ def along(res, th):
     return t, tr["x"][:, 0] * math.cos(th) - tr["y"][:, 0] * math.sin(th)
 
 
+@pytest.mark.study_in("yade")
 def test_a_sphere_stands_on_a_slope_below_the_rolling_cap(engine, tmp_path):
     # tan(theta) = 0.9 mu_r: the torque the contact must hold, m g sin(theta) r, is below the cap
     # mu_r r m g cos(theta), so after the springs load (~1e-9 m) nothing moves for a whole second

@@ -10,6 +10,7 @@ from conftest import small_column
 
 def test_parallel_runs_give_the_results_of_serial_runs(tmp_path):
     # each run is deterministic from its packing: where it ran must not matter
+    small_column(tmp_path / "scene", 2)      # both packings settled once a test run, not by this test
     sc = small_column(tmp_path / "scene", 1).with_changes({"run.duration": 0.05})
     sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.05"))
     args = [str(sc.path), "--seeds", "2", "--no-progress"]
@@ -35,6 +36,7 @@ def test_threads_option_reaches_the_reference(tmp_path):
 def test_parallel_runs_share_the_free_cores(tmp_path, capsys):
     # J runs at once get at most the free cores / J threads each: more would oversubscribe the cores
 
+    small_column(tmp_path / "scene", 2)
     sc = small_column(tmp_path / "scene", 1)
     sc.path.write_text(sc.path.read_text().replace("duration = 1.5", "duration = 0.01"))
     assert cli(["run", str(sc.path), "--seeds", "2", "--jobs", "2", "--no-progress", "-o", str(tmp_path / "p")]) == 0

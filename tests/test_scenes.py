@@ -1,6 +1,7 @@
 """The shipped templates: valid without warnings, accepted by the reference DEM, and the standard pair
-really is one release mass on two surfaces. Set RUNOUT_TEMPLATES_TO_REST=1 to run every template to
-rest (a few minutes on 2 cores; each takes 5-40 s alone); by default they run 0.04 s past their release."""
+really is one release mass on two surfaces. The suite runs each template 0.04 s past its release;
+running every template to rest (about 5 min on 2 cores; each takes 5-40 s alone) is a study (make
+test-studies)."""
 from __future__ import annotations
 
 from types import MappingProxyType
@@ -58,8 +59,8 @@ def runs_to_rest(settled_templates, tmp_path_factory):
     return MappingProxyType({n: root / n for n in NAMES})
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.study
 def test_template_runs_to_rest(name, runs_to_rest):
     # every shipped scene is a finished study: its mass must come to rest well before run.duration
     info = results.read(runs_to_rest[name]).info

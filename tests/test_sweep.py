@@ -81,7 +81,7 @@ def test_dissertation_study_varies_each_parameter_around_the_standard(tmp_path):
             assert len(scenes) >= 2
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
+@pytest.mark.study   # ~30-40 s: make test-studies
 def test_sweep_friction_two_values_two_seeds(tmp_path, monkeypatch, capsys, stop_written):
     monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
     small_column(tmp_path / "col")

@@ -19,7 +19,7 @@ import pytest
 from toolkit import engines, physics, results
 from toolkit.engines import yade as yade_module
 from toolkit.errors import EngineError
-from conftest import TEMPLATES, run, small_column, write_scene
+from conftest import TEMPLATES, run, small_column_run, write_scene
 from test_engine_physics import KN, R, RHO
 
 Y = yade_module.ENGINE
@@ -108,12 +108,12 @@ def test_contact_parameters_read_back_from_yade(tmp_path):
 
 
 @needs_yade
-def test_small_column_runs_to_rest_within_reference_spread(tmp_path, column_reference):
+@pytest.mark.study
+def test_small_column_runs_to_rest_within_reference_spread(column_reference):
     ref = [results.read(column_reference[seed]).info["runout"]["front_x_deposit"] for seed in (1, 2, 3, 4)]
-    sc = small_column(tmp_path / "scene-1", 1)
-    out = tmp_path / "yade"
-    info = engines.simulate("yade", sc, out, progress=False)
+    _, out = small_column_run("yade", 1, model="exact")        # the run the rest-rule test reads too
     res = results.read(out)
+    info = res.info
     assert res.status == "ok", res.info["message"]
     assert res.info["message"].startswith("at rest"), res.info["message"]
     assert len(res.frames) >= 3 and len(res.final) == info["n_particles"] - info["lost"]
