@@ -113,6 +113,18 @@ def test_a_run_whose_grain_starts_outside_the_closed_box_is_refused_in_every_eng
     assert "not started" in info["message"]
 
 
+@pytest.mark.parametrize("name", engines.with_inputs())
+def test_emit_refuses_the_case_of_a_grain_outside_the_closed_box(tmp_path, name):
+    # the case run by hand would lose the stray as run would, with no runout there to refuse it
+    from toolkit.errors import RunoutError
+    from toolkit.runfolder import MANIFEST
+
+    sc = stray_box(tmp_path / "s")
+    with pytest.raises(RunoutError, match="1 grain start outside the walls .*no case written"):
+        engines.emit(name, sc, tmp_path / "case", progress=False)
+    assert {p.name for p in (tmp_path / "case").iterdir()} <= {MANIFEST}     # the folder's record, no input
+
+
 def test_check_refuses_a_grain_outside_the_closed_box_with_no_flag_to_lift_it(tmp_path, capsys):
     from toolkit.cli import main as cli_main
 

@@ -154,6 +154,8 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     ``options``: run options, of which those that change the inputs (e.g. YADE's ``model``) are used.
     ``bundle=False``: leave out the engine's shared inputs (its runners), written once beside the case."""
     from .. import packing
+    from ..geometry import build
+    from ..geometry.enclosure import stray_words, strays
     from ..runfolder import RunFolder
     from .base import write_case_record, write_scene_copy
 
@@ -167,6 +169,9 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     seed = scene.packing.seed if seed is None else seed
     with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)
+        stray = strays(scene, build(scene), particles)
+        if stray:       # the case `runout run` refuses: run by hand, it would lose the stray and look fine
+            raise EngineError(f"{scene.label}: {stray_words(stray)}; no case written")
         if not bundle and engine.shared_inputs():
             inputs["bundle"] = False
         script = engine.write(scene, particles, Path(case_dir), seed, **inputs)
