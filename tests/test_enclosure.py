@@ -109,7 +109,7 @@ def test_a_run_whose_grain_starts_outside_the_closed_box_is_refused_in_every_eng
         pytest.skip(f"engine '{name}' not available: {why}")
     sc = stray_box(tmp_path / "s")
     info = engines.simulate(name, sc, tmp_path / "out", progress=False)
-    assert info["status"] == "failed" and "1 grain start outside the walls" in info["message"]
+    assert info["status"] == "failed" and "1 grain starts outside the walls" in info["message"]
     assert "not started" in info["message"]
 
 
@@ -120,7 +120,7 @@ def test_emit_refuses_the_case_of_a_grain_outside_the_closed_box(tmp_path, name)
     from toolkit.runfolder import MANIFEST
 
     sc = stray_box(tmp_path / "s")
-    with pytest.raises(RunoutError, match="1 grain start outside the walls .*no case written"):
+    with pytest.raises(RunoutError, match="1 grain starts outside the walls .*no case written"):
         engines.emit(name, sc, tmp_path / "case", progress=False)
     assert {p.name for p in (tmp_path / "case").iterdir()} <= {MANIFEST}     # the folder's record, no input
 
@@ -131,4 +131,4 @@ def test_check_refuses_a_grain_outside_the_closed_box_with_no_flag_to_lift_it(tm
     stray_box(tmp_path)
     rc = cli_main(["check", str(tmp_path / "scene.toml")])
     out = capsys.readouterr().out
-    assert rc == 2 and "start outside the walls that close the others in" in out and "no flag lifts it" in out
+    assert rc == 2 and "starts outside the walls that close the others in" in out and "no flag lifts it" in out

@@ -88,6 +88,8 @@ def strays(scene, geometry, particles) -> int:
 
 def stray_words(n: int) -> str:
     """Why ``n`` stray grains (:func:`strays`) keep a scene from running: one sentence for check and run."""
-    return (f"{n} grain{'s' if n != 1 else ''} start outside the walls that close the others in: they fall out "
-            "of the domain or sit apart, and a grain that leaves the closed box could no longer be told from "
-            "one that tunnelled through a wall (move the packing region, or its file's grains, inside the box)")
+    one = n == 1
+    return (f"{n} grain{'' if one else 's'} start{'s' if one else ''} outside the walls that close the others in: "
+            f"{'it falls' if one else 'they fall'} out of the domain or {'sits' if one else 'sit'} apart, and a grain "
+            "that leaves the closed box could no longer be told from one that tunnelled through a wall (move the "
+            "packing region, or its file's grains, inside the box)")
