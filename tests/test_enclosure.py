@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import pytest
 
-from toolkit import engines
-from toolkit.geometry import build
+from toolkit import engines, packing
+from toolkit.geometry import build, start
 from toolkit.geometry.enclosure import closed_in, strays
+from toolkit.geometry.start import inside_walls
 from toolkit.particles import Particles
 from conftest import write_scene
 
@@ -123,6 +124,52 @@ def test_emit_refuses_the_case_of_a_grain_outside_the_closed_box(tmp_path, name)
     with pytest.raises(RunoutError, match="1 grain starts outside the walls .*no case written"):
         engines.emit(name, sc, tmp_path / "case", progress=False)
     assert {p.name for p in (tmp_path / "case").iterdir()} <= {MANIFEST}     # the folder's record, no input
+
+
+def cut_box(tmp_path, depth: float = 0.7):
+    """The box of stray_box with its seventh grain on the floor instead, cut by it ``depth`` of its radius."""
+    rows = [(0.02 + 0.01 * k, 0.02, 0.002) for k in range(6)] + [(0.09, (1.0 - depth) * 0.002, 0.002)]
+    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="").replace(
+        'region = [[0.01, 0.01], [0.09, 0.01], [0.09, 0.04], [0.01, 0.04]]\n    radius = [0.002, 0.003]\n'
+        '    settle = false', 'file = "particles.csv"')
+    return write_scene(tmp_path, text, rows)
+
+
+def test_a_grain_cut_by_a_wall_deeper_than_the_overlap_limit_starts_inside_it(tmp_path):
+    # MAX_OVERLAP (50 %) of the radius is what every engine stops as unstable: deeper is inside the wall
+    assert inside_walls(build(sc := cut_box(tmp_path / "a", 0.7)), packing.initial(sc))[:2] == (1, 6)
+    assert inside_walls(build(sc := cut_box(tmp_path / "b", 0.7)), packing.initial(sc))[2] == "floor"
+    assert inside_walls(build(sc := cut_box(tmp_path / "c", 0.3)), packing.initial(sc))[0] == 0   # a warning only
+    assert start.refusals(sc, build(sc), packing.initial(sc)) == []
+
+
+def test_a_grain_in_a_cell_the_floor_passes_through_is_on_the_side_of_its_centre(tmp_path):
+    # the free cells either side of the floor tie in distance from the grain's cell: its centre decides
+    # (the tie was broken at random, and a grain touching the floor from inside was a stray)
+    sc = cut_box(tmp_path, 0.3)
+    assert strays(sc, build(sc), packing.initial(sc)) == 0
+
+
+@pytest.mark.parametrize("name", engines.names())
+def test_a_run_whose_grain_starts_inside_a_wall_is_refused_in_every_engine(tmp_path, name):
+    # its first step would fling it, or push it through the floor: not the scene's answer in any engine
+    why = engines.get(name).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{name}' not available: {why}")
+    info = engines.simulate(name, cut_box(tmp_path / "s"), tmp_path / "out", progress=False)
+    assert info["status"] == "failed" and "1 grain starts inside a wall" in info["message"], info["message"]
+    assert "grain 6, by 'floor'" in info["message"] and "not started" in info["message"]
+
+
+def test_emit_and_check_refuse_a_grain_inside_a_wall(tmp_path, capsys):
+    from toolkit.cli import main as cli_main
+    from toolkit.errors import RunoutError
+
+    sc = cut_box(tmp_path)
+    with pytest.raises(RunoutError, match="starts inside a wall"):
+        engines.emit("lammps", sc, tmp_path / "case", progress=False)
+    assert cli_main(["check", str(sc.path)]) == 2
+    assert "starts inside a wall" in capsys.readouterr().out
 
 
 def test_check_refuses_a_grain_outside_the_closed_box_with_no_flag_to_lift_it(tmp_path, capsys):

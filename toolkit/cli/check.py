@@ -6,9 +6,8 @@ import math
 import numpy as np
 
 from .. import budget, packing, particles, physics
-from ..geometry import build
+from ..geometry import build, start
 from ..geometry.crossing import polyline_crossing
-from ..geometry.enclosure import stray_words, strays
 from .common import EXIT_ERROR, EXIT_OK, load_scene
 
 
@@ -40,10 +39,8 @@ def summary(sc) -> dict:
     warnings = list(sc.warnings) + packing.check_warnings(sc, parts, geo) + crossing_warnings(sc, geo)
     est = budget.estimate(sc, particles=parts, geometry=geo)
     refusals = budget.refusals(sc, est)
-    stray = strays(sc, geo, parts)
-    if stray:
-        # run refuses them too (engines.simulate, on the packing it starts from): no flag lifts it
-        refusals.append(budget.Refusal(f"packing: {stray_words(stray)}", None))
+    # run refuses these too (engines.simulate, on the packing it starts from): no flag lifts them
+    refusals += [budget.Refusal(f"packing: {words}", None) for words in start.refusals(sc, geo, parts)]
     return {"geometry": geo, "particles": parts, "origin": origin, "mass": m, "dt": dt, "dt_crit": dtc,
             "modes": modes, "steps": steps, "warnings": warnings, "estimate": est,
             "memory_bytes": est.memory_bytes, "refusals": refusals}

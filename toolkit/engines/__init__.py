@@ -111,8 +111,7 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     writes, cleared of what the previous run wrote (and of nothing else)."""
     from .. import packing, physics
     from ..fileio import atomic_write_text
-    from ..geometry import build
-    from ..geometry.enclosure import stray_words, strays
+    from ..geometry import build, start
     from ..runfolder import RunFolder
     from .base import RunWriter
 
@@ -131,11 +130,11 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
         geometry = build(scene)
         # the walls beside every run, so metrics and pictures need no engine-specific file
         atomic_write_text(out / "segments.csv", geometry.to_csv())
-        stray = strays(scene, geometry, particles)
-        if stray:
+        refused = start.refusals(scene, geometry, particles)
+        if refused:
             writer = RunWriter(out, scene, name, engine.version(), seed)
             writer.info.update(n_particles=len(particles))
-            return writer.finish("failed", "failed", f"{stray_words(stray)} (not started)")
+            return writer.finish("failed", "failed", f"{'; '.join(refused)} (not started)")
         if engine.program is not None and len(particles):
             # what no engine can run right is refused before starting one (the reference does it itself)
             problem = physics.step_problem(scene, float(particles.r.min()))
@@ -154,8 +153,7 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     ``options``: run options, of which those that change the inputs (e.g. YADE's ``model``) are used.
     ``bundle=False``: leave out the engine's shared inputs (its runners), written once beside the case."""
     from .. import packing
-    from ..geometry import build
-    from ..geometry.enclosure import stray_words, strays
+    from ..geometry import build, start
     from ..runfolder import RunFolder
     from .base import write_case_record, write_scene_copy
 
@@ -169,9 +167,9 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     seed = scene.packing.seed if seed is None else seed
     with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)
-        stray = strays(scene, build(scene), particles)
-        if stray:       # the case `runout run` refuses: run by hand, it would lose the stray and look fine
-            raise EngineError(f"{scene.label}: {stray_words(stray)}; no case written")
+        refused = start.refusals(scene, build(scene), particles)
+        if refused:     # the case `runout run` refuses: run by hand, it would lose the stray and look fine
+            raise EngineError(f"{scene.label}: {'; '.join(refused)}; no case written")
         if not bundle and engine.shared_inputs():
             inputs["bundle"] = False
         script = engine.write(scene, particles, Path(case_dir), seed, **inputs)

@@ -49,9 +49,21 @@ def start_components(scene, geometry, x, y, rmin: float, resolve: bool = True) -
     comp = np.full(len(gi), -1, np.int64)
     ci, cj = gi[inside], gj[inside]
     if resolve:
-        # a grain whose cell is a wall's takes the part of the nearest free cell
+        # a grain whose cell is a wall's takes the part of the free cell nearest to its centre: the
+        # nearest to its cell would tie between the two sides of a wall through it (and pick one at random)
         _, (ni, nj) = ndimage.distance_transform_edt(blocked, return_indices=True)
-        comp[inside] = labels[ni[ci, cj], nj[ci, cj]]
+        ni, nj = ni[ci, cj], nj[ci, cj]
+        px, py = np.asarray(x, float)[inside], np.asarray(y, float)[inside]
+        for k in np.flatnonzero(blocked[ci, cj]):
+            wi = np.arange(max(ci[k] - 2, 0), min(ci[k] + 3, nx))
+            wj = np.arange(max(cj[k] - 2, 0), min(cj[k] + 3, ny))
+            wi, wj = np.meshgrid(wi, wj, indexing="ij")
+            free = ~blocked[wi, wj]
+            if free.any():
+                d2 = (x0 + (wi + 0.5) * cell - px[k]) ** 2 + (y0 + (wj + 0.5) * cell - py[k]) ** 2
+                best = np.argmin(np.where(free, d2, np.inf))
+                ni[k], nj[k] = wi.flat[best], wj.flat[best]
+        comp[inside] = labels[ni, nj]
     else:
         comp[inside] = np.where(blocked[ci, cj], -2, labels[ci, cj])
     return comp, enclosed

@@ -1,0 +1,55 @@
+"""Where grains may not start: the packings ``run`` and ``emit`` refuse before any engine is involved,
+and ``check`` lists among the refusals no flag lifts.
+
+- A stray (:mod:`toolkit.geometry.enclosure`): a grain outside the walls that close the others in.
+- A grain inside a wall: a segment cuts it deeper than ``physics.MAX_OVERLAP`` of its radius. That is
+  the overlap every engine stops as unstable; at the first step its wall force (kn times the overlap)
+  flings it or pushes it through the wall, depending on which side its centre is on, and the answer
+  would not be the scene's.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..physics import MAX_OVERLAP
+from .distance import distance_to_segment
+from .enclosure import stray_words, strays
+
+
+def inside_walls(geometry, particles) -> tuple[int, int, str]:
+    """(how many grains a wall segment cuts deeper than MAX_OVERLAP of their radius, the first such
+    grain's index, the id of the curve or wall that cuts it); (0, -1, "") when none."""
+    if len(particles) == 0 or geometry.n_segments == 0:
+        return 0, -1, ""
+    pts = np.stack([particles.x, particles.y], axis=1)
+    nearest = np.full(len(particles), np.inf)
+    owner = np.zeros(len(particles), dtype=int)
+    for k, s in enumerate(geometry.seg):
+        d = distance_to_segment(pts, s[:2], s[2:])
+        closer = d < nearest
+        nearest[closer], owner[closer] = d[closer], geometry.seg_owner[k]
+    deep = np.flatnonzero(nearest < (1.0 - MAX_OVERLAP) * particles.r)
+    if len(deep) == 0:
+        return 0, -1, ""
+    return len(deep), int(deep[0]), geometry.owners[owner[deep[0]]]
+
+
+def inside_words(n: int, first: int, wall: str) -> str:
+    """Why ``n`` grains inside a wall (:func:`inside_walls`) keep a scene from running: one sentence."""
+    one = n == 1
+    return (f"{n} grain{'' if one else 's'} start{'s' if one else ''} inside a wall, cut deeper than "
+            f"{MAX_OVERLAP:.0%} of {'its' if one else 'their'} radius (e.g. grain {first}, by '{wall}'): every "
+            "engine stops such an overlap as unstable, and its first step would fling the grain or push it "
+            "through the wall (move the packing's grains out of the walls)")
+
+
+def refusals(scene, geometry, particles) -> list[str]:
+    """The sentences that refuse this packing in this scene's walls (empty: it may start)."""
+    out = []
+    n = strays(scene, geometry, particles)
+    if n:
+        out.append(stray_words(n))
+    n, first, wall = inside_walls(geometry, particles)
+    if n:
+        out.append(inside_words(n, first, wall))
+    return out
