@@ -253,9 +253,13 @@ SHORT_COLUMN = (SMALL_COLUMN.replace("[0.033, 0.1], [0.0, 0.1]]", "[0.033, 0.055
                 .replace("dt_fraction = 0.2", "dt_fraction = 0.3").replace("output_interval = 0.05", "output_interval = 0.1"))
 
 
-def short_column(folder: Path, seed: int = 1):
-    """The short column (SHORT_COLUMN) of ``seed``; its packing not settled yet."""
-    return write_scene(folder, SHORT_COLUMN.format(seed=seed))
+def short_column(folder: Path, seed: int = 1, settled: bool = False):
+    """The short column (SHORT_COLUMN) of ``seed``; ``settled``: its packing settled in its cache (from
+    the test run's shared one), else not settled yet."""
+    sc = write_scene(folder, SHORT_COLUMN.format(seed=seed))
+    if settled:
+        _share_settled_packing(sc, seed)
+    return sc
 
 
 COLUMN_REFERENCE_SEEDS = (1, 2, 3, 4)

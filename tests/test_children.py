@@ -153,13 +153,13 @@ def _running(pids) -> list[int]:
 def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, sig):
     # `run --seeds 4 --jobs 2` killed: its workers kept running, and one started a new run after the parent
     # had died; now each worker watches the runout that started it
-    from conftest import SMALL_COLUMN, small_column
+    from conftest import SHORT_COLUMN, short_column
 
     folder = tmp_path / "scene"
     for s in (1, 2, 3, 4):
-        small_column(folder, s)
+        short_column(folder, s, settled=True)
     scene = folder / "long.toml"
-    scene.write_text(SMALL_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
+    scene.write_text(SHORT_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
                      .replace("stop_when_kinetic_below = 1e-4", "stop_when_kinetic_below = 0.0"))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "toolkit", "run", str(scene), "--seeds", "4", "--jobs", "2",
