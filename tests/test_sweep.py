@@ -221,3 +221,31 @@ def test_a_tolerance_for_the_verdicts_is_checked_when_planning(tmp_path, capsys)
     assert cli_main(["sweep", str(tmp_path / "col" / "scene.toml"), "--vary", "friction=0.2", "--tolerance",
                      "front_q95=fast", "-o", str(tmp_path / "r")]) == 2
     assert "is not a number" in capsys.readouterr().err
+
+
+def _table_of(points, metric="front_q95"):
+    """Table rows of one group as the sweep writes them: each point with a mean, a std and its seeds."""
+    return [{"group": "g", "point": pt, "status": "ok 2", "messages": [],
+             "metrics": {metric: {"mean": 0.1 + 0.01 * i, "std": 0.002}},
+             "values": {metric: [0.099 + 0.01 * i, 0.101 + 0.01 * i]}} for i, pt in enumerate(points)]
+
+
+def test_a_sweep_over_regions_names_them_by_letter_on_the_axis_and_in_full_under_it(tmp_path):
+    # a region's corner list is unreadable as a tick or a legend entry: a letter there, the value below
+    from toolkit.sweep.grid import Group
+    from toolkit.sweep.report import short_labels, write_plots
+
+    small = [[0.0, 0.0], [0.03, 0.0], [0.03, 0.05], [0.0, 0.05]]
+    tall = [[0.0, 0.0], [0.03, 0.0], [0.03, 0.1], [0.0, 0.1]]
+    assert short_labels([0.2, 0.6]) == (["0.2", "0.6"], [])
+    assert short_labels([small, tall]) == (["A", "B"], ["A = [[0,0],[0.03,0],[0.03,0.05],[0,0.05]]",
+                                                        "B = [[0,0],[0.03,0],[0.03,0.1],[0,0.1]]"])
+    points = [[("packing.region", r), ("friction", f)] for r in (small, tall) for f in (0.2, 0.6)]
+    group = Group(name="g", keys=["packing.region", "friction"], points=points)
+    made = write_plots(tmp_path, [group], _table_of(points))
+    by_key = {(m["key"], m["metric"]): m for m in made}
+    region = by_key[("packing.region", "front_q95")]
+    assert Path(region["path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert region["letters"][0].startswith("packing.region: A = [[0,0]")
+    # along friction the regions name the two series: by letter, spelled out under the axes too
+    assert by_key[("friction", "front_q95")]["letters"] == region["letters"]

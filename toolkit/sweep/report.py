@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import re
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -397,6 +398,9 @@ def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
         if mine:
             lines += ["Plots: " + ", ".join(f"[{Path(p['path']).name}]({Path(p['path']).relative_to(out)})"
                                             for p in mine), ""]
+            letters = list(dict.fromkeys(ln for p in mine for ln in p.get("letters", [])))
+            if letters:
+                lines += ["Letters in the plots (long values): " + "; ".join(f"`{ln}`" for ln in letters), ""]
     lines += ["Metrics: " + "; ".join(f"{k}: {w}" for k, _, w in TABLE_METRICS) + ". "
               "Every metric, with its std, min and max, is in sweep.csv; every run in runs.csv.", ""]
     fileio.atomic_write_text(path, "\n".join(lines))
@@ -405,6 +409,19 @@ def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
 
 def _is_number(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+SHORT_LABEL = 14      # characters: a longer value (a region, a list of points) is named by a letter
+
+
+def short_labels(values) -> tuple[list, list]:
+    """(a label for each value, the lines that say what the letters stand for): each value as the table
+    writes it where every one is short, else A, B, C ... (a region's corner list is unreadable on an axis)."""
+    full = [format_value(v) for v in values]
+    if all(len(f) <= SHORT_LABEL for f in full):
+        return full, []
+    letters = [chr(ord("A") + i) if i < 26 else f"#{i + 1}" for i in range(len(full))]
+    return letters, [f"{a} = {f}" for a, f in zip(letters, full)]
 
 
 def write_plots(plot_dir, groups, table) -> list:
@@ -424,10 +441,23 @@ def write_plots(plot_dir, groups, table) -> list:
                     xs_all.append(v)
             numeric = all(_is_number(v) for v in xs_all)
             pos = {json.dumps(v, default=str): (float(v) if numeric else i) for i, v in enumerate(xs_all)}
+            ticks, legend_lines = ([], []) if numeric else short_labels(xs_all)
+            legend_lines = [f"{key}: {ln}" for ln in legend_lines]
+            # the other keys' values name the series, by letter where they are long
+            name_of = {}
+            for k in others:
+                vals = []
+                for t in rows:
+                    v = dict(t["point"])[k]
+                    if v not in vals:
+                        vals.append(v)
+                names, lines_k = short_labels(vals)
+                name_of[k] = {json.dumps(v, default=str): n for v, n in zip(vals, names)}
+                legend_lines += [f"{k}: {ln}" for ln in lines_k]
             series = {}
             for t in rows:
                 pt = dict(t["point"])
-                lab = ", ".join(f"{k}={format_value(pt[k])}" for k in others)
+                lab = ", ".join(f"{k}={name_of[k][json.dumps(pt[k], default=str)]}" for k in others)
                 series.setdefault(lab, []).append(t)
             for metric, unit, what in TABLE_METRICS:
                 fig, ax = plt.subplots(figsize=(5.5, 3.8))
@@ -447,8 +477,9 @@ def write_plots(plot_dir, groups, table) -> list:
                         continue
                     anything = True
                     order = np.argsort(x)
+                    # categories are not joined by lines: nothing lies between two regions
                     ln = ax.errorbar(np.asarray(x)[order], np.asarray(y)[order], yerr=np.asarray(e)[order],
-                                     marker="o", capsize=4, label=lab or None)
+                                     marker="o", capsize=4, label=lab or None, linestyle="-" if numeric else "none")
                     if dots:
                         dx, dy = zip(*dots)
                         ax.plot(dx, dy, ".", color=ln.lines[0].get_color(), alpha=0.4, ms=5)
@@ -456,19 +487,28 @@ def write_plots(plot_dir, groups, table) -> list:
                     plt.close(fig)
                     continue
                 if not numeric:
-                    ax.set_xticks(range(len(xs_all)), [format_value(v) for v in xs_all])
+                    ax.set_xticks(range(len(xs_all)), ticks)
+                    ax.set_xlim(-0.5, len(xs_all) - 0.5)
                 ax.set_xlabel(key)
                 ax.set_ylabel(f"{metric} ({unit})" if unit != "-" else metric)
-                ax.set_title(f"{what}\nmean ± std over seeds (dots: each seed)", fontsize=9)
+                ax.set_title(f"{textwrap.shorten(what, 70, placeholder=' ...')}\nmean ± std over seeds "
+                             "(dots: each seed)", fontsize=9)
                 if others:
                     ax.legend(fontsize=7)
                 ax.grid(alpha=0.3)
-                fig.tight_layout()
+                if legend_lines:     # what the letters stand for, under the axes, in full
+                    wrapped = [w for ln in legend_lines for w in textwrap.wrap(ln, 95, subsequent_indent="    ")]
+                    fig.set_size_inches(5.5, 3.8 + 0.14 * len(wrapped))
+                    fig.text(0.01, 0.01, "\n".join(wrapped), fontsize=6, family="monospace", va="bottom")
+                    fig.tight_layout(rect=(0, (0.14 * len(wrapped) + 0.1) / (3.8 + 0.14 * len(wrapped)), 1, 1))
+                else:
+                    fig.tight_layout()
                 path = Path(plot_dir) / f"{metric}_vs_{re.sub(r'[^A-Za-z0-9._-]', '_', key)}.png"
                 with fileio.atomic_open(path, "wb") as fh:
                     fig.savefig(fh, format="png", dpi=110)
                 plt.close(fig)
-                made.append({"group": g.name, "key": key, "metric": metric, "path": str(path)})
+                made.append({"group": g.name, "key": key, "metric": metric, "path": str(path),
+                             "letters": legend_lines})
     return made
 
 
