@@ -179,3 +179,26 @@ def test_check_refuses_a_grain_outside_the_closed_box_with_no_flag_to_lift_it(tm
     rc = cli_main(["check", str(tmp_path / "scene.toml")])
     out = capsys.readouterr().out
     assert rc == 2 and "starts outside the walls that close the others in" in out and "no flag lifts it" in out
+
+
+def test_inside_walls_finds_what_every_segment_against_every_grain_finds(tmp_path):
+    # the x-sorted shortcut looks only at grains within reach of each segment: the same answer as the
+    # distances of every grain to every segment, on a slope of many segments with grains strewn over it
+    import numpy as np
+
+    from conftest import TEMPLATES
+    from toolkit import scene as scene_mod
+    from toolkit.geometry.distance import distance_to_segment
+
+    sc = scene_mod.load(TEMPLATES / "irregular-slope" / "scene.toml")
+    geo = build(sc)
+    rng = np.random.default_rng(3)
+    (x0, y0), (x1, y1) = sc.domain.bounds
+    n = 3000
+    p = Particles.at_rest(rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), rng.uniform(0.002, 0.02, n))
+    pts = np.stack([p.x, p.y], axis=1)
+    d = np.min([distance_to_segment(pts, s[:2], s[2:]) for s in geo.seg], axis=0)
+    deep = np.flatnonzero(d < 0.5 * p.r)
+    assert len(deep) > 10
+    count, first, wall = inside_walls(geo, p)
+    assert (count, first) == (len(deep), int(deep[0])) and wall in geo.owners

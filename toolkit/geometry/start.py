@@ -21,14 +21,22 @@ def inside_walls(geometry, particles) -> tuple[int, int, str]:
     grain's index, the id of the curve or wall that cuts it); (0, -1, "") when none."""
     if len(particles) == 0 or geometry.n_segments == 0:
         return 0, -1, ""
-    pts = np.stack([particles.x, particles.y], axis=1)
-    nearest = np.full(len(particles), np.inf)
-    owner = np.zeros(len(particles), dtype=int)
+    x, y, r = (np.asarray(v, float) for v in (particles.x, particles.y, particles.r))
+    # each segment looks only at the grains whose x is within reach of its own (x sorted once): a
+    # million grains on a long slope would otherwise cost grains x segments distances
+    order = np.argsort(x, kind="stable")
+    xs, reach = x[order], float(r.max())
+    nearest = np.full(len(x), np.inf)
+    owner = np.zeros(len(x), dtype=int)
     for k, s in enumerate(geometry.seg):
-        d = distance_to_segment(pts, s[:2], s[2:])
-        closer = d < nearest
-        nearest[closer], owner[closer] = d[closer], geometry.seg_owner[k]
-    deep = np.flatnonzero(nearest < (1.0 - MAX_OVERLAP) * particles.r)
+        lo, hi = np.searchsorted(xs, [min(s[0], s[2]) - reach, max(s[0], s[2]) + reach], side="left")
+        idx = order[lo:hi]
+        if len(idx) == 0:
+            continue
+        d = distance_to_segment(np.stack([x[idx], y[idx]], axis=1), s[:2], s[2:])
+        closer = d < nearest[idx]
+        nearest[idx[closer]], owner[idx[closer]] = d[closer], geometry.seg_owner[k]
+    deep = np.flatnonzero(nearest < (1.0 - MAX_OVERLAP) * r)
     if len(deep) == 0:
         return 0, -1, ""
     return len(deep), int(deep[0]), geometry.owners[owner[deep[0]]]
