@@ -153,8 +153,10 @@ output_interval = 0.05
 """
 
 
-# settled small-column packings, one file per seed, shared by the whole test run (see small_column)
+# settled small-column packings, one file per seed, and small-column runs, shared by the whole test
+# run across xdist's workers (see small_column and small_column_run)
 _SHARED_PACKINGS: Path | None = None
+_SHARED_RUNS: Path | None = None
 
 
 def _run_wide(tmp_path_factory, name: str) -> Path:
@@ -175,11 +177,13 @@ def _locked(path: Path):
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _shared_packings(tmp_path_factory):
-    global _SHARED_PACKINGS
+def _shared_folders(tmp_path_factory):
+    """The test run's shared settled packings and small-column runs (see small_column_run)."""
+    global _SHARED_PACKINGS, _SHARED_RUNS
     _SHARED_PACKINGS = _run_wide(tmp_path_factory, "small-column-packings")
+    _SHARED_RUNS = _run_wide(tmp_path_factory, "small-column-runs")
     yield
-    _SHARED_PACKINGS = None
+    _SHARED_PACKINGS = _SHARED_RUNS = None
 
 
 def _share_settled_packing(sc, seed: int):
@@ -215,17 +219,6 @@ def small_column(folder: Path, seed: int = 1, settled: bool = True):
         _share_settled_packing(sc, seed)
     return sc
 
-
-# small-column runs shared by the whole test run, across xdist's workers too (see small_column_run)
-_SHARED_RUNS: Path | None = None
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _shared_runs(tmp_path_factory):
-    global _SHARED_RUNS
-    _SHARED_RUNS = _run_wide(tmp_path_factory, "small-column-runs")
-    yield
-    _SHARED_RUNS = None
 
 
 def small_column_run(engine: str, seed: int = 1, **options):
