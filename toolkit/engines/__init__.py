@@ -168,7 +168,7 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)
         refused = start.refusals(scene, build(scene), particles)
-        if refused:     # the case `runout run` refuses: run by hand, it would lose the stray and look fine
+        if refused:     # what `runout run` refuses: a case run by hand would have no runout to refuse it
             raise EngineError(f"{scene.label}: {'; '.join(refused)}; no case written")
         if not bundle and engine.shared_inputs():
             inputs["bundle"] = False
