@@ -221,8 +221,7 @@ def test_energy_conserved_without_damping_or_friction(tmp_path):
     assert np.abs(e - e[0]).max() / e[0] < 1e-3
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
-@pytest.mark.study
+@pytest.mark.study   # ~30-40 s: make test-studies
 def test_dt_fraction_02_is_stable_on_a_hard_packing(tmp_path):
     # 100x stiffer grains settled in a column: the same fraction of the (smaller) critical step holds
     sc = small_column(tmp_path).with_changes({"material.kn": 1e6, "material.kt": 5e5, "run.duration": 0.15})
@@ -372,8 +371,7 @@ def test_particles_leaving_the_domain_are_counted_as_lost(tmp_path):
     assert info["status"] == "ok" and info["lost"] == 1
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
-@pytest.mark.study
+@pytest.mark.study   # ~30-40 s: make test-studies
 def test_column_collapse_template_runs_to_rest_from_the_cli(tmp_path):
     # the main job: `runout new` then `runout run` ends at rest, well before run.duration
     subprocess.run([sys.executable, "-m", "toolkit", "new", "column-collapse", str(tmp_path / "c")], check=True)

@@ -172,8 +172,7 @@ def test_friction_drop_templates_hold_by_rolling_and_slide_after_the_drop(name):
     assert 0.0 < sc.release.wall_friction < tan
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
-@pytest.mark.study
+@pytest.mark.study   # ~30-40 s: make test-studies
 def test_a_sweep_point_whose_packing_flows_away_is_a_failed_row_not_the_end_of_the_sweep(tmp_path):
     # a sweep over rolling friction crosses tan(slope): below it the layer flows away while settling; that
     # point is reported failed with the reason, the others still run
