@@ -21,6 +21,7 @@ import numpy as np
 from . import fileio, machine, physics
 from .errors import RunoutError, SceneError
 from .geometry.distance import distance_to_segment
+from .geometry.start import nearest_wall
 from .fileio import atomic_open
 from .particles import Particles, csv_text, read_csv
 
@@ -348,8 +349,8 @@ def check_warnings(scene, p: Particles, geometry) -> list:
                    f"(e.g. {int(bad[0][0])} and {int(bad[0][1])}); they push apart at the first steps")
     pts = np.stack([p.x, p.y], axis=1)
     cut = np.zeros(len(p), dtype=bool)
-    for s in geometry.seg:
-        cut |= distance_to_segment(pts, s[:2], s[2:]) < p.r * (1 - OVERLAP_WARNING)
+    if len(p) and geometry.n_segments:
+        cut = nearest_wall(geometry, p)[0] < p.r * (1 - OVERLAP_WARNING)
     if cut.any():
         out.append(f"{scene.label}: packing: {int(cut.sum())} particles overlap a wall at the start "
                    f"(e.g. particle {int(np.flatnonzero(cut)[0])})")

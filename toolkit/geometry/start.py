@@ -16,11 +16,9 @@ from .distance import distance_to_segment
 from .enclosure import stray_words, strays
 
 
-def inside_walls(geometry, particles) -> tuple[int, int, str]:
-    """(how many grains a wall segment cuts deeper than MAX_OVERLAP of their radius, the first such
-    grain's index, the id of the curve or wall that cuts it); (0, -1, "") when none."""
-    if len(particles) == 0 or geometry.n_segments == 0:
-        return 0, -1, ""
+def nearest_wall(geometry, particles) -> tuple[np.ndarray, np.ndarray]:
+    """Each grain's distance to the nearest segment within reach of it (m; inf beyond the largest
+    radius in x), and that segment's owner index into ``geometry.owners``."""
     x, y, r = (np.asarray(v, float) for v in (particles.x, particles.y, particles.r))
     # each segment looks only at the grains whose x is within reach of its own (x sorted once): a
     # million grains on a long slope would otherwise cost grains x segments distances
@@ -36,7 +34,16 @@ def inside_walls(geometry, particles) -> tuple[int, int, str]:
         d = distance_to_segment(np.stack([x[idx], y[idx]], axis=1), s[:2], s[2:])
         closer = d < nearest[idx]
         nearest[idx[closer]], owner[idx[closer]] = d[closer], geometry.seg_owner[k]
-    deep = np.flatnonzero(nearest < (1.0 - MAX_OVERLAP) * r)
+    return nearest, owner
+
+
+def inside_walls(geometry, particles) -> tuple[int, int, str]:
+    """(how many grains a wall segment cuts deeper than MAX_OVERLAP of their radius, the first such
+    grain's index, the id of the curve or wall that cuts it); (0, -1, "") when none."""
+    if len(particles) == 0 or geometry.n_segments == 0:
+        return 0, -1, ""
+    nearest, owner = nearest_wall(geometry, particles)
+    deep = np.flatnonzero(nearest < (1.0 - MAX_OVERLAP) * np.asarray(particles.r, float))
     if len(deep) == 0:
         return 0, -1, ""
     return len(deep), int(deep[0]), geometry.owners[owner[deep[0]]]
