@@ -414,6 +414,16 @@ def _is_number(v):
 SHORT_LABEL = 14      # characters: a longer value (a region, a list of points) is named by a letter
 
 
+def _distinct(rows, key) -> list:
+    """The values of ``key`` over the rows' grid points, each once, in the order they come."""
+    out = []
+    for t in rows:
+        v = dict(t["point"])[key]
+        if v not in out:
+            out.append(v)
+    return out
+
+
 def short_labels(values) -> tuple[list, list]:
     """(a label for each value, the lines that say what the letters stand for): each value as the table
     writes it where every one is short, else A, B, C ... (a region's corner list is unreadable on an axis)."""
@@ -434,11 +444,7 @@ def write_plots(plot_dir, groups, table) -> list:
         rows = [t for t in table if t["group"] == g.name]
         for key in g.keys:
             others = [k for k in g.keys if k != key]
-            xs_all = []
-            for t in rows:
-                v = dict(t["point"])[key]
-                if v not in xs_all:
-                    xs_all.append(v)
+            xs_all = _distinct(rows, key)
             numeric = all(_is_number(v) for v in xs_all)
             pos = {json.dumps(v, default=str): (float(v) if numeric else i) for i, v in enumerate(xs_all)}
             ticks, legend_lines = ([], []) if numeric else short_labels(xs_all)
@@ -446,14 +452,12 @@ def write_plots(plot_dir, groups, table) -> list:
             # the other keys' values name the series, by letter where they are long
             name_of = {}
             for k in others:
-                vals = []
-                for t in rows:
-                    v = dict(t["point"])[k]
-                    if v not in vals:
-                        vals.append(v)
+                vals = _distinct(rows, k)
                 names, lines_k = short_labels(vals)
                 name_of[k] = {json.dumps(v, default=str): n for v, n in zip(vals, names)}
                 legend_lines += [f"{k}: {ln}" for ln in lines_k]
+            # what the letters stand for, under the axes, in full
+            wrapped = [w for ln in legend_lines for w in textwrap.wrap(ln, 95, subsequent_indent="    ")]
             series = {}
             for t in rows:
                 pt = dict(t["point"])
@@ -496,8 +500,7 @@ def write_plots(plot_dir, groups, table) -> list:
                 if others:
                     ax.legend(fontsize=7)
                 ax.grid(alpha=0.3)
-                if legend_lines:     # what the letters stand for, under the axes, in full
-                    wrapped = [w for ln in legend_lines for w in textwrap.wrap(ln, 95, subsequent_indent="    ")]
+                if wrapped:
                     fig.set_size_inches(5.5, 3.8 + 0.14 * len(wrapped))
                     fig.text(0.01, 0.01, "\n".join(wrapped), fontsize=6, family="monospace", va="bottom")
                     fig.tight_layout(rect=(0, (0.14 * len(wrapped) + 0.1) / (3.8 + 0.14 * len(wrapped)), 1, 1))
