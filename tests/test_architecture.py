@@ -84,7 +84,7 @@ LAYERS = (
     ("results", ("results", "guards")),
     ("engines", ("engines", "inputs")),
     ("analysis", ("analysis", "report", "compare")),
-    ("studies", ("sweep", "validate", "calibrate")),
+    ("studies", ("sweep", "validate", "calibrate", "rounds")),
     ("cli", ("cli", "__main__")),
 )
 

@@ -40,8 +40,9 @@ from . import metrics as M
 from . import stats as S
 from .provenance import METRICS_FORMAT, engine_label, here, run_model
 from . import fileio, results
-from .analysis.verdicts import (ALPHA, HEADLINE_FAMILY, check_headline, group_mean, group_stats, judge_pair, metric_info,
-                                metric_keys, metric_values, resolve_tolerance, tolerance_spec, tolerance_text)
+from .analysis.verdicts import (ALPHA, HEADLINE_FAMILY, check_headline, group_mean, group_stats, judge_looks, judge_pair,
+                                metric_info, metric_keys, metric_values, resolve_tolerance, tolerance_spec,
+                                tolerance_text)
 from .errors import RunoutError
 from .report.figures import comparison_figures
 from .report.markdown import comparison_markdown, short_value
@@ -341,7 +342,7 @@ def _group_runs(run_dirs, across_scenes):
 
 
 def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolerances=None,
-            alpha: float = ALPHA, headline=None) -> Path:
+            alpha: float = ALPHA, headline=None, design=None) -> Path:
     """Compare runs and write REPORT/report.md, REPORT/metrics.json and the PNG figures.
 
     ``run_dirs``: run folders or folders holding runs; or a mapping {group label: [folders]} to set
@@ -351,7 +352,10 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
     objects to take the keys from for runs whose result.json does not hold them. ``tolerances``:
     {metric: ("rel" | "abs", value)} (:func:`parse_tolerance`) over the defaults of :data:`METRICS`.
     ``headline``: the metrics of the headline family, judged under their own Holm adjustment
-    (default :data:`toolkit.analysis.verdicts.HEADLINE_FAMILY`). Returns the path of report.md."""
+    (default :data:`toolkit.analysis.verdicts.HEADLINE_FAMILY`). ``design``: judge the runs as a
+    group-sequential study (:class:`toolkit.analysis.sequential.Design`: the packings in rounds, each look
+    at the alpha it spends; :func:`toolkit.analysis.verdicts.judge_looks`) instead of once at ``alpha``.
+    Returns the path of report.md."""
     tolerances = dict(tolerances or {})
     if headline is not None:
         headline = check_headline(headline)
@@ -444,7 +448,10 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
     for g in names:
         if g == ref:
             continue
-        v = judge_pair(groups[ref], groups[g], keys, tolerances, alpha, headline=headline)
+        if design is not None:
+            v = judge_looks(groups[ref], groups[g], keys, design, tolerances, headline=headline)
+        else:
+            v = judge_pair(groups[ref], groups[g], keys, tolerances, alpha, headline=headline)
         verdicts.append({"reference": ref, "group": g, **v})
 
     declared = {}
@@ -479,6 +486,7 @@ def compare(run_dirs, report_dir, across_scenes: bool = False, scenes=(), tolera
             "families": "Holm's adjustment runs within each family: the headline family (headline_family) and the "
                         "secondary one (every other judged metric); descriptive metrics are never judged",
             "headline_family": list(headline) if headline is not None else list(HEADLINE_FAMILY),
+            "sequential": design.as_dict() if design is not None else None,
             "rest_fraction": REST_FRACTION, "bin_width": bin_width, "bin_origin": origin},
         "units": {k: metric_info(k).unit for k in keys},
         "metrics": {k: {"unit": metric_info(k).unit, "what": metric_info(k).what, "role": metric_info(k).role,

@@ -23,12 +23,17 @@ metric of the family has one, or at the last look.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import stats as st
 
 from .. import stats
 
 LOOKS = (3, 5, 8, 12)      # packings per group at each look: the first is the fewest a t can judge well
+# the looks of a larger study: each about 1.5 x the last, so a round costs about half what came before
+SCHEDULE = (3, 5, 8, 12, 18, 27, 40, 60, 90, 135, 200, 300, 450, 675, 1000)
+MAX_DEFAULT = LOOKS[-1]
 
 
 def spent(t, alpha: float = stats.ALPHA):
@@ -46,6 +51,49 @@ def look_alphas(looks=LOOKS, alpha: float = stats.ALPHA) -> np.ndarray:
         raise ValueError(f"looks must be increasing packing counts from 2 up: {looks}")
     cum = spent(np.asarray(looks, float) / looks[-1], alpha)
     return np.diff(np.concatenate([[0.0], cum]))
+
+
+@dataclass(frozen=True)
+class Design:
+    """A group-sequential study: the looks (packings per group at each) and the total alpha."""
+    looks: tuple
+    alpha: float = stats.ALPHA
+    note: str = ""          # what a report must say of how the design came about (e.g. changed after a look)
+
+    @property
+    def max(self) -> int:
+        return int(self.looks[-1])
+
+    @property
+    def levels(self) -> np.ndarray:
+        return look_alphas(self.looks, self.alpha)
+
+    def level(self, n: int) -> float:
+        """The level the look at ``n`` packings tests at."""
+        return float(self.levels[list(self.looks).index(n)])
+
+    def next_look(self, n: int) -> int | None:
+        """The first look after ``n`` packings (None: ``n`` is the last)."""
+        return next((k for k in self.looks if k > n), None)
+
+    def as_dict(self) -> dict:
+        return {"method": "group-sequential, O'Brien-Fleming-type alpha spending (Lan-DeMets), each look at the "
+                          "alpha it newly spends; a verdict once reached stands",
+                "looks": [int(n) for n in self.looks], "levels": [float(x) for x in self.levels],
+                "alpha": float(self.alpha), "max": self.max, "summary": summary(self.looks, self.alpha),
+                "note": self.note}
+
+
+def design(max_packings: int = MAX_DEFAULT, alpha: float = stats.ALPHA) -> Design:
+    """The design of a study of at most ``max_packings`` per group (>= the first look, 3): the looks of
+    :data:`SCHEDULE` below it, and the maximum itself as the last (a scheduled look within 25 % of the
+    maximum is left out: it would split the last look's alpha for little new information)."""
+    first = SCHEDULE[0]
+    if int(max_packings) != max_packings or max_packings < first:
+        raise ValueError(f"a sequential study needs at least {first} packings per group (its first look): "
+                         f"{max_packings} given")
+    m = int(max_packings)
+    return Design(tuple(n for n in SCHEDULE if n * 1.25 <= m) + (m,), alpha)
 
 
 def judge(a, b, tol, alpha: float, paired: bool = False) -> np.ndarray:

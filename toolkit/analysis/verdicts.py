@@ -352,6 +352,81 @@ def judge_pair(rms_a, rms_b, keys, tolerances=None, alpha: float = ALPHA, headli
             "headline_family": [r["metric"] for r in rows if r["family"] == "headline"]}
 
 
+def _seed_order(seed):
+    return (0, int(seed), "") if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) else (1, 0, str(seed))
+
+
+def look_groups(rms_a, rms_b, n: int):
+    """The runs of each group a look at ``n`` packings judges: the first ``n`` of the seeds both groups ran
+    (seed order: the order the rounds ran them), or, for groups that share no seed, each group's first
+    ``n``. Returns (runs of a, runs of b) or None when a group has fewer than ``n`` there."""
+    sa = {rm.seed for rm in rms_a}
+    sb = {rm.seed for rm in rms_b}
+    common = sorted(sa & sb, key=_seed_order)
+    if common:
+        take_a = take_b = set(common[:n])
+        if len(common) < n:
+            return None
+    else:
+        oa, ob = sorted(sa, key=_seed_order), sorted(sb, key=_seed_order)
+        if min(len(oa), len(ob)) < n:
+            return None
+        take_a, take_b = set(oa[:n]), set(ob[:n])
+    return [rm for rm in rms_a if rm.seed in take_a], [rm for rm in rms_b if rm.seed in take_b]
+
+
+def judge_looks(rms_a, rms_b, keys, design, tolerances=None, headline=None) -> dict:
+    """Verdicts of group b against group a judged as a group-sequential study
+    (:class:`toolkit.analysis.sequential.Design`): at each look the design reaches with these runs, on
+    the first packings of both groups (:func:`look_groups`), :func:`judge_pair` at the alpha that look
+    newly spends; a metric's first verdict stands. Returns :func:`judge_pair`'s dict for the packings of
+    the last look reached (its numbers, intervals at the nominal alpha, are descriptive), the verdicts
+    replaced by the design's, each row with ``reached_at`` (packings per group; None: still open),
+    ``look_alpha`` and ``looks`` (the verdict at each look), and ``design`` (the looks judged, the
+    packings left beyond them). Holding the levels per look keeps both error rates at the design's
+    alpha whatever rule stops the study, so families other than the one that decides it are judged the
+    same way."""
+    judged, standing, per_look = [], {}, {}
+    last = None
+    for n, level in zip(design.looks, design.levels):
+        sub = look_groups(rms_a, rms_b, n)
+        if sub is None:
+            break
+        v = judge_pair(*sub, keys, tolerances, float(level), headline=headline)
+        judged.append(n)
+        for r in v["rows"]:
+            per_look.setdefault(r["metric"], []).append({"n": n, "alpha": float(level), "verdict": r["verdict"]})
+            if r["metric"] not in standing and r["verdict"] != "inconclusive":
+                standing[r["metric"]] = (r["verdict"], n, float(level))
+        last = sub
+    sa, sb = {rm.seed for rm in rms_a}, {rm.seed for rm in rms_b}
+    ran = len(sa & sb) if sa & sb else min(len(sa), len(sb))
+    out = judge_pair(*(last or (rms_a, rms_b)), keys, tolerances, ALPHA, headline=headline)
+    for r in out["rows"]:
+        r["looks"] = per_look.get(r["metric"], [])
+        r["packings_needed"] = r["packings_at_least"] = None
+        if r["metric"] in standing:
+            verdict, n, level = standing[r["metric"]]
+            r.update(verdict=verdict, reached_at=n, look_alpha=level)
+            r["note"] = f"reached at {n} packings per group (the look at level {level:.2g}); it stands"
+            continue
+        r.update(verdict="inconclusive", reached_at=None, look_alpha=None)
+        split = any(f.startswith("clusters") for f in r["flags"])
+        if not judged:
+            r["note"] = (f"fewer than {design.looks[0]} packings in both groups: the design's first look is at "
+                         f"{design.looks[0]}")
+        elif split:
+            r["note"] = "a group falls into separate clusters: its mean is no summary, so no verdict"
+        elif design.next_look(judged[-1]) is not None:
+            r["note"] = f"open at {judged[-1]} packings per group: the design's next look is at {design.next_look(judged[-1])}"
+        else:
+            r["note"] = f"still open at the design's last look ({design.max} packings per group): no verdict"
+    out["design"] = {**design.as_dict(), "judged_looks": judged, "packings": judged[-1] if judged else 0,
+                     "beyond": max(ran - (judged[-1] if judged else 0), 0)}
+    out["alpha"] = ALPHA
+    return out
+
+
 def metric_keys(groups) -> list:
     """The metrics of a comparison in report order: :data:`METRICS`, with the per-curve mass
     fractions after mass_behind_release."""

@@ -81,6 +81,23 @@ def seeds(text: str) -> int:
     return _integer(text, 1, MAX_SEEDS, "packings")
 
 
+def seeds_or_auto(text: str):
+    """A number of packings (:func:`seeds`), or ``auto`` / ``auto:MAX``: packings in rounds until the
+    verdicts settle, at most MAX per engine (default 12) -> ("auto", MAX)."""
+    from ..analysis import sequential
+
+    word, sep, rest = text.strip().partition(":")
+    if word != "auto":
+        if sep:
+            raise argparse.ArgumentTypeError(f"{shown(text)!r}: expected a number of packings, auto or auto:MAX")
+        return seeds(text)
+    if not sep:
+        return ("auto", sequential.MAX_DEFAULT)
+    first = sequential.SCHEDULE[0]
+    return ("auto", _integer(rest, first, MAX_SEEDS, f"the most packings of a study in rounds, from its first look "
+                                                     f"({first})"))
+
+
 def processes(text: str) -> int:
     """A count of processes or threads: 1 to MAX_PROCESSES."""
     return _integer(text, 1, MAX_PROCESSES, "processes or threads")

@@ -32,7 +32,18 @@ def add(sub):
     p.add_argument("--metrics", default=None, metavar="A,B,...",
                    help="the headline family for your question: these metrics are judged under their own Holm "
                         "adjustment and lead the report (default: front_q90, com_travel, h_over_l, deposit_area)")
+    p.add_argument("--sequential", type=_most, default=None, metavar="MAX",
+                   help="judge the runs as a study in rounds of at most MAX packings per group: looks at 3, 5, 8, "
+                        "12 ... packings (seed order) each at the alpha it spends (O'Brien-Fleming), a verdict once "
+                        "reached standing; the design `runout run --seeds auto:MAX` judges by")
     p.set_defaults(func=main)
+
+
+def _most(text: str) -> int:
+    from ..analysis import sequential
+    from .common import MAX_SEEDS, _integer
+
+    return _integer(text, sequential.SCHEDULE[0], MAX_SEEDS, "the most packings of a study in rounds")
 
 
 def parse_runs(items):
@@ -66,7 +77,7 @@ def refuse_report_among_inputs(out: Path, runs):
 
 def main(args):
     from .. import compare
-    from ..analysis import verdicts
+    from ..analysis import sequential, verdicts
     from ..report import markdown
 
     from ..runfolder import RunFolder
@@ -78,7 +89,8 @@ def main(args):
     refuse_report_among_inputs(Path(args.out), runs)
     with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
         report = compare.compare(runs, Path(args.out), across_scenes=args.across_scenes,
-                                 scenes=scenes, tolerances=tolerances, headline=headline)
+                                 scenes=scenes, tolerances=tolerances, headline=headline,
+                                 design=sequential.design(args.sequential) if args.sequential else None)
     for line in markdown.headline_lines(compare.read_metrics(report.parent)):
         print(line)
     print(f"report: {report}")

@@ -14,10 +14,21 @@ from .common import load_scene, progress_flag
 def add(sub):
     p = sub.add_parser("run", help="run a scene in an engine (ref by default) or in all installed ones")
     p.add_argument("scene")
-    p.add_argument("--engine", default="ref", choices=engines.names() + ["all"])
+    p.add_argument("--engine", default="ref", type=engine_list, metavar="E[,E...]|all",
+                   help=f"the engine ({', '.join(engines.names())}), several (ref,lammps: the first is the "
+                        "reference of the comparison) or all installed (default ref)")
     p.add_argument("-o", "--out", required=True, help="output folder")
-    p.add_argument("--seeds", type=common.seeds, default=1, metavar="K",
-                   help="run K packings (seeds packing.seed .. packing.seed+K-1), each in OUT/seed-S")
+    p.add_argument("--seeds", type=common.seeds_or_auto, default=1, metavar="K|auto[:MAX]",
+                   help="run K packings (seeds packing.seed .. packing.seed+K-1), each in OUT/seed-S; or auto: "
+                        "packings in rounds (3, 5, 8, 12 per engine) until every headline verdict against the "
+                        "reference is equivalent or differ, at most MAX (default 12), judged as a group-sequential "
+                        "study (O'Brien-Fleming alpha spending: the error rates hold over the looks); a rerun "
+                        "keeps the runs that finished")
+    p.add_argument("--tolerance", action="append", default=[], metavar="METRIC=VALUE",
+                   help="a metric's tolerance in the comparison (as in `runout compare`); repeatable")
+    p.add_argument("--metrics", default=None, metavar="A,B,...",
+                   help="the headline family of the comparison (as in `runout compare`); with --seeds auto, "
+                        "the verdicts the rounds run to settle")
     p.add_argument("--seed", type=common.seed, default=None, help="the (first) packing seed")
     add_engine_options(p)
     p.add_argument("--jobs", "-j", type=common.processes, default=1, metavar="J",
@@ -54,6 +65,23 @@ def engine_options(args) -> dict:
     return {spec.key: getattr(args, spec.dest, None) for spec, _ in engines.run_options()}
 
 
+def engine_list(text: str):
+    """``all``, or engine names separated by commas (each known, none twice) -> "all" | [names]."""
+    import argparse
+
+    if text.strip() == "all":
+        return "all"
+    names = [t.strip() for t in text.split(",")]
+    known = engines.names()
+    for n in names:
+        if n not in known:
+            raise argparse.ArgumentTypeError(f"{common.shown(n)!r} is no engine (choose from {', '.join(known)}, "
+                                             "or all)")
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{common.shown(text)!r}: an engine named twice")
+    return names
+
+
 def run_dirs(scene, out: Path, names, seeds: int, first_seed):
     """(engine, seed, folder) of every run asked for."""
     first = scene.packing.seed if first_seed is None else first_seed
@@ -64,22 +92,26 @@ def run_dirs(scene, out: Path, names, seeds: int, first_seed):
 
 
 def main(args):
+    from ..analysis import verdicts
+
     sc = load_scene(args.scene)
-    if args.seeds < 1:
-        raise RunoutError(f"--seeds {args.seeds}: must be >= 1")
     if args.engine == "all":
         names = engines.installed()
         for n in engines.names():
             if n not in names:
                 print(f"skipping engine '{n}': {engines.unavailable(n)}", file=sys.stderr)
     else:
-        names = [args.engine]
+        names = list(args.engine)
+    tolerances = dict(verdicts.parse_tolerance(t) for t in args.tolerance)
+    headline = verdicts.check_headline(args.metrics.split(",")) if args.metrics is not None else None
     out = Path(args.out)
     options = engine_options(args)
     if args.jobs > 1:
         _note_oversubscription(options, args.jobs)
     for name in names:       # a bad option is refused before any work starts
         engines.check_options(name, options)
+    if isinstance(args.seeds, tuple):
+        return _in_rounds(sc, out, names, args.seeds[1], options, tolerances, headline, args)
     common.preflight(sc, [out] + [f for _, _, f in run_dirs(sc, out, names, args.seeds, args.seed)], args.seed,
                      allow_large=args.allow_large)
     todo = list(run_dirs(sc, out, names, args.seeds, args.seed))
@@ -113,11 +145,43 @@ def main(args):
         from ..report import markdown
 
         with runfolder.RunFolder(out / "report", allow_foreign=args.use_nonempty, what="report folder"):
-            report = compare.compare(runs, out / "report")
+            report = compare.compare(runs, out / "report", tolerances=tolerances, headline=headline)
         for line in markdown.headline_lines(compare.read_metrics(report.parent)):
             print(line)
         print(f"comparison: {report}")
     return worst
+
+
+def _in_rounds(sc, out: Path, names, most: int, options, tolerances, headline, args):
+    """``--seeds auto[:MAX]``: the packings in rounds until the headline verdicts settle
+    (:mod:`toolkit.rounds`). The exit status is the runs' (as for --seeds K): a verdict left open at the
+    last look is an answer the summary line gives, not an error."""
+    from .. import rounds
+    from ..analysis import sequential
+
+    if len(names) < 2:
+        raise RunoutError(f"--seeds auto runs packings until the verdicts between engines settle, and there is "
+                          f"{'only ' + names[0] if names else 'no engine'} to run: give --engine all (with two or "
+                          "more installed) or a list, e.g. --engine ref,lammps")
+    design = sequential.design(most)
+    first = sc.packing.seed if args.seed is None else args.seed
+    folders = [rounds.run_dir(out, e, first + k) for e in names for k in range(design.max)]
+    common.preflight(sc, [out] + folders, args.seed, allow_large=args.allow_large)
+    problem = None if args.use_nonempty else runfolder.foreign_problem(out / "report", "report folder")
+    if problem:
+        raise RunoutError(problem)
+    print(f"{', '.join(names)} in rounds against {names[0]}: {sequential.summary(design.looks, design.alpha)}",
+          flush=True)
+    result = rounds.run_rounds(sc, out, names, first, design, jobs=args.jobs, options=options, tolerances=tolerances,
+                               headline=headline, use_nonempty=args.use_nonempty)
+    print(rounds.summary_line(result))
+    if result["report"] is not None:
+        print(f"comparison: {result['report']}")
+    if result["failed"]:
+        for r in result["failed"]:
+            print(f"[{r['label']}] seed {r['seed']} {r['status']}: {r['message']}", file=sys.stderr)
+        return common.EXIT_FAILED if any(r["status"] == "failed" for r in result["failed"]) else common.EXIT_NOT_OK
+    return common.EXIT_OK
 
 
 def _note_oversubscription(options: dict, jobs: int):

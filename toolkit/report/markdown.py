@@ -92,15 +92,27 @@ def headline_lines(data, roles=("headline",)) -> list[str]:
         by = {w: [r for r in rows if r["verdict"] == w] for w in S.VERDICTS}
         na = max((r["n_a"] for r in rows), default=0)
         nb = max((r["n_b"] for r in rows), default=0)
+        looks = _looks_text(v)
         head = (f"{v['group']} vs {v['reference']} ({'paired t' if v['paired'] else 'Welch t'}, {nb} and {na} runs; "
-                f"headline family, Holm over {v.get('holm', {}).get('headline', v['holm_m'])}): "
-                + answer(rows))
+                f"headline family, Holm over {v.get('holm', {}).get('headline', v['holm_m'])}"
+                + (f"; {looks}" if looks else "") + "): " + answer(rows))
         out.append(head)
         if by["equivalent"]:
-            out.append("  equivalent: " + ", ".join(f"{r['metric']} (within {r['tolerance_spec']})" for r in by["equivalent"]))
+            out.append("  equivalent: " + ", ".join(f"{r['metric']} (within {r['tolerance_spec']}{_at(r)})"
+                                                   for r in by["equivalent"]))
         if by["differ"]:
-            out.append("  differ: " + ", ".join(f"{r['metric']} by {_interval(r)} {r['unit']}" for r in by["differ"]))
-        if by["inconclusive"]:
+            out.append("  differ: " + ", ".join(f"{r['metric']} by {_interval(r)} {r['unit']}"
+                                               + (f" ({_at(r)[2:]})" if _at(r) else "") for r in by["differ"]))
+        if by["inconclusive"] and isinstance(v.get("design"), dict):
+            d = v["design"]
+            judged = d.get("judged_looks") or []
+            nxt = next((n for n in d["looks"] if n > (judged[-1] if judged else 0)), None)
+            split = [r["metric"] for r in by["inconclusive"] if any(f.startswith("clusters") for f in r["flags"])]
+            out.append("  inconclusive: " + ", ".join(r["metric"] + (" (clusters)" if r["metric"] in split else "")
+                                                      for r in by["inconclusive"])
+                       + (f" (the design's next look: {nxt} packings)" if nxt else
+                          f" (open at the design's last look, {d['max']} packings: no verdict)"))
+        elif by["inconclusive"]:
             parts = []
             for r in by["inconclusive"]:
                 if any(f.startswith("clusters") for f in r["flags"]):
@@ -119,6 +131,23 @@ def headline_lines(data, roles=("headline",)) -> list[str]:
     for e in data["excluded"]:
         out.append(f"excluded {e['run']}: {e['reason']}")
     return out
+
+
+def _looks_text(v) -> str:
+    """A sequential pair's looks in words ("" for a pair judged once)."""
+    d = v.get("design")
+    if not isinstance(d, dict):
+        return ""
+    judged = d.get("judged_looks") or []
+    if not judged:
+        return f"sequential: no look yet (the first at {d['looks'][0]} packings)"
+    return (f"sequential: looked at {', '.join(map(str, judged))} of {', '.join(map(str, d['looks']))} packings"
+            + (f", {d['beyond']} beyond the last look unjudged" if d.get("beyond") else ""))
+
+
+def _at(r) -> str:
+    """", at N packings" for a verdict a sequential study reached at a look."""
+    return f", at {r['reached_at']} packings" if r.get("reached_at") else ""
 
 
 def answer(rows) -> str:
@@ -163,8 +192,9 @@ def pair_markdown(v, roles=("headline",)) -> list[str]:
     test = "paired t: the same packings, seeds " + ", ".join(map(str, v["paired_seeds"])) if v["paired"] else "Welch t"
     holm = v.get("holm", {}).get("headline", v["holm_m"]) if roles == ("headline",) else v.get("holm", {}).get(
         roles[0], v["holm_m"])
+    looks = _looks_text(v)
     page.append(f"**{v['group']} vs {v['reference']}: {answer(rows)}** ({test}; Holm over {holm} p-values "
-                f"within the {roles[0]} family): "
+                f"within the {roles[0]} family" + (f"; {looks}" if looks else "") + "): "
                 + "; ".join(f"{w} on {len(words[w])}" + (f" ({', '.join(words[w])})" if words[w] and w != 'equivalent' else "")
                             for w in S.VERDICTS) + ".")
     page.append("")
@@ -185,13 +215,26 @@ def comparison_markdown(data, groups, figures) -> str:
              f"the metric's tolerance (two one-sided tests at {d['alpha']:g}: the "
              f"{100 * (1 - 2 * d['alpha']):g} % interval inside ±tolerance). **differ**: the difference is "
              f"significant (Holm-adjusted p < {d['alpha']:g} within the metric's family) and larger than "
-             f"the tolerance. **inconclusive**: neither - the packings per group that would settle it are given "
-             f"(80 % power, if the means and spreads stay as observed); also where a group splits into clusters "
+             f"the tolerance. **inconclusive**: neither - "
+             + ("the design's next look is named" if d.get("sequential") else
+                "the packings per group that would settle it are given (80 % power, if the means and spreads "
+                "stay as observed)")
+             + f"; also where a group splits into clusters "
              f"({d['clusters']}) or holds one run. The headline family ("
              f"{', '.join(d.get('headline_family', []))}) is judged apart from the secondary one, so many "
              f"secondary metrics do not dilute its answer; metrics a single grain decides are descriptive, never "
              f"judged.")
     page.append("")
+    if d.get("sequential"):
+        q = d["sequential"]
+        page.append(f"**Sequential design.** The packings ran in rounds and every verdict was judged at each look: "
+                    f"{q['summary']}. Each look tests at the alpha it newly spends, so the chance of a false "
+                    f"*differ* or a false *equivalent* stays at most {q['alpha']:g} over all the looks, whenever "
+                    f"the study stopped; a verdict's note says at which look it was reached. The means, "
+                    f"intervals ({100 * (1 - d['alpha']):g} %) and p-values in the tables are those of the packings "
+                    f"of the last look reached: they describe, the looks decide."
+                    + (f" **{q['note']}**" if q.get("note") else ""))
+        page.append("")
     page.append("## Headline verdicts")
     page.append("")
     if not data["verdicts"]:
