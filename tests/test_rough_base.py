@@ -208,11 +208,91 @@ def test_a_bad_roughness_is_a_named_error(tmp_path, rough, words):
     assert words in str(e.value)
 
 
-def test_external_engines_refuse_a_rough_base_by_name_before_any_work(tmp_path):
+BUILDERS = [n for n in engines.names() if engines.get(n).rough_base]
+
+
+@pytest.fixture(params=BUILDERS)
+def rough_engine(request):
+    """Each engine that builds a rough base, in turn; skipped, saying why, only where it is not installed."""
+    why = engines.get(request.param).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{request.param}' not available: {why}")
+    return request.param
+
+
+def pocket_run(folder, engine, theta_deg, seconds=0.5):
+    """The pocket grain of ``stepped_in_pocket`` run in ``engine`` instead: (start (x, y), final grains)."""
+    x, y = pocket(rough_scene(folder, [(0.0, 0.0, R)], theta_deg=theta_deg))
+    sc = rough_scene(folder, [(x, y, R)], theta_deg=theta_deg, duration=seconds)
+    info = engines.simulate(engine, sc, folder / engine, progress=False)
+    assert info["status"] == "ok", info["message"]
+    return (x, y), results.read(folder / engine).final
+
+
+@pytest.mark.parametrize("theta, stays", [(30.0, True), (37.0, False)])
+def test_every_engine_holds_a_grain_in_its_pocket_below_the_pocket_angle_and_no_steeper(tmp_path, rough_engine, theta,
+                                                                                        stays):
+    # the same fixed grains in every engine: a frictionless grain stands in the pocket below its angle
+    # (33.4 degrees) and rolls out above it -- the reference's answer, to round-off where it stands
+    (x, y), final = pocket_run(tmp_path, rough_engine, theta)
+    if stays:
+        assert len(final) == 1 and math.hypot(final.x[0] - x, final.y[0] - y) < 0.05 * R
+        (_, _), ref = pocket_run(tmp_path / "ref", "ref", theta)
+        assert final.x[0] == pytest.approx(ref.x[0], abs=1e-6 * R) and final.y[0] == pytest.approx(ref.y[0], abs=1e-6 * R)
+    else:
+        assert len(final) == 0 or final.x[0] - x > 2 * SPACING     # down the base (and off the floor's end)
+
+
+def test_every_engine_rebounds_a_grain_from_a_base_grain_as_from_a_wall(tmp_path, rough_engine):
+    # the fixed grain's mass is infinite in every engine (LAMMPS: fix freeze), so the restitution is the
+    # wall's, 0.5, and a head-on impact gives no sideways push
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], gravity=0.0)
+    bx = float(build(sc).base.x[20])
+    sc = rough_scene(tmp_path, [(bx, RB + R + 0.0002, R, 0.0, -0.1)], gravity=0.0, duration=0.02)
+    engines.simulate(rough_engine, sc, tmp_path / rough_engine, progress=False)
+    final = results.read(tmp_path / rough_engine).final
+    assert len(final) == 1 and final.vy[0] / 0.1 == pytest.approx(0.5, abs=0.03) and abs(final.vx[0]) < 1e-9
+
+
+def test_a_rough_base_run_writes_only_the_grains_in_every_engine(tmp_path, rough_engine):
+    # the base grains are geometry: two grains given, two grains read back, none lost
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)])
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R), (x + SPACING, y, R)], duration=0.05)
+    info = engines.simulate(rough_engine, sc, tmp_path / "run", progress=False)
+    res = results.read(tmp_path / "run")
+    assert info["status"] == "ok" and info["n_particles"] == 2 and len(res.final) == 2 and info["lost"] == 0
+
+
+def test_the_lammps_deck_gives_the_base_its_own_friction_and_the_drop_its_rule(tmp_path):
+    # pair_coeff 1 2 is the grain-base contact: the base's own coefficient, kept when the grains' drops,
+    # the wall friction when a drop gives one (the base is the bed) -- the reference's rule
+    from toolkit.engines.lammps import case as lcase
+
+    rough = f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = 0.4 }}"
+    drop = '[release]\nkind = "friction_drop"\nat = 0.01\nfriction = 0.2\n'
+    sc = rough_scene(tmp_path, [(0.05, 0.003, R)], friction=0.5, roughness=rough, extra="", duration=0.05)
+    text = (tmp_path / "scene.toml").read_text().replace("[packing]", drop + "[packing]")
+    (tmp_path / "scene.toml").write_text(text)
+    sc = scene_mod.load(tmp_path / "scene.toml")
+    parts = packing.initial(sc)
+    deck = lcase.input_text(sc, lcase.plan(sc, parts), 1)
+    pairs = [ln for ln in deck.splitlines() if ln.startswith("pair_coeff       1 2")]
+    assert len(pairs) == 2 and all(" 0.4" in ln.split("linear_history")[1] for ln in pairs)
+    assert "fix              fixbase base freeze" in deck and "neigh_modify     exclude type 2 2" in deck
+    wall = text.replace("friction = 0.2\n", "friction = 0.2\nwall_friction = 0.1\n")
+    (tmp_path / "scene.toml").write_text(wall)
+    sc = scene_mod.load(tmp_path / "scene.toml")
+    deck = lcase.input_text(sc, lcase.plan(sc, parts), 1)
+    pairs = [ln for ln in deck.splitlines() if ln.startswith("pair_coeff       1 2")]
+    assert " 0.4" in pairs[0].split("linear_history")[1] and " 0.1" in pairs[1].split("linear_history")[1]
+
+
+def test_engines_without_a_rough_base_refuse_it_by_name_before_any_work(tmp_path):
     # a scene they would run as another scene (a smooth floor) is refused, never run with it hidden
     sc = rough_scene(tmp_path, [(0.05, 0.003, R)])
     assert engines.get("ref").refuses(sc) is None
-    for name in ("yade", "liggghts", "lammps"):
+    for name in (n for n in engines.names() if n not in BUILDERS):
         assert "rough base" in engines.get(name).refuses(sc)
         if engines.get(name).unavailable() is None:
             with pytest.raises(EngineError, match="does not build a rough base"):

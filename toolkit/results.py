@@ -19,6 +19,8 @@ looks complete; ``frames.pvd`` is rewritten after each frame and lists only comp
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,7 +91,10 @@ def read_frame(path):
     if odd:
         raise RunoutError(f"{path}: not a readable particle frame (it {odd})")
     try:
-        m = meshio.read(str(path))
+        # meshio prints "VTU ASCII files are only meant for debugging" straight to stderr on reading our
+        # ASCII frames: a library's remark about a file runout wrote, not the user's business
+        with contextlib.redirect_stderr(io.StringIO()):
+            m = meshio.read(str(path))
     except (ValueError, KeyError, IndexError) as exc:
         head = Path(path).read_bytes()[:4096]
         if b'NumberOfPoints="0"' in head:  # every grain had left the domain

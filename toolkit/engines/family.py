@@ -114,6 +114,10 @@ class FamilyEngine(ExternalEngine):
     def exits(self, scene, case, thermo, dt: float) -> Exits:
         return Exits()
 
+    def fixed_atoms(self, case) -> int:
+        """Atoms of the case that are no grains (a rough base's fixed grains), counted in thermo's ``atoms``."""
+        return 0
+
     def read(self, scene, case, state, launched, writer) -> Outcome:
         thermo = state.get("thermo", lf.Thermo())
         steps = thermo.steps()
@@ -161,12 +165,14 @@ class FamilyEngine(ExternalEngine):
                     continue
             writer.frame(s * dt, p, ids)
             last_written = s
-        n_final = len(p_final[1]) if p_final is not None else (thermo.atoms[last] if steps else writer.info["n_particles"])
+        n_final = (len(p_final[1]) if p_final is not None else
+                   (thermo.atoms[last] - self.fixed_atoms(case) if steps else writer.info["n_particles"]))
         lost = int(writer.info["n_particles"] - n_final)
         fields = dict(fields, lost=lost)
         why = walls.unstable(post, thermo, last)
         if why:
             return Outcome("unstable", "unstable", f"{why}; {unstable}" if walls.add_hint else why, fields=fields)
         stop = "at_rest" if thermo.marker("at rest") else "all_lost" if thermo.marker("left the domain") else "duration"
-        message = stop_message(scene, stop, state.get("rest")) + (f"; {lost} particles left the domain (lost)" if lost else "")
+        message = stop_message(scene, stop, state.get("rest")) + (f"; {lost} particles left the domain (lost)"
+                                                                  if lost and stop != "all_lost" else "")
         return Outcome("ok", stop, message, final=p_final, fields=fields)

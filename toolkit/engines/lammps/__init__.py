@@ -44,6 +44,8 @@ class Lammps(FamilyEngine):
                       "install LAMMPS with its GRANULAR package, e.g. apt-get install lammps", ("-h",),
                       _parse_version)
 
+    rough_base = True       # type-2 atoms under fix freeze (lammps/case.py)
+
     def differences(self, scene, particles=None) -> list[str]:
         return _case.differences(scene, particles)
 
@@ -77,6 +79,10 @@ class Lammps(FamilyEngine):
     def exits(self, scene, case, thermo, dt):
         return _ExitCount(case, thermo, dt)
 
+    def fixed_atoms(self, case) -> int:
+        n = _names(case, "base_grains")
+        return n if isinstance(n, int) and not isinstance(n, bool) and n >= 0 else 0
+
 
 class _ExitCount(Exits):
     """The deck counts the grains behind each wall face at every check (``count(all,region)``): one found
@@ -106,9 +112,10 @@ def _names(case: Path, key: str = "walls") -> dict:
     import json
 
     try:
-        return json.loads((case / _case.NAMES_FILE).read_text()).get(key, {})
-    except (OSError, ValueError):
+        data = json.loads((case / _case.NAMES_FILE).read_text())
+    except (OSError, ValueError, RecursionError):
         return {}
+    return data.get(key, {}) if isinstance(data, dict) else {}
 
 
 ENGINE = Lammps()

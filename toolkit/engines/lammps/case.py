@@ -57,6 +57,7 @@ import numpy as np
 
 from ... import __version__, physics
 from ...fileio import atomic_write_text
+from ...particles import Particles
 from ...geometry import build as build_geometry
 from .. import lammps_family
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
@@ -128,6 +129,30 @@ class Plan:
     move_limit: float   # m, the first of the most a grain may move between two refreshes (fix halt)
     g: float            # m/s^2, gravity's magnitude
     rest: physics.RestRule  # the at-rest rule
+    base: object = None     # the rough base's fixed grains (toolkit.geometry.roughness.Base; len 0: none)
+    base_is_grains: bool = True  # the base's Coulomb coefficient is the grains' (no roughness.friction)
+
+    @property
+    def nb(self) -> int:
+        """Fixed grains of the rough base: atoms n+1 .. n+nb, type 2."""
+        return 0 if self.base is None else len(self.base)
+
+    @property
+    def grains(self) -> str:
+        """The group of the moving grains: ``grains`` (type 1) beside a rough base, else ``all``."""
+        return "grains" if self.nb else "all"
+
+
+def base_inside(scene, base):
+    """The rough base's grains whose centres lie inside domain.bounds: LAMMPS reads no atom outside its
+    box (one outside the domain can touch only a grain leaving it; ``differences`` says how many)."""
+    from ...geometry.roughness import Base
+
+    if base is None or not len(base):
+        return Base()
+    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+    k = (base.x > xmin) & (base.x < xmax) & (base.y > ymin) & (base.y < ymax)
+    return Base(base.x[k], base.y[k], base.r[k], base.mu[k], base.owner[k])
 
 
 def rolling_parameters(scene, particles, wall: bool = False) -> tuple:
@@ -182,7 +207,9 @@ def plan(scene, particles) -> Plan:
                 rot_factor=physics.erotate_sphere_factor(scene),
                 near=near_groups(geometry, pieces, margin,
                                  geometry.owners.index(scene.release.wall) if scene.release.kind == "gate" else -1),
-                margin=margin, move_limit=move, g=g, rest=physics.rest_rule(scene, rmin, rmax, sch))
+                margin=margin, move_limit=move, g=g, rest=physics.rest_rule(scene, rmin, rmax, sch),
+                base=base_inside(scene, geometry.base),
+                base_is_grains=all(c.roughness.is_grains for c in scene.slope if c.roughness is not None))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -239,6 +266,17 @@ def differences(scene, particles=None) -> list[str]:
     if scene.release.kind == "friction_drop" and scene.release.wall_friction is not None:
         out.append("friction drop: LAMMPS wall fixes cannot change their friction, so at the drop they are "
                    "replaced and the grain-wall tangential springs restart from zero (grain-grain ones are kept)")
+    base = build_geometry(scene).base
+    if len(base):
+        out_of_box = len(base) - len(base_inside(scene, base))
+        if out_of_box:
+            out.append(f"rough base: {out_of_box} of its {len(base)} fixed grains lie outside domain.bounds and are "
+                       "left out (LAMMPS reads no atom outside its box); only a grain leaving the domain could "
+                       "touch them")
+        if physics.epsd(mat) and mat.rolling_damping > 0:
+            out.append("rough base: the rolling dashpot of a grain on a base grain is that of a pair of median "
+                       "grains (pair_coeff 1 2 takes one gamma_roll); the reference's follows the grain's own "
+                       "inertia against the fixed grain")
     if particles is not None:
         geometry = build_geometry(scene)
         r = np.asarray(particles.r, float)
@@ -260,22 +298,34 @@ def differences(scene, particles=None) -> list[str]:
 # the files
 
 
-class _OneType:
-    """Every grain is atom type 1: the tsuji dashpot is per contact, exact for every mass."""
-    n = 1
+class _Types:
+    """Every grain is atom type 1 (the tsuji dashpot is per contact, exact for every mass); a rough base's
+    fixed grains, after them, type 2."""
 
-    def __init__(self, n_particles):
-        self.ptype = np.ones(n_particles, dtype=int)
+    def __init__(self, n_particles, n_base=0):
+        self.n = 2 if n_base else 1
+        self.ptype = np.concatenate([np.ones(n_particles, dtype=int), np.full(n_base, 2, dtype=int)])
 
 
 def data_text(scene, particles, pl: Plan, seed: int) -> str:
-    """read_data file (atom_style sphere): id type diameter density x y z; velocities and spins."""
+    """read_data file (atom_style sphere): id type diameter density x y z; velocities and spins. A rough
+    base's fixed grains follow the grains (ids n+1 .., type 2, at rest; their mass is never used: fix
+    freeze makes pair granular treat them as of infinite mass)."""
     (xmin, ymin), (xmax, ymax) = scene.domain.bounds
     r = np.asarray(particles.r, float)
     rho = lammps_family.density_for_mass(scene, r, "sphere")   # read_data's mass is 4/3 pi r^3 rho in 2D too
-    title = (f"LAMMPS data: {pl.n} particles (packing seed {int(seed)}), runout {__version__}; "
+    title = (f"LAMMPS data: {pl.n} particles (packing seed {int(seed)})"
+             + (f" and {pl.nb} fixed grains of a rough base" if pl.nb else "") + f", runout {__version__}; "
              "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz")
-    return lammps_family.data_text(title, particles, _OneType(pl.n), rho,
+    atoms = particles
+    if pl.nb:
+        b = pl.base
+        zero = np.zeros(pl.nb)
+        atoms = Particles(np.concatenate([particles.x, b.x]), np.concatenate([particles.y, b.y]),
+                          np.concatenate([r, b.r]), np.concatenate([particles.vx, zero]),
+                          np.concatenate([particles.vy, zero]), np.concatenate([particles.omega, zero]))
+        rho = np.concatenate([rho, lammps_family.density_for_mass(scene, b.r, "sphere")])
+    return lammps_family.data_text(title, atoms, _Types(pl.n, pl.nb), rho,
                                    ((xmin, xmax), (ymin, ymax), (-pl.z_box, pl.z_box)))
 
 
@@ -295,6 +345,26 @@ def model_words(scene, pl: Plan, friction: float | str, wall: bool = False) -> s
     if mat.no_tension:
         words += " limit_damping"
     return words
+
+
+def base_friction(pl: Plan, grains, wall=None):
+    """The Coulomb coefficient of a grain on a base grain: ``wall`` (a wall friction after a drop: the base
+    is the bed) if given, else the grains' ``grains`` where the base has no friction of its own (None: the
+    scene's), else the base's own -- the reference's rule (Simulation.set_friction)."""
+    if wall is not None:
+        return wall
+    if pl.base_is_grains and grains is not None:
+        return grains
+    return float(pl.base.mu[0])
+
+
+def near_group_line(pl: Plan, deck: str, again: bool = False) -> str:
+    """The command that fills a near group: the grains in its region (beside a rough base, its fixed grains
+    left out through an atom-style variable: they touch no wall)."""
+    if not pl.nb:
+        return f"group            {deck} region {deck}"
+    return (f"group            {deck} variable in_{deck}" if again else
+            f"variable         in_{deck} atom grmask(grains,{deck})\ngroup            {deck} variable in_{deck}")
 
 
 def variables(scene, geometry) -> list[tuple[str, float]]:
@@ -345,6 +415,12 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("#  7. Release: " + ("the gate's wall fixes are removed at t = 0." if gate else
                            (f"friction drop at step {pl.drop_step}: new pair_coeff, wall fixes replaced."
                             if pl.drop_step >= 0 else "none.")))
+    if pl.nb:
+        a(f"#  Rough base: {pl.nb} fixed grains (atoms {pl.n + 1}-{pl.n + pl.nb}, type 2, group base) glued along")
+        a("#     the rough curves: fix freeze, no integration, no gravity; pair granular then treats them as")
+        a("#     of infinite mass (m_eff the moving grain's, as the reference). Two never interact (neigh_modify")
+        a("#     exclude); pair_coeff 1 2 gives the base's friction. Walls, energies, counts and dumps are of")
+        a("#     the grains (group grains, type 1) only.")
     a(f"#  8. Run: dt = {pl.dt:.6g} s = {scene.run.dt_fraction:g} x dt_crit ({pl.dt_crit:.6g} s), up to {pl.total} "
       f"steps in chunks of {pl.sample};")
     a("#     it stops when a grain is found behind a wall (tunnelling)" +
@@ -374,10 +450,16 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("read_data        data/particles.data")
     a(f"neighbor         {num(pl.skin)} bin")
     a("neigh_modify     delay 0 every 1 check yes")
+    if pl.nb:
+        a("group            grains type 1")
+        a("group            base type 2")
+        a("neigh_modify     exclude type 2 2")
     a("")
     a("# ---- 3. contact law")
     a("pair_style       granular")
     a(f"pair_coeff       * * {model_words(scene, pl, '${friction}')}")
+    if pl.nb:
+        a(f"pair_coeff       1 2 {model_words(scene, pl, base_friction(pl, '${friction}'))}")
     a("")
     a("# ---- 4. walls")
     for pc in pl.pieces:
@@ -388,34 +470,36 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     group_of = {k: nr.deck for nr in pl.near for k in nr.pieces}
     for nr in pl.near:
         a(f"region           {nr.deck} {nr.style} {nr.args(pl.margin)} units box")
-        a(f"group            {nr.deck} region {nr.deck}")
+        a(near_group_line(pl, nr.deck))
 
     def wall_fix(k, pc, friction):
         if pc.style in ("yplane", "xplane"):
-            return (f"fix              {pc.deck} all wall/gran granular {model_words(scene, pl, friction, True)} "
+            return (f"fix              {pc.deck} {pl.grains} wall/gran granular {model_words(scene, pl, friction, True)} "
                     f"{pc.style} {pc.args}")
-        return (f"fix              {pc.deck} {group_of.get(k, 'all')} wall/gran/region granular "
+        return (f"fix              {pc.deck} {group_of.get(k, pl.grains)} wall/gran/region granular "
                 f"{model_words(scene, pl, friction, True)} region {pc.deck}")
 
     for k, pc in enumerate(pl.pieces):
         a(wall_fix(k, pc, f"${{wall_friction_{pl.owner_ids[pc.owner]}}}"))
     a("")
     a("# ---- 5. motion")
-    a("fix              integrate all nve/sphere" + (" disc" if scene.shape == "disk" else ""))
+    if pl.nb:
+        a("fix              fixbase base freeze")
+    a(f"fix              integrate {pl.grains} nve/sphere" + (" disc" if scene.shape == "disk" else ""))
     if g > 0:
-        a(f"fix              gravity all gravity {num(g)} vector {num(gx / g)} {num(gy / g)} 0.0")
+        a(f"fix              gravity {pl.grains} gravity {num(g)} vector {num(gx / g)} {num(gy / g)} 0.0")
     a("fix              inplane all enforce2d")
     a("# dynamic load balancing along the flow under MPI (`lmp -var balance no ...` turns it off)")
     a("variable         balance index yes")
     a(f"if \"${{balance}} == yes\" then \"fix balance all balance {pl.sample} 1.05 shift x 10 1.05\"")
     a("")
     a("# ---- 6. output")
-    a("compute          ket all ke")
-    a("compute          erot all erotate/sphere")
+    a(f"compute          ket {pl.grains} ke")
+    a(f"compute          erot {pl.grains} erotate/sphere")
     if pl.rot_factor != 1.0:
         a(f"# erotate/sphere assumes I = 0.4 m r^2; a disk's is 0.5 m r^2 (hence {pl.rot_factor:g} x)")
     a("variable         kin equal c_ket+" + (f"{num(pl.rot_factor)}*c_erot" if pl.rot_factor != 1.0 else "c_erot"))
-    a("variable         natoms equal atoms")
+    a("variable         natoms equal " + ("count(grains)" if pl.nb else "atoms"))
     a("variable         now equal step")
     for st in pl.strips:
         subs = []
@@ -430,14 +514,14 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         oid = pl.owner_ids[o]
         if len(decks) > 1:
             a(f"region           b_{oid} union {len(decks)} {' '.join(decks)}")
-        a(f"variable         n_{oid} equal count(all,{f'b_{oid}' if len(decks) > 1 else decks[0]})")
+        a(f"variable         n_{oid} equal count({pl.grains},{f'b_{oid}' if len(decks) > 1 else decks[0]})")
     # the fastest grain: the near groups' margins and the rest rule
     a("variable         speed atom sqrt(vx*vx+vy*vy)")
-    a("compute          vmax all reduce max v_speed")
+    a(f"compute          vmax {pl.grains} reduce max v_speed")
     a("thermo_style     custom step atoms c_ket c_erot c_vmax")
     a(f"thermo           {pl.sample}")
     a("thermo_modify    lost ignore norm no flush yes")
-    a(f"dump             frames all custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
+    a(f"dump             frames {pl.grains} custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
     a("dump_modify      frames sort id format float %.17g")
     if pl.near:
         T = pl.sample * pl.dt
@@ -506,7 +590,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         regroup.append(f"region           {nr.deck} delete")
         regroup.append(f"region           {nr.deck} {nr.style} {nr.args('v_margin')} units box")
         regroup.append(f"group            {nr.deck} clear")
-        regroup.append(f"group            {nr.deck} region {nr.deck}")
+        regroup.append(near_group_line(pl, nr.deck, again=True))
     checks.extend(regroup)   # (no fix is added or removed between chunks: `run ... pre no` does not re-init)
 
     def chunked(first, steps, tag):
@@ -532,6 +616,9 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         a("print            \"runout: friction drop at step ${now}\"")
         if rel.friction is not None:
             a(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
+        if pl.nb and (rel.friction is not None or wall_friction_after is not None):
+            # the base is the bed: the wall friction after the drop sets it, or the grains' where it follows them
+            a(f"pair_coeff       1 2 {model_words(scene, pl, base_friction(pl, rel.friction, wall_friction_after))}")
         if wall_friction_after is not None:
             for k, pc in enumerate(pl.pieces):
                 a(f"unfix            {pc.deck}")
@@ -541,7 +628,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     else:
         chunked(0, pl.total, "chunk")
     a("label            done")
-    a("write_dump       all custom post/final.txt id type radius x y vx vy omegaz modify sort id format float %.17g")
+    a(f"write_dump       {pl.grains} custom post/final.txt id type radius x y vx vy omegaz modify sort id format float %.17g")
     a("print            \"runout: finished at step ${now}\"")
     text = "\n".join(deck_lines) + "\n"
     return text
@@ -561,6 +648,7 @@ def names_json(scene, pl: Plan, seed: int) -> str:
         "near_refresh": {"steps": pl.sample, "speed_factor": SPEED_FACTOR},
         "exit_checks": {st.deck: {"wall": geometry.owners[st.owner], "segment": st.segment} for st in pl.strips},
         "left_out": [int(k) for k in pl.dropped],
+        "base_grains": int(pl.nb),
     }
     return json.dumps(doc, indent=1, ensure_ascii=True) + "\n"
 
