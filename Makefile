@@ -6,6 +6,9 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # the demo runs YADE's C++-only model (about 5x faster; its declared differences are in every
 # result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
 YADE_MODEL ?= native
+# packings in rounds until the engines' headline verdicts against the reference settle, at most 5 per
+# engine (a few minutes on 2 cores); DEMO_SEEDS=auto runs up to 12, which settles every engine here
+DEMO_SEEDS ?= auto:5
 
 .PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs bench study
 
@@ -53,7 +56,7 @@ demo: setup
 	runout new column-collapse $(DEMO)/column-collapse --force
 	runout check $(DEMO)/column-collapse/scene.toml
 	runout build $(DEMO)/column-collapse/scene.toml -o $(DEMO)/column-collapse/build
-	runout run $(DEMO)/column-collapse/scene.toml --engine all --seeds 3 --jobs $(JOBS) --yade-model $(YADE_MODEL) -o $(DEMO)/column-collapse/runs
+	runout run $(DEMO)/column-collapse/scene.toml --engine all --seeds $(DEMO_SEEDS) --jobs $(JOBS) --yade-model $(YADE_MODEL) -o $(DEMO)/column-collapse/runs
 	@echo "picture: $(DEMO)/column-collapse/build/scene.png; runs and report: $(DEMO)/column-collapse/runs"
 
 # the committed YADE scripts and LIGGGHTS cases of every shipped scene (a test checks they are current)

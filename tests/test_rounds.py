@@ -82,7 +82,8 @@ def test_run_in_rounds_judges_by_the_design_and_a_rerun_keeps_what_finished(tmp_
         assert set(r) >= {"reached_at", "look_alpha", "looks"}
         assert (r["verdict"] == "inconclusive") == (r["reached_at"] is None)
     assert "**Sequential design.**" in (tmp_path / "out" / "report" / "report.md").read_text()
-    assert ("settled:" in said) == all(r["verdict"] != "inconclusive" for r in v["rows"] if r["family"] == "headline")
+    settled = all(r["verdict"] != "inconclusive" for r in v["rows"] if r["family"] == "headline")
+    assert ("fake vs ref: settled by" in said) == settled and ("fake vs ref: open after" in said) == (not settled)
     assert cli(cmd) == 0      # resume: every run kept, none run again
     again = capsys.readouterr().out
     assert again.count("kept") == 2 * ran

@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 
 from . import compare
-from .analysis import sequential
 from .report import markdown
 from .runfolder import RunFolder
 
@@ -149,11 +148,40 @@ def run_rounds(scene, out, engines, first_seed: int, design, jobs: int = 1, opti
             "failed": failed, "settled": settled, "design": design}
 
 
-def summary_line(result) -> str:
-    """One line: settled at how many packings, or what stayed open and why."""
-    d = result["design"]
-    if result["settled"]:
-        return (f"settled: every headline verdict reached, at {max(result['packings'].values())} packings at most "
-                f"({sequential.summary(d.looks, d.alpha)})")
-    why = "; ".join(f"{e}: {', '.join(m)}" for e, m in result["open"].items())
-    return f"not settled after {max(result['packings'].values())} packings of at most {d.max}: {why}"
+def summary_lines(result) -> list:
+    """One line per engine: its headline answer against the reference and the packings it took, or which
+    verdicts stayed open and why (the difference's interval against the tolerance)."""
+    d, data = result["design"], result["data"]
+    out = []
+    for v in (data or {}).get("verdicts", []):
+        rows = [r for r in v["rows"] if r.get("family") == "headline"]
+        n = (v.get("design") or {}).get("packings", 0)
+        still = [r for r in rows if r["verdict"] == "inconclusive"]
+        if not still:
+            out.append(f"{v['group']} vs {v['reference']}: settled by {n} packings: {markdown.answer(rows)}")
+            continue
+        why = "; ".join(f"{r['metric']} {_why_open(r)}" for r in still)
+        nxt = next((k for k in d.looks if k > n), None)
+        out.append(f"{v['group']} vs {v['reference']}: open after {n} packings"
+                   + (f" (stopped before the look at {nxt})" if nxt else f" (the design's last look, {d.max})")
+                   + f": {why}")
+    for e, m in result["open"].items():
+        if m and m[0].startswith("("):
+            out.append(f"{e}: no verdict {m[0]}")
+    return out
+
+
+def _why_open(r) -> str:
+    """Why a headline row is open, in a few words: where its interval lies against the tolerance."""
+    tol, iv = r.get("tolerance"), r.get("interval_tost")
+    if any(f.startswith("clusters") for f in r.get("flags", [])):
+        return "(a group splits into clusters)"
+    if tol is None or not iv:
+        return f"({r.get('note') or 'not judged'})"
+    lo, hi = iv
+    where = f"its 90 % interval [{lo:.3g}, {hi:.3g}] {r.get('unit', '')}".rstrip()
+    if lo > -tol and hi < tol:
+        return f"({where} lies inside +-{tol:.3g}, short of the level of the look)"
+    if lo > tol or hi < -tol:
+        return f"({where} lies beyond +-{tol:.3g}, short of the level of the look)"
+    return f"({where} straddles the tolerance +-{tol:.3g})"

@@ -174,7 +174,8 @@ def _in_rounds(sc, out: Path, names, most: int, options, tolerances, headline, a
           flush=True)
     result = rounds.run_rounds(sc, out, names, first, design, jobs=args.jobs, options=options, tolerances=tolerances,
                                headline=headline, use_nonempty=args.use_nonempty)
-    print(rounds.summary_line(result))
+    for line in rounds.summary_lines(result):
+        print(line)
     if result["report"] is not None:
         print(f"comparison: {result['report']}")
     if result["failed"]:

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,6 +59,7 @@ from ... import __version__, physics
 from ...fileio import atomic_write_text
 from ...particles import Particles
 from ...geometry import build as build_geometry
+from ...geometry.roughness import Base
 from .. import lammps_family
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
 from ..codegen import deck_number as num
@@ -129,13 +130,13 @@ class Plan:
     move_limit: float   # m, the first of the most a grain may move between two refreshes (fix halt)
     g: float            # m/s^2, gravity's magnitude
     rest: physics.RestRule  # the at-rest rule
-    base: object = None     # the rough base's fixed grains (toolkit.geometry.roughness.Base; len 0: none)
+    base: Base = field(default_factory=Base)  # the rough base's fixed grains (len 0: none)
     base_is_grains: bool = True  # the base's Coulomb coefficient is the grains' (no roughness.friction)
 
     @property
     def nb(self) -> int:
         """Fixed grains of the rough base: atoms n+1 .. n+nb, type 2."""
-        return 0 if self.base is None else len(self.base)
+        return len(self.base)
 
     @property
     def grains(self) -> str:
@@ -146,8 +147,6 @@ class Plan:
 def base_inside(scene, base):
     """The rough base's grains whose centres lie inside domain.bounds: LAMMPS reads no atom outside its
     box (one outside the domain can touch only a grain leaving it; ``differences`` says how many)."""
-    from ...geometry.roughness import Base
-
     if base is None or not len(base):
         return Base()
     (xmin, ymin), (xmax, ymax) = scene.domain.bounds
@@ -648,8 +647,9 @@ def names_json(scene, pl: Plan, seed: int) -> str:
         "near_refresh": {"steps": pl.sample, "speed_factor": SPEED_FACTOR},
         "exit_checks": {st.deck: {"wall": geometry.owners[st.owner], "segment": st.segment} for st in pl.strips},
         "left_out": [int(k) for k in pl.dropped],
-        "base_grains": int(pl.nb),
     }
+    if pl.nb:       # the atoms after the grains (thermo's `atoms` counts them): the rough base's
+        doc["base_grains"] = int(pl.nb)
     return json.dumps(doc, indent=1, ensure_ascii=True) + "\n"
 
 
