@@ -189,8 +189,9 @@ def test_a_symlinked_log_in_a_case_is_refused(emitted, tmp_path):
         engines.import_case(emitted, tmp_path / "out")
 
 
-def test_a_case_whose_scene_asks_for_a_rough_base_the_engine_does_not_build_is_refused(emitted, tmp_path):
-    # a run by hand of a smooth floor is not the rough scene's run, whatever its record says
+def test_a_case_of_a_smooth_floor_is_not_the_run_of_a_rough_scene(emitted, tmp_path):
+    # a run by hand of a smooth floor is not the rough scene's run, whatever its record says: its data
+    # holds no base grains where the scene's floor has them
     from toolkit import scene as scene_mod
 
     path = emitted / "scene.toml"
@@ -198,6 +199,8 @@ def test_a_case_whose_scene_asks_for_a_rough_base_the_engine_does_not_build_is_r
                                     'kind = "polyline"\nroughness = { radius = 0.001, spacing = 0.002 }', 1)
     path.write_text(text)
     _forge(emitted, scene_sha256=scene_mod.load(path).sha256)
-    with pytest.raises(RunoutError, match="does not build a rough base"):
+    (emitted / "log.liggghts").write_text("LIGGGHTS (Version LIGGGHTS-PUBLIC 3.8.0)\n")
+    (emitted / "post" / "final.txt").write_text("")
+    with pytest.raises(RunoutError, match="rough base has"):
         engines.import_case(emitted, tmp_path / "out")
     assert not (tmp_path / "out").exists()

@@ -233,12 +233,13 @@ def pocket_run(folder, engine, theta_deg, seconds=0.5):
 def test_every_engine_holds_a_grain_in_its_pocket_below_the_pocket_angle_and_no_steeper(tmp_path, rough_engine, theta,
                                                                                         stays):
     # the same fixed grains in every engine: a frictionless grain stands in the pocket below its angle
-    # (33.4 degrees) and rolls out above it -- the reference's answer, to round-off where it stands
+    # (33.4 degrees) and rolls out above it -- the reference's answer, to 1e-3 R where it stands
     (x, y), final = pocket_run(tmp_path, rough_engine, theta)
     if stays:
         assert len(final) == 1 and math.hypot(final.x[0] - x, final.y[0] - y) < 0.05 * R
         (_, _), ref = pocket_run(tmp_path / "ref", "ref", theta)
-        assert final.x[0] == pytest.approx(ref.x[0], abs=1e-6 * R) and final.y[0] == pytest.approx(ref.y[0], abs=1e-6 * R)
+        # (LIGGGHTS dumps 6 significant digits: 2e-4 R here)
+        assert final.x[0] == pytest.approx(ref.x[0], abs=1e-3 * R) and final.y[0] == pytest.approx(ref.y[0], abs=1e-3 * R)
     else:
         assert len(final) == 0 or final.x[0] - x > 2 * SPACING     # down the base (and off the floor's end)
 
@@ -335,3 +336,28 @@ def test_an_overlap_with_a_base_grain_is_named_as_one(tmp_path):
     sim = Simulation(sc, packing.initial(sc), threads=1)
     with pytest.raises(Exception, match="base grain 20 of the rough curve 'floor'"):
         sim.step(5)
+
+
+@pytest.mark.parametrize("name", [n for n in BUILDERS if n != "ref"])
+def test_a_rough_case_run_by_hand_imports_as_its_grains(tmp_path, name):
+    # the case's data file holds the base after the grains: a run by hand reads back as the two grains it
+    # moved, bit for bit the run runout makes
+    import json
+    import subprocess
+
+    from test_import import BY_HAND
+
+    why = engines.get(name).unavailable()
+    if why is not None:
+        pytest.skip(f"engine '{name}' not available: {why}")
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)])
+    x, y = pocket(sc)
+    sc = rough_scene(tmp_path, [(x, y, R), (x + SPACING, y, R)], duration=0.05, friction=0.5)
+    engines.emit(name, sc, tmp_path / "case", progress=False)
+    done = subprocess.run(BY_HAND[name], cwd=tmp_path / "case", capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    engines.import_case(tmp_path / "case", tmp_path / "imported")
+    engines.simulate(name, sc, tmp_path / "runout", progress=False)
+    imported = json.loads((tmp_path / "imported" / "result.json").read_text())
+    assert imported["n_particles"] == 2 and imported["lost"] == 0
+    assert (tmp_path / "imported" / "final.csv").read_bytes() == (tmp_path / "runout" / "final.csv").read_bytes()

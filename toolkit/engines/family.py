@@ -13,8 +13,10 @@ from __future__ import annotations
 import math
 import shutil
 import time
+from pathlib import Path
 
 from .. import physics
+from ..particles import Particles
 from . import lammps_family as lf
 from .base import ExternalEngine, Outcome, mpi_command, stop_message
 
@@ -48,7 +50,19 @@ class FamilyEngine(ExternalEngine):
         return ("post",)
 
     def initial(self, case):
-        return lf.read_data(case / "data" / "particles.data")
+        """The case's grains from its data file: a rough base's fixed grains, after them, left out."""
+        p = lf.read_data(case / "data" / "particles.data")
+        nb = self.fixed_atoms(case)
+        if nb and nb >= len(p):
+            from ..errors import EngineError
+
+            raise EngineError(f"{case / 'data' / 'particles.data'}: {len(p)} atoms, and names.json says {nb} of them "
+                              "are a rough base's: no grain left")
+        if not nb:
+            return p
+        k = len(p) - nb
+        return Particles(p.x[:k].copy(), p.y[:k].copy(), p.r[:k].copy(), p.vx[:k].copy(), p.vy[:k].copy(),
+                         p.omega[:k].copy())
 
     def variables(self, scene) -> list[tuple[str, float]]:
         """The deck's override variables (``-var NAME VALUE``) and the scene's values for them."""
@@ -72,6 +86,12 @@ class FamilyEngine(ExternalEngine):
         if final.is_symlink():      # a case may come from anyone: its outputs are files in it, not links out
             raise RunoutError(f"{shown(final)}: a symbolic link; a case's outputs are read only as files of its own")
         text = self.case_log(case)  # refuses a linked log too
+        from ..geometry import build
+
+        want, got = len(lf.base_inside(scene, build(scene).base)), self.fixed_atoms(case)
+        if want != got:     # the case was written for another floor than the scene's
+            raise RunoutError(f"{shown(case)}: its data holds {got} fixed grains of a rough base, the scene's rough "
+                              f"base has {want}: the case's inputs are not this scene's")
         if not final.is_file():
             raise RunoutError(f"{shown(case)}: no post/final.txt: the run by hand did not finish, or its dumps "
                               "(post/) were not copied back with the case")
@@ -115,8 +135,18 @@ class FamilyEngine(ExternalEngine):
         return Exits()
 
     def fixed_atoms(self, case) -> int:
-        """Atoms of the case that are no grains (a rough base's fixed grains), counted in thermo's ``atoms``."""
-        return 0
+        """Atoms of the case that are no grains (a rough base's fixed grains, after them), counted in thermo's
+        ``atoms``: names.json's ``base_grains`` (0 where it says none, or is not what the case wrote)."""
+        import json
+
+        from .codegen import NAMES_FILE
+
+        try:
+            doc = json.loads((Path(case) / NAMES_FILE).read_text())
+        except (OSError, ValueError, RecursionError):
+            return 0
+        n = doc.get("base_grains") if isinstance(doc, dict) else None
+        return n if isinstance(n, int) and not isinstance(n, bool) and n >= 0 else 0
 
     def read(self, scene, case, state, launched, writer) -> Outcome:
         thermo = state.get("thermo", lf.Thermo())

@@ -79,10 +79,6 @@ class Lammps(FamilyEngine):
     def exits(self, scene, case, thermo, dt):
         return _ExitCount(case, thermo, dt)
 
-    def fixed_atoms(self, case) -> int:
-        n = _names(case, "base_grains")
-        return n if isinstance(n, int) and not isinstance(n, bool) and n >= 0 else 0
-
 
 class _ExitCount(Exits):
     """The deck counts the grains behind each wall face at every check (``count(all,region)``): one found

@@ -131,7 +131,6 @@ class Plan:
     g: float            # m/s^2, gravity's magnitude
     rest: physics.RestRule  # the at-rest rule
     base: Base = field(default_factory=Base)  # the rough base's fixed grains (len 0: none)
-    base_is_grains: bool = True  # the base's Coulomb coefficient is the grains' (no roughness.friction)
 
     @property
     def nb(self) -> int:
@@ -142,16 +141,6 @@ class Plan:
     def grains(self) -> str:
         """The group of the moving grains: ``grains`` (type 1) beside a rough base, else ``all``."""
         return "grains" if self.nb else "all"
-
-
-def base_inside(scene, base):
-    """The rough base's grains whose centres lie inside domain.bounds: LAMMPS reads no atom outside its
-    box (one outside the domain can touch only a grain leaving it; ``differences`` says how many)."""
-    if base is None or not len(base):
-        return Base()
-    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
-    k = (base.x > xmin) & (base.x < xmax) & (base.y > ymin) & (base.y < ymax)
-    return Base(base.x[k], base.y[k], base.r[k], base.mu[k], base.owner[k])
 
 
 def rolling_parameters(scene, particles, wall: bool = False) -> tuple:
@@ -207,8 +196,7 @@ def plan(scene, particles) -> Plan:
                 near=near_groups(geometry, pieces, margin,
                                  geometry.owners.index(scene.release.wall) if scene.release.kind == "gate" else -1),
                 margin=margin, move_limit=move, g=g, rest=physics.rest_rule(scene, rmin, rmax, sch),
-                base=base_inside(scene, geometry.base),
-                base_is_grains=all(c.roughness.is_grains for c in scene.slope if c.roughness is not None))
+                base=lammps_family.base_inside(scene, geometry.base))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -267,7 +255,7 @@ def differences(scene, particles=None) -> list[str]:
                    "replaced and the grain-wall tangential springs restart from zero (grain-grain ones are kept)")
     base = build_geometry(scene).base
     if len(base):
-        out_of_box = len(base) - len(base_inside(scene, base))
+        out_of_box = len(base) - len(lammps_family.base_inside(scene, base))
         if out_of_box:
             out.append(f"rough base: {out_of_box} of its {len(base)} fixed grains lie outside domain.bounds and are "
                        "left out (LAMMPS reads no atom outside its box); only a grain leaving the domain could "
@@ -344,17 +332,6 @@ def model_words(scene, pl: Plan, friction: float | str, wall: bool = False) -> s
     if mat.no_tension:
         words += " limit_damping"
     return words
-
-
-def base_friction(pl: Plan, grains, wall=None):
-    """The Coulomb coefficient of a grain on a base grain: ``wall`` (a wall friction after a drop: the base
-    is the bed) if given, else the grains' ``grains`` where the base has no friction of its own (None: the
-    scene's), else the base's own -- the reference's rule (Simulation.set_friction)."""
-    if wall is not None:
-        return wall
-    if pl.base_is_grains and grains is not None:
-        return grains
-    return float(pl.base.mu[0])
 
 
 def near_group_line(pl: Plan, deck: str, again: bool = False) -> str:
@@ -458,7 +435,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("pair_style       granular")
     a(f"pair_coeff       * * {model_words(scene, pl, '${friction}')}")
     if pl.nb:
-        a(f"pair_coeff       1 2 {model_words(scene, pl, base_friction(pl, '${friction}'))}")
+        a(f"pair_coeff       1 2 {model_words(scene, pl, lammps_family.base_friction(scene, '${friction}'))}")
     a("")
     a("# ---- 4. walls")
     for pc in pl.pieces:
@@ -617,7 +594,8 @@ def input_text(scene, pl: Plan, seed: int) -> str:
             a(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
         if pl.nb and (rel.friction is not None or wall_friction_after is not None):
             # the base is the bed: the wall friction after the drop sets it, or the grains' where it follows them
-            a(f"pair_coeff       1 2 {model_words(scene, pl, base_friction(pl, rel.friction, wall_friction_after))}")
+            mub = lammps_family.base_friction(scene, rel.friction, wall_friction_after)
+            a(f"pair_coeff       1 2 {model_words(scene, pl, mub)}")
         if wall_friction_after is not None:
             for k, pc in enumerate(pl.pieces):
                 a(f"unfix            {pc.deck}")

@@ -49,6 +49,8 @@ class Liggghts(FamilyEngine):
     program = Program("LIGGGHTS", "RUNOUT_LIGGGHTS", ("liggghts",),
                       "install LIGGGHTS-PUBLIC, e.g. apt-get install liggghts", ("-h",), _parse_version)
 
+    rough_base = True       # a type of heavy atoms outside every integrating fix (liggghts/case.py)
+
     def differences(self, scene, particles=None) -> list[str]:
         return _case.differences(scene, particles)
 

@@ -16,20 +16,23 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ... import __version__, physics
 from ...geometry import build as build_geometry
+from ...geometry.roughness import Base
 from ...geometry.segments import write_stl
 from ...fileio import atomic_write_text
+from ...particles import Particles
 from .. import lammps_family
 from . import exits
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
 from ..codegen import deck_number as num
 
+BASE_MASS_FACTOR = 1e12  # a rough base's atoms weigh this much more than their grains would (m_eff -> m)
 BIN_RATIO = 1.0134   # largest r_max/r_min inside one type: dashpot within +-1 % of the exact one
 MAX_TYPES = 60       # particle types at most (the property tables grow as types^2)
 DISK_Z_HALF = 0.25   # m, z half-width of the periodic box of a `dimension 2` (disk) case
@@ -50,6 +53,7 @@ class Types:
     hi: np.ndarray           # (K,) largest
     wall_type: dict          # mesh owner id -> atom type
     n: int                   # total number of atom types
+    base_type: int = 0       # atom type of a rough base's fixed grains (0: no base)
 
     @property
     def k(self) -> int:
@@ -79,7 +83,9 @@ def atom_types(scene, particles, geometry) -> Types:
     hi = np.array([m[b == i].max() for i in range(k)])
     rep = np.sqrt(lo * hi)  # geometric middle: the largest ratio either way is smallest
     walls = {o: k + 1 + j for j, o in enumerate(geometry.owners)}
-    return Types(ptype=b + 1, rep_mass=rep, lo=lo, hi=hi, wall_type=walls, n=k + len(walls))
+    n = k + len(walls)
+    base = len(lammps_family.base_inside(scene, geometry.base)) > 0
+    return Types(ptype=b + 1, rep_mass=rep, lo=lo, hi=hi, wall_type=walls, n=n + base, base_type=n + 1 if base else 0)
 
 
 def owner_friction(geometry, owner) -> float:
@@ -112,6 +118,15 @@ def pair_tables(scene, types: Types, geometry, friction=None, wall_friction=None
             g = physics.dashpot(scene, m[a]) / m[a]
             gn[a, w] = gn[w, a] = g
             fr[a, w] = fr[w, a] = muw
+            rf[a, w] = rf[w, a] = mat.rolling_friction
+    if types.base_type:
+        # a grain on a base grain: the base's atoms weigh BASE_MASS_FACTOR x their grains, so LIGGGHTS' m_eff
+        # is the grain's own (to 1e-12), as at a wall; the base's friction by the reference's rule
+        w = types.base_type - 1
+        mub = lammps_family.base_friction(scene, friction, wall_friction)
+        for a in range(k):
+            gn[a, w] = gn[w, a] = physics.dashpot(scene, m[a]) / m[a]
+            fr[a, w] = fr[w, a] = mub
             rf[a, w] = rf[w, a] = mat.rolling_friction
     return {"kn": kn, "kt": kt, "gamman": gn, "gammat": np.zeros((n, n)), "coefficientFriction": fr,
             "coefficientRollingFriction": rf}
@@ -224,6 +239,17 @@ class Plan:
     rest: physics.RestRule   # the at-rest rule
     margin: float = 0.0   # m, how far the box reaches beyond domain.bounds (see the exit checks)
     rmin: float = 0.0     # m, smallest radius
+    base: Base = field(default_factory=Base)  # a rough base's fixed grains (len 0: none)
+    rough: tuple = ()     # the scene's rough curves' roughness
+
+    @property
+    def nb(self) -> int:
+        return len(self.base)
+
+    @property
+    def grains(self) -> str:
+        """The group of the moving grains: ``grains`` beside a rough base, else ``all``."""
+        return "grains" if self.nb else "all"
 
     def __getattr__(self, name):   # dt, dt_crit, total, out_every, sample, drop_step
         return getattr(self.sched, name)
@@ -242,7 +268,9 @@ def plan(scene, particles) -> Plan:
                 types=atom_types(scene, particles, geometry), ids=deck_ids(geometry.owners),
                 z_half=z_half, z_box=z_box, skin=physics.neighbour_skin(float(r.min()), rmax),
                 margin=exits.margin(scene, rmax), rmin=float(r.min()),
-                rest=physics.rest_rule(scene, float(r.min()), rmax, sched))
+                rest=physics.rest_rule(scene, float(r.min()), rmax, sched),
+                base=lammps_family.base_inside(scene, geometry.base),
+                rough=tuple(c.roughness for c in scene.slope if c.roughness is not None))
 
 
 def data_text(scene, particles, pl: Plan, seed: int) -> str:
@@ -251,10 +279,20 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
     r = np.asarray(particles.r, float)
     # LIGGGHTS' mass from the density: 4/3 pi r^3 rho in 3D, pi r^2 rho in 2D
     rho = lammps_family.density_for_mass(scene, r, "disk" if pl.dim == 2 else "sphere")
-    title = (f"LIGGGHTS data: {pl.n} particles (packing seed {int(seed)}), runout {__version__}; "
+    title = (f"LIGGGHTS data: {pl.n} particles (packing seed {int(seed)})"
+             + (f" and {pl.nb} fixed grains of a rough base" if pl.nb else "") + f", runout {__version__}; "
              "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz")
     e = pl.margin
-    return lammps_family.data_text(title, particles, pl.types, rho,
+    atoms, types = particles, pl.types
+    if pl.nb:
+        b, zero = pl.base, np.zeros(pl.nb)
+        atoms = Particles(np.concatenate([particles.x, b.x]), np.concatenate([particles.y, b.y]),
+                          np.concatenate([r, b.r]), np.concatenate([particles.vx, zero]),
+                          np.concatenate([particles.vy, zero]), np.concatenate([particles.omega, zero]))
+        rho = np.concatenate([rho, BASE_MASS_FACTOR * lammps_family.density_for_mass(
+            scene, b.r, "disk" if pl.dim == 2 else "sphere")])
+        types = replace(pl.types, ptype=np.concatenate([pl.types.ptype, np.full(pl.nb, pl.types.base_type)]))
+    return lammps_family.data_text(title, atoms, types, rho,
                                    ((xmin - e, xmax + e), (ymin - e, ymax + e), (-pl.z_box, pl.z_box)))
 
 
@@ -286,6 +324,10 @@ def friction_cells(pl: Plan, fr, grains: bool = True, walls: bool = True) -> lis
         for a in range(k):
             if walls:
                 cells[a][t - 1] = cells[t - 1][a] = f"${{wall_friction_{pl.ids[owner]}}}"
+    b = pl.types.base_type
+    if b and grains and walls and all(r.is_grains for r in pl.rough):
+        for a in range(k):
+            cells[a][b - 1] = cells[b - 1][a] = "${friction}"
     return cells
 
 
@@ -361,6 +403,10 @@ def type_table(scene, pl: Plan, geometry) -> list[str]:
                    f"(gamman from {t.rep_mass[a]:.5g} kg), {int(np.sum(t.ptype == a + 1))} particles")
     for owner, ty in t.wall_type.items():
         out.append(f"#   type {ty:>3}: wall mesh {pl.ids[owner]} (friction {owner_friction(geometry, owner):g})")
+    if t.base_type:
+        out.append(f"#   type {t.base_type:>3}: the rough base's {pl.nb} fixed grains (atoms {pl.n + 1}-{pl.n + pl.nb}, group "
+                   f"base): never integrated, {BASE_MASS_FACTOR:g} x a grain's density (a grain meets one with its own")
+        out.append("#             m_eff, as at a wall); two never interact (neigh_modify exclude)")
     return out
 
 
@@ -453,6 +499,10 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("read_data        data/particles.data")
     a(f"neighbor         {num(pl.skin)} bin")
     a("neigh_modify     delay 0")
+    if pl.nb:
+        a(f"group            base type {pl.types.base_type}")
+        a("group            grains subtract all base")
+        a(f"neigh_modify     exclude type {pl.types.base_type} {pl.types.base_type}")
     a("")
     a("# ---- 3. contact law (per-type-pair tables)")
     a("include          data/properties.in")
@@ -466,34 +516,34 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
         a(f"fix              mesh_{pl.ids[o]} all mesh/surface file meshes/{pl.ids[o]}.stl "
           f"type {pl.types.wall_type[o]} curvature_tolerant yes")
     if fixed:
-        a(f"fix              walls all wall/gran {model} mesh n_meshes {len(fixed)} meshes "
+        a(f"fix              walls {pl.grains} wall/gran {model} mesh n_meshes {len(fixed)} meshes "
           + " ".join(f"mesh_{pl.ids[o]}" for o in fixed) + f" {settings}")
     if gate:
-        a(f"fix              gatewall all wall/gran {model} mesh n_meshes 1 meshes mesh_{pl.ids[gate]} {settings}")
+        a(f"fix              gatewall {pl.grains} wall/gran {model} mesh n_meshes 1 meshes mesh_{pl.ids[gate]} {settings}")
     a("")
     a("# ---- 5. motion")
-    a("fix              integrate all nve/sphere")
+    a(f"fix              integrate {pl.grains} nve/sphere")
     if g > 0:
-        a(f"fix              gravity all gravity {num(g)} vector {num(gx / g)} {num(gy / g)} 0.0")
+        a(f"fix              gravity {pl.grains} gravity {num(g)} vector {num(gx / g)} {num(gy / g)} 0.0")
     if pl.dim == 3:
         a("fix              inplane all setforce NULL NULL 0.0")
     else:
         a("fix              inplane all enforce2d")
     a("")
     a("# ---- 6. output")
-    a("compute          ket all ke")
-    a("compute          erot all erotate/sphere")
+    a(f"compute          ket {pl.grains} ke")
+    a(f"compute          erot {pl.grains} erotate/sphere")
     if pl.dim == 2:
         a(f"# erotate/sphere assumes 0.4 m r^2; the 2D integrator uses 0.5 m r^2 (hence {factor:g} x)")
     a(f"variable         kin equal {kin}")
-    a("variable         natoms equal atoms")
+    a("variable         natoms equal " + ("count(grains)" if pl.nb else "atoms"))
     a("variable         now equal step")
     a("variable         v2 atom vx*vx+vy*vy")
-    a("compute          v2max all reduce max v_v2")
+    a(f"compute          v2max {pl.grains} reduce max v_v2")
     a("thermo_style     custom step atoms c_ket c_erot c_v2max")
     a(f"thermo           {pl.sample}")
     a("thermo_modify    lost ignore norm no flush yes")
-    a(f"dump             frames all custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
+    a(f"dump             frames {pl.grains} custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
     a("dump_modify      frames sort id")
     a("")
     a("# ---- 7. release")
@@ -609,7 +659,7 @@ def run_block(scene, pl: Plan) -> list[str]:
     a("jump             SELF paths_done")
     a("")
     a("label            fastest")
-    a(f"write_dump       all custom post/fast.txt {dump.replace(' format', f' thresh v_v2 > {num(fast2)} format')}")
+    a(f"write_dump       {pl.grains} custom post/fast.txt {dump.replace(' format', f' thresh v_v2 > {num(fast2)} format')}")
     a("jump             SELF ${back}")
     a("")
     a("label            tunnelled")
@@ -627,7 +677,7 @@ def run_block(scene, pl: Plan) -> list[str]:
     a("print            \"runout: lost $(v_kept-v_natoms) grains at the box edge by step ${now}\"")
     a("")
     a("label            done")
-    a("write_dump       all custom post/final.txt id type radius x y vx vy omegaz modify sort id")
+    a(f"write_dump       {pl.grains} custom post/final.txt id type radius x y vx vy omegaz modify sort id")
     a("print            \"runout: finished at step ${now}\"")
     return deck_lines
 
@@ -643,8 +693,10 @@ def readme_text(stem) -> str:
 
 def names_json(scene, pl: Plan) -> str:
     """The human names behind the deck's derived ids (never written into the deck itself)."""
-    return json.dumps({"scene": scene.name, "walls": {v: k for k, v in pl.ids.items()}}, indent=1,
-                      ensure_ascii=True) + "\n"
+    doc = {"scene": scene.name, "walls": {v: k for k, v in pl.ids.items()}}
+    if pl.nb:       # the atoms after the grains (thermo's `atoms` counts them): the rough base's
+        doc["base_grains"] = int(pl.nb)
+    return json.dumps(doc, indent=1, ensure_ascii=True) + "\n"
 
 
 def write_case(scene, particles, case_dir, seed) -> "Path":
