@@ -86,9 +86,9 @@ class FamilyEngine(ExternalEngine):
         if final.is_symlink():      # a case may come from anyone: its outputs are files in it, not links out
             raise RunoutError(f"{shown(final)}: a symbolic link; a case's outputs are read only as files of its own")
         text = self.case_log(case)  # refuses a linked log too
-        from ..geometry import build
+        from ..geometry import build, roughness
 
-        want, got = len(lf.base_inside(scene, build(scene).base)), self.fixed_atoms(case)
+        want, got = len(roughness.inside_domain(scene, build(scene).base)), self.fixed_atoms(case)
         if want != got:     # the case was written for another floor than the scene's
             raise RunoutError(f"{shown(case)}: its data holds {got} fixed grains of a rough base, the scene's rough "
                               f"base has {want}: the case's inputs are not this scene's")

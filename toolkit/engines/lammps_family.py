@@ -15,7 +15,6 @@ import numpy as np
 
 from .. import physics
 from ..errors import EngineError
-from ..geometry.roughness import Base
 from ..particles import Particles
 from .codegen import deck_number as num
 
@@ -50,30 +49,6 @@ def cap_excess(scene) -> float:
         return 0.0
     z = physics.damping_ratio(mat)
     return physics.pull_impulse(z) / (1.0 + physics.restitution_of(z, True))
-
-
-def base_inside(scene, base):
-    """The rough base's grains whose centres lie inside domain.bounds: LAMMPS reads no atom outside its
-    box, LIGGGHTS' exit checks would take one outside domain.bounds for a grain that left (one outside the
-    domain can touch only a grain leaving it; the engines' ``differences`` say how many)."""
-    if base is None or not len(base):
-        return Base()
-    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
-    k = (base.x > xmin) & (base.x < xmax) & (base.y > ymin) & (base.y < ymax)
-    return Base(base.x[k], base.y[k], base.r[k], base.mu[k], base.owner[k])
-
-
-def base_friction(scene, grains=None, wall=None):
-    """The Coulomb coefficient of a grain on a rough base's fixed grain: ``wall`` (a wall friction after a
-    drop: the base is the bed) if given, else ``grains`` (the grains' after a drop; None: the scene's)
-    where the base has no friction of its own, else the base's own -- the reference's rule
-    (Simulation.set_friction). ``grains`` may be a deck variable's reference (``${friction}``)."""
-    if wall is not None:
-        return wall
-    rough = [c.roughness for c in scene.slope if c.roughness is not None]
-    if all(r.is_grains for r in rough):
-        return scene.material.friction if grains is None else grains
-    return float(rough[0].friction_with(scene.material))
 
 
 def data_text(title: str, particles, types, rho, box) -> str:

@@ -61,3 +61,28 @@ def build_base(scene, chains, owners) -> Base:
         return Base()
     return Base(np.concatenate(xs), np.concatenate(ys), np.concatenate(rs), np.concatenate(mus),
                 np.concatenate(own))
+
+
+def inside_domain(scene, base):
+    """The rough base's grains whose centres lie inside domain.bounds: what the external engines lay (LAMMPS
+    reads no atom outside its box, LIGGGHTS' exit checks and YADE's DomainLimiter would take one outside
+    domain.bounds for a grain that left; one outside the domain can touch only a grain leaving it, and the
+    engines' ``differences`` say how many are left out)."""
+    if base is None or not len(base):
+        return Base()
+    (xmin, ymin), (xmax, ymax) = scene.domain.bounds
+    k = (base.x > xmin) & (base.x < xmax) & (base.y > ymin) & (base.y < ymax)
+    return Base(base.x[k], base.y[k], base.r[k], base.mu[k], base.owner[k])
+
+
+def friction_on_base(scene, grains=None, wall=None):
+    """The Coulomb coefficient of a grain on a rough base's fixed grain: ``wall`` (a wall friction after a
+    drop: the base is the bed) if given, else ``grains`` (the grains' after a drop; None: the scene's)
+    where the base has no friction of its own, else the base's own -- the reference's rule
+    (Simulation.set_friction). ``grains`` may be a deck variable's reference (``${friction}``)."""
+    if wall is not None:
+        return wall
+    rough = [c.roughness for c in scene.slope if c.roughness is not None]
+    if all(r.is_grains for r in rough):
+        return scene.material.friction if grains is None else grains
+    return float(rough[0].friction_with(scene.material))

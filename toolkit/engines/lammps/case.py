@@ -59,6 +59,7 @@ from ... import __version__, physics
 from ...fileio import atomic_write_text
 from ...particles import Particles
 from ...geometry import build as build_geometry
+from ...geometry import roughness
 from ...geometry.roughness import Base
 from .. import lammps_family
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
@@ -196,7 +197,7 @@ def plan(scene, particles) -> Plan:
                 near=near_groups(geometry, pieces, margin,
                                  geometry.owners.index(scene.release.wall) if scene.release.kind == "gate" else -1),
                 margin=margin, move_limit=move, g=g, rest=physics.rest_rule(scene, rmin, rmax, sch),
-                base=lammps_family.base_inside(scene, geometry.base))
+                base=roughness.inside_domain(scene, geometry.base))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -255,7 +256,7 @@ def differences(scene, particles=None) -> list[str]:
                    "replaced and the grain-wall tangential springs restart from zero (grain-grain ones are kept)")
     base = build_geometry(scene).base
     if len(base):
-        out_of_box = len(base) - len(lammps_family.base_inside(scene, base))
+        out_of_box = len(base) - len(roughness.inside_domain(scene, base))
         if out_of_box:
             out.append(f"rough base: {out_of_box} of its {len(base)} fixed grains lie outside domain.bounds and are "
                        "left out (LAMMPS reads no atom outside its box); only a grain leaving the domain could "
@@ -435,7 +436,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("pair_style       granular")
     a(f"pair_coeff       * * {model_words(scene, pl, '${friction}')}")
     if pl.nb:
-        a(f"pair_coeff       1 2 {model_words(scene, pl, lammps_family.base_friction(scene, '${friction}'))}")
+        a(f"pair_coeff       1 2 {model_words(scene, pl, roughness.friction_on_base(scene, '${friction}'))}")
     a("")
     a("# ---- 4. walls")
     for pc in pl.pieces:
@@ -594,7 +595,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
             a(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
         if pl.nb and (rel.friction is not None or wall_friction_after is not None):
             # the base is the bed: the wall friction after the drop sets it, or the grains' where it follows them
-            mub = lammps_family.base_friction(scene, rel.friction, wall_friction_after)
+            mub = roughness.friction_on_base(scene, rel.friction, wall_friction_after)
             a(f"pair_coeff       1 2 {model_words(scene, pl, mub)}")
         if wall_friction_after is not None:
             for k, pc in enumerate(pl.pieces):

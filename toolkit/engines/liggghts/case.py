@@ -23,6 +23,7 @@ import numpy as np
 
 from ... import __version__, physics
 from ...geometry import build as build_geometry
+from ...geometry import roughness
 from ...geometry.roughness import Base
 from ...geometry.segments import write_stl
 from ...fileio import atomic_write_text
@@ -84,7 +85,7 @@ def atom_types(scene, particles, geometry) -> Types:
     rep = np.sqrt(lo * hi)  # geometric middle: the largest ratio either way is smallest
     walls = {o: k + 1 + j for j, o in enumerate(geometry.owners)}
     n = k + len(walls)
-    base = len(lammps_family.base_inside(scene, geometry.base)) > 0
+    base = len(roughness.inside_domain(scene, geometry.base)) > 0
     return Types(ptype=b + 1, rep_mass=rep, lo=lo, hi=hi, wall_type=walls, n=n + base, base_type=n + 1 if base else 0)
 
 
@@ -123,7 +124,7 @@ def pair_tables(scene, types: Types, geometry, friction=None, wall_friction=None
         # a grain on a base grain: the base's atoms weigh BASE_MASS_FACTOR x their grains, so LIGGGHTS' m_eff
         # is the grain's own (to 1e-12), as at a wall; the base's friction by the reference's rule
         w = types.base_type - 1
-        mub = lammps_family.base_friction(scene, friction, wall_friction)
+        mub = roughness.friction_on_base(scene, friction, wall_friction)
         for a in range(k):
             gn[a, w] = gn[w, a] = physics.dashpot(scene, m[a]) / m[a]
             fr[a, w] = fr[w, a] = mub
@@ -269,7 +270,7 @@ def plan(scene, particles) -> Plan:
                 z_half=z_half, z_box=z_box, skin=physics.neighbour_skin(float(r.min()), rmax),
                 margin=exits.margin(scene, rmax), rmin=float(r.min()),
                 rest=physics.rest_rule(scene, float(r.min()), rmax, sched),
-                base=lammps_family.base_inside(scene, geometry.base),
+                base=roughness.inside_domain(scene, geometry.base),
                 rough=tuple(c.roughness for c in scene.slope if c.roughness is not None))
 
 
