@@ -209,22 +209,28 @@ def test_a_bad_roughness_is_a_named_error(tmp_path, rough, words):
 
 
 BUILDERS = [n for n in engines.names() if engines.get(n).rough_base]
+# every engine that builds a base, YADE in both its models
+BUILDS = [(n, {}) for n in BUILDERS] + ([("yade", {"model": "native"})] if "yade" in BUILDERS else [])
 
 
-@pytest.fixture(params=BUILDERS)
+@pytest.fixture(params=BUILDS, ids=lambda b: "-".join([b[0], *b[1].values()]))
 def rough_engine(request):
-    """Each engine that builds a rough base, in turn; skipped, saying why, only where it is not installed."""
-    why = engines.get(request.param).unavailable()
+    """Each engine that builds a rough base (and its options), in turn; skipped, saying why, only where it
+    is not installed."""
+    name, options = request.param
+    why = engines.get(name).unavailable()
     if why is not None:
-        pytest.skip(f"engine '{request.param}' not available: {why}")
-    return request.param
+        pytest.skip(f"engine '{name}' not available: {why}")
+    return name, options
 
 
 def pocket_run(folder, engine, theta_deg, seconds=0.5):
-    """The pocket grain of ``stepped_in_pocket`` run in ``engine`` instead: (start (x, y), final grains)."""
+    """The pocket grain of ``stepped_in_pocket`` run in ``engine`` (a name, or (name, options)) instead:
+    (start (x, y), final grains)."""
+    engine, options = (engine, {}) if isinstance(engine, str) else engine
     x, y = pocket(rough_scene(folder, [(0.0, 0.0, R)], theta_deg=theta_deg))
     sc = rough_scene(folder, [(x, y, R)], theta_deg=theta_deg, duration=seconds)
-    info = engines.simulate(engine, sc, folder / engine, progress=False)
+    info = engines.simulate(engine, sc, folder / engine, progress=False, **options)
     assert info["status"] == "ok", info["message"]
     return (x, y), results.read(folder / engine).final
 
@@ -250,8 +256,9 @@ def test_every_engine_rebounds_a_grain_from_a_base_grain_as_from_a_wall(tmp_path
     sc = rough_scene(tmp_path, [(0.0, 0.0, R)], gravity=0.0)
     bx = float(build(sc).base.x[20])
     sc = rough_scene(tmp_path, [(bx, RB + R + 0.0002, R, 0.0, -0.1)], gravity=0.0, duration=0.02)
-    engines.simulate(rough_engine, sc, tmp_path / rough_engine, progress=False)
-    final = results.read(tmp_path / rough_engine).final
+    name, options = rough_engine
+    engines.simulate(name, sc, tmp_path / name, progress=False, **options)
+    final = results.read(tmp_path / name).final
     assert len(final) == 1 and final.vy[0] / 0.1 == pytest.approx(0.5, abs=0.03) and abs(final.vx[0]) < 1e-9
 
 
@@ -260,7 +267,8 @@ def test_a_rough_base_run_writes_only_the_grains_in_every_engine(tmp_path, rough
     sc = rough_scene(tmp_path, [(0.0, 0.0, R)])
     x, y = pocket(sc)
     sc = rough_scene(tmp_path, [(x, y, R), (x + SPACING, y, R)], duration=0.05)
-    info = engines.simulate(rough_engine, sc, tmp_path / "run", progress=False)
+    name, options = rough_engine
+    info = engines.simulate(name, sc, tmp_path / "run", progress=False, **options)
     res = results.read(tmp_path / "run")
     assert info["status"] == "ok" and info["n_particles"] == 2 and len(res.final) == 2 and info["lost"] == 0
 

@@ -45,7 +45,7 @@ import runout_yade_common as common  # noqa: E402
 from runout_yade_common import monitor  # noqa: E402,F401 (the PyRunners' command)
 
 P = common.open_scene("exact")
-GRAINS, SEGMENTS, N = common.GRAINS, common.SEGMENTS, common.N
+GRAINS, SEGMENTS, N, BASE = common.GRAINS, common.SEGMENTS, common.N, common.BASE
 
 # ---------------------------------------------------------------------------------------------------
 # materials: one for the grains, one per wall (its own friction)
@@ -66,12 +66,16 @@ def viscel(mu, label):
 
 GRAIN_MAT = O.materials.append(viscel(P.FRICTION, "grains"))
 WALL_MAT = [O.materials.append(viscel(mu, "wall:" + name)) for name, mu in zip(P.WALL_NAMES, P.WALL_FRICTION)]
+# a rough base's fixed grains: one material, the grain-base coefficient (a sphere pair: the law's own kn, ks)
+BASE_MAT = O.materials.append(viscel(P.BASE_FRICTION, "base")) if BASE else None
 
 
-def friction_table(mu_grains, mu_walls):
+def friction_table(mu_grains, mu_walls, mu_base=None):
     """Friction angle per pair of material ids, for Ip2's frictAngle MatchMaker."""
     pairs = [(GRAIN_MAT, GRAIN_MAT, math.atan(mu_grains))]
     pairs += [(GRAIN_MAT, m, math.atan(mu)) for m, mu in zip(WALL_MAT, mu_walls)]
+    if BASE_MAT is not None:
+        pairs.append((GRAIN_MAT, BASE_MAT, math.atan(mu_base)))
     return MatchMaker(matches=pairs, algo="val", val=math.atan(mu_grains))
 
 
@@ -83,6 +87,8 @@ def friction_table(mu_grains, mu_walls):
 KEEP = []
 for row in GRAINS:
     b = common.grain(row, GRAIN_MAT)
+    if BASE:
+        b.groupMask = 1 | common.BASE_BIT      # walls keep 1: grain-wall, grain-base, never base-wall
     O.bodies.append(b)
     KEEP.append(b)
 
@@ -92,7 +98,13 @@ for wall, x0, y0, x1, y1 in SEGMENTS:
     WALL_BODIES[int(wall)].append(O.bodies.append(b))
     KEEP.append(b)
 
-NB, STATES, MASS, INV_I, RADIUS, WALL_OF = common.bodies(WALL_BODIES)
+BASE_BODIES = []
+for row in BASE:
+    b = common.base_sphere(row, BASE_MAT)
+    BASE_BODIES.append(O.bodies.append(b))
+    KEEP.append(b)
+
+NB, STATES, MASS, INV_I, RADIUS, WALL_OF = common.bodies(WALL_BODIES, base_bodies=BASE_BODIES)
 
 # ---------------------------------------------------------------------------------------------------
 # the contact model's per-contact parts (see the header)
@@ -215,22 +227,26 @@ def friction_drop():
     later) and every existing contact."""
     mu = P.FRICTION if P.DROP_FRICTION is None else P.DROP_FRICTION
     walls = list(P.WALL_FRICTION) if P.DROP_WALL_FRICTION is None else [P.DROP_WALL_FRICTION] * len(P.WALL_NAMES)
+    mub = common.base_friction_after() if BASE else None
     O.materials[GRAIN_MAT].frictionAngle = math.atan(mu)
     for m, muw in zip(WALL_MAT, walls):
         O.materials[m].frictionAngle = math.atan(muw)
-    ip2.frictAngle = friction_table(mu, walls)
+    if BASE_MAT is not None:
+        O.materials[BASE_MAT].frictionAngle = math.atan(mub)
+    ip2.frictAngle = friction_table(mu, walls, mub)
     for I in O.interactions:
         if I.phys is None:
             continue
         wall = WALL_OF.get(I.id1, WALL_OF.get(I.id2))
-        I.phys.tangensOfFrictionAngle = mu if wall is None else walls[wall]
+        on_base = I.id1 in common.BASE_IDS or I.id2 in common.BASE_IDS
+        I.phys.tangensOfFrictionAngle = mub if on_base else mu if wall is None else walls[wall]
 
 
 # ---------------------------------------------------------------------------------------------------
 # engines
 
 O.dt = P.DT
-O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION)) + [
+O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION, P.BASE_FRICTION)) + [
     PyRunner(command="contact_model()", iterPeriod=1, initRun=True, dead=not (P.VISCOUS or P.MU_R > 0.0),
              label="contacts"),
     common.motion_engine(),

@@ -112,8 +112,14 @@ def differences(scene, particles=None, model: str = "exact") -> list[str]:
     """What YADE's ``model`` (exact | native) does not reproduce exactly for ``scene`` (empty: nothing)."""
     from ..geometry import build
 
+    from ..geometry import roughness
+
     g = build(scene)
     out = _wall_differences(scene, g)
+    left = len(g.base) - len(roughness.inside_domain(scene, g.base))
+    if left:
+        out.append(f"rough base: {left} of its {len(g.base)} fixed grains lie outside domain.bounds and are left out "
+                   "(YADE's DomainLimiter would delete them); only a grain leaving the domain could touch them")
     if model == "native":
         return out + yade_native.differences(scene, particles)
     return out
@@ -229,6 +235,15 @@ def parameters(scene, particles, seed) -> dict:
         ("REST_AFTER", int(rest.after_step), "steps: the rest rule starts after this step"),
         ("MAX_OVERLAP", float(MAX_OVERLAP), "largest overlap / mean radius before the run stops as unstable"),
     ]
+    if len(g.base):
+        from ..geometry import roughness
+
+        rel = scene.release
+        rows += [("BASE_FRICTION", float(roughness.friction_on_base(scene)),
+                  "the Coulomb coefficient of a grain on a rough base's fixed grain (base.txt)"),
+                 ("DROP_BASE_FRICTION", float(roughness.friction_on_base(scene, rel.friction, rel.wall_friction))
+                  if drop >= 0 and (rel.friction is not None or rel.wall_friction is not None) else None,
+                  "the same after the drop (null: unchanged)")]
     native, native_about = yade_native.parameters(scene, particles)
     check = "steps between NaN / overlap / leak checks"
     about = {key: what for key, _, what in rows} | {"CHECK": check} | native_about
@@ -277,6 +292,13 @@ def write(scene, particles, case_dir, seed, model: str | None = None, bundle: bo
     for s, o in zip(g.seg, g.seg_owner):
         lines.append(" ".join([str(int(o))] + [_f(v) for v in s]))
     atomic_write_text(case / "walls.txt", "\n".join(lines) + "\n")
+    from ..geometry import roughness
+
+    base = roughness.inside_domain(scene, g.base)
+    if len(base):       # a rough base's fixed grains (only where the scene has one: other cases stay as they are)
+        lines = ["# x y r   (SI; one fixed grain of the rough base per line: never moved, of infinite mass)"]
+        lines += [" ".join(_f(v) for v in row) for row in zip(base.x, base.y, base.r)]
+        atomic_write_text(case / "base.txt", "\n".join(lines) + "\n")
     atomic_write_text(case / "parameters.json", json_text(parameters(scene, particles, seed)))
     atomic_write_text(case / "README.md", _readme(scene, particles, seed, model, bundle))
     if bundle:
@@ -334,7 +356,11 @@ def read_frame_txt(path: Path):
         head = fh.readline().split()
         if len(head) >= 5 and head[1] == "step":
             step, t = int(head[2]), float(head[4])
-    data = np.loadtxt(path, comments="#", ndmin=2)
+    import warnings
+
+    with warnings.catch_warnings():     # a frame of no grains (every one left) is a frame, not a warning
+        warnings.simplefilter("ignore", UserWarning)
+        data = np.loadtxt(path, comments="#", ndmin=2)
     if data.size == 0:
         data = np.zeros((0, 7))
     ids = data[:, 0].astype(int)
@@ -372,6 +398,8 @@ class Yade(ExternalEngine):
                               for_inputs=True),)
     write_options = ("model",)
     program = PROGRAM
+
+    rough_base = True       # fixed spheres of infinite mass (base.txt; the runners' base_bodies)
 
     def differences(self, scene, particles=None, model=None) -> list[str]:
         return differences(scene, particles, check_model(model))

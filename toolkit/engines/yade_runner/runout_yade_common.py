@@ -41,6 +41,8 @@ SCENE_KEYS = ("NAME", "SHAPE", "DENSITY", "KN", "KT", "VISCOUS", "ZETA", "C0", "
               "SAMPLE", "DROP_STEP", "DROP_FRICTION", "DROP_WALL_FRICTION", "REST_FRACTION", "REST_SPEED",
               "REST_WINDOW", "REST_AFTER", "MAX_OVERLAP")
 MODEL_KEYS = {"exact": ("CHECK",), "native": ("CHECK", "EN", "WALL_CLASSES", "OMEGA_C")}
+# a rough base's (only where the scene has one, with base.txt beside: null otherwise)
+BASE_KEYS = ("BASE_FRICTION", "DROP_BASE_FRICTION")
 # what a yade-batch table may set beside `scene` and `out`: the coefficients that change no derived number
 # (the time step, the dashpots and the masses follow from the others). MU_R is not one: the native model's
 # OMEGA_C keeps its viscous rolling torque stable for the scene's own mu_r only, and the exact model's
@@ -109,6 +111,8 @@ def parameters(case, model):
             if key not in block:
                 fail("%s: '%s' has no %s" % (path, section, key))
             values[key] = block[key]
+    for key in BASE_KEYS:
+        values[key] = data["scene"].get(key)
     # JSON has no infinity: null is "no speed limit" in the rest rule
     values["REST_SPEED"] = float("inf") if values["REST_SPEED"] is None else values["REST_SPEED"]
     return SimpleNamespace(**values)
@@ -134,16 +138,20 @@ def read_table(case, name):
 
 CASE = OUT = P = None
 FLAGS = set()
-GRAINS, SEGMENTS, N = [], [], 0
+GRAINS, SEGMENTS, N, BASE = [], [], 0, []
+# groupMask bits of a rough base (see base_sphere): grains carry BASE_BIT, the base BASE_BIT | BASE_SELF, and the
+# collider's avoidSelfInteractionMask = BASE_SELF keeps two base grains apart; the walls carry neither
+BASE_BIT, BASE_SELF = 1 << 28, 1 << 29
 # set by bodies(), once the runner has made them
 STATES, MASS, INV_I, RADIUS, WALL_OF, WALL_BODIES = [], [], [], [], {}, []
+BASE_IDS = set()    # the body ids of the rough base's fixed grains
 KINETIC = []
 
 
 def open_scene(model, flags=()):
     """Read the scene folder given on the command line for ``model`` (exact | native); returns its
     numbers (P). ``flags``: the --options the runner understands (the ones given are in FLAGS)."""
-    global CASE, OUT, FLAGS, P, GRAINS, SEGMENTS, N, ACTIVE_SEGMENTS, SEGMENT_WALL
+    global CASE, OUT, FLAGS, P, GRAINS, SEGMENTS, N, ACTIVE_SEGMENTS, SEGMENT_WALL, BASE
     CASE, OUT, FLAGS = arguments(model, flags)
     P = parameters(CASE, model)
     for key, value in TABLE.items():
@@ -151,6 +159,10 @@ def open_scene(model, flags=()):
         print("RUNOUT-TABLE %s = %r (from the yade-batch table, over parameters.json)" % (key, value))
     GRAINS = read_table(CASE, "particles.txt")     # x y r vx vy omega mass inertia
     SEGMENTS = read_table(CASE, "walls.txt")       # wall x0 y0 x1 y1
+    # a rough base's fixed grains, x y r (none without base.txt)
+    BASE = read_table(CASE, "base.txt") if os.path.isfile(os.path.join(CASE, "base.txt")) else []
+    if BASE and P.BASE_FRICTION is None:
+        fail("%s: base.txt beside a parameters.json with no BASE_FRICTION" % CASE)
     N = len(GRAINS)
     if not N:
         fail("%s: particles.txt holds no grains" % CASE)
@@ -162,15 +174,19 @@ def open_scene(model, flags=()):
     return P
 
 
-def bodies(wall_bodies, kinetic_energy=None):
+def bodies(wall_bodies, kinetic_energy=None, base_bodies=()):
     """The grains' bookkeeping once a runner made the bodies (grains 0..N-1, then its wall boxes,
-    wall_bodies[k]: the ids of wall k's boxes): (NB, STATES, MASS, INV_I, RADIUS, WALL_OF).
-    ``kinetic_energy``: the runner's own sum (J), if not the Python loop below."""
+    wall_bodies[k]: the ids of wall k's boxes, and a rough base's fixed grains, base_bodies: their ids, in
+    the order of base.txt): (NB, STATES, MASS, INV_I, RADIUS, WALL_OF). ``kinetic_energy``: the runner's own
+    sum (J), if not the Python loop below."""
     nb = len(O.bodies)
     STATES.extend(b.state for b in O.bodies)                       # kept: still readable after a deletion
-    MASS.extend([row[6] for row in GRAINS] + [0.0] * (nb - N))     # 0: a wall (infinitely heavy)
+    MASS.extend([row[6] for row in GRAINS] + [0.0] * (nb - N))     # 0: a wall or a base grain (infinitely heavy)
     INV_I.extend([1.0 / row[7] for row in GRAINS] + [0.0] * (nb - N))
     RADIUS.extend([row[2] for row in GRAINS] + [0.0] * (nb - N))
+    for bid, row in zip(base_bodies, BASE):
+        RADIUS[bid] = row[2]                                       # a base grain's radius: the rolling arm
+        BASE_IDS.add(bid)
     WALL_OF.update({bid: k for k, ids in enumerate(wall_bodies) for bid in ids})
     WALL_BODIES.extend(wall_bodies)
     KINETIC.append(kinetic_energy or python_kinetic_energy)
@@ -184,6 +200,20 @@ def wall_box(x0, y0, x1, y1, material):
     angle = math.atan2(y1 - y0, x1 - x0)
     return box(center=(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0), extents=(0.5 * length, P.WALL_HALF_THICKNESS, P.Z_HALF),
                orientation=Quaternion((0, 0, 1), angle), fixed=True, material=material)
+
+
+def base_sphere(row, material):
+    """A rough base's fixed grain (x y r of base.txt): a Sphere that never moves, of infinite mass for the
+    contact law (a runner sets its mass), meeting the grains only (groupMask: see BASE_BIT)."""
+    x, y, r = row
+    b = sphere((x, y, 0.0), r, material=material, fixed=True)
+    b.groupMask = BASE_BIT | BASE_SELF
+    return b
+
+
+def base_friction_after():
+    """The base's coefficient after a friction drop (the reference's rule, written by runout)."""
+    return P.BASE_FRICTION if P.DROP_BASE_FRICTION is None else P.DROP_BASE_FRICTION
 
 
 def grain(row, material):
@@ -370,10 +400,10 @@ def monitor(k=None):
 def contact_engines(friction):
     """The engines both models run before the motion: forces reset, the collider, and ViscoelasticPM's
     interaction loop; ``friction``: the runner's frictAngle MatchMaker (Ip2, labelled ip2, is what the
-    friction drop changes)."""
+    friction drop changes). Two grains of a rough base never meet (avoidSelfInteractionMask)."""
     return [
         ForceResetter(),
-        InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Box_Aabb()]),
+        InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Box_Aabb()], avoidSelfInteractionMask=BASE_SELF if BASE else 0),
         InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Box_Sphere_ScGeom()],
                         [Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=friction, label="ip2")],
                         [Law2_ScGeom_ViscElPhys_Basic()]),

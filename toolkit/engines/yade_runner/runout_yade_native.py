@@ -47,7 +47,7 @@ import runout_yade_common as common  # noqa: E402
 from runout_yade_common import monitor  # noqa: E402,F401 (the PyRunners' command)
 
 P = common.open_scene("native", flags=("--vtk",))
-GRAINS, SEGMENTS, N = common.GRAINS, common.SEGMENTS, common.N
+GRAINS, SEGMENTS, N, BASE = common.GRAINS, common.SEGMENTS, common.N, common.BASE
 OUT = common.OUT
 VTK = "--vtk" in common.FLAGS
 O.trackEnergy = True
@@ -78,11 +78,20 @@ WALL_MATS = [[O.materials.append(ViscElMat(young=P.KN / math.sqrt(lo * hi), pois
              for name, mu in zip(P.WALL_NAMES, P.WALL_FRICTION)]
 
 
-def friction_table(mu_grains, mu_walls):
+# a rough base's fixed grains: one material per base radius, made as a grain's (young = KN/r: kn = KN with any
+# grain, in series), its rolling mR as a grain's (the pair's mR = MU_R*r_eff/OMEGA_C)
+BASE_MATS = {r: O.materials.append(ViscElMat(young=P.KN / r, poisson=P.KT / P.KN, en=P.EN, et=1.0,
+                                             frictionAngle=math.atan(P.BASE_FRICTION), density=P.DENSITY,
+                                             mR=P.MU_R * r / (2.0 * P.OMEGA_C), mRtype=1, label="base:%r" % r))
+             for r in sorted({row[2] for row in BASE})}
+
+
+def friction_table(mu_grains, mu_walls, mu_base=None):
     """Friction angle per pair of material ids, for Ip2's frictAngle MatchMaker: grain pairs take
     mu_grains (the fallback value); a grain meets only the walls' copies of its own radius class."""
     pairs = [(GRAIN_MATS[i], WALL_MATS[w][GRAIN_CLASS[i]], math.atan(mu))
              for w, mu in enumerate(mu_walls) for i in range(N)]
+    pairs += [(GRAIN_MATS[i], m, math.atan(mu_base)) for m in BASE_MATS.values() for i in range(N)]
     return MatchMaker(matches=pairs, algo="val", val=math.atan(mu_grains))
 
 
@@ -95,7 +104,7 @@ def friction_table(mu_grains, mu_walls):
 KEEP = []       # Python keeps every body it made: see the exact runner (a C++ deletion must not free it)
 for row, mat, c in zip(GRAINS, GRAIN_MATS, GRAIN_CLASS):
     b = common.grain(row, mat)
-    b.groupMask = 1 | (2 << c)
+    b.groupMask = 1 | (2 << c) | (common.BASE_BIT if BASE else 0)
     O.bodies.append(b)
     KEEP.append(b)
 
@@ -111,7 +120,15 @@ for wall, x0, y0, x1, y1 in SEGMENTS:
         KEEP.append(b)
 
 
-NB, STATES, MASS, INV_I, RADIUS, WALL_OF = common.bodies(WALL_BODIES, kinetic_energy=utils.kineticEnergy)
+BASE_BODIES = []
+for row in BASE:
+    b = common.base_sphere(row, BASE_MATS[row[2]])
+    b.state.mass = WALL_MASS          # Ip2's reduced mass of a grain-base contact is then the grain's own
+    BASE_BODIES.append(O.bodies.append(b))
+    KEEP.append(b)
+
+NB, STATES, MASS, INV_I, RADIUS, WALL_OF = common.bodies(WALL_BODIES, kinetic_energy=utils.kineticEnergy,
+                                                         base_bodies=BASE_BODIES)
 
 
 def friction_drop():
@@ -119,12 +136,14 @@ def friction_drop():
     existing contact."""
     mu = P.FRICTION if P.DROP_FRICTION is None else P.DROP_FRICTION
     walls = list(P.WALL_FRICTION) if P.DROP_WALL_FRICTION is None else [P.DROP_WALL_FRICTION] * len(P.WALL_NAMES)
-    ip2.frictAngle = friction_table(mu, walls)
+    mub = common.base_friction_after() if BASE else None
+    ip2.frictAngle = friction_table(mu, walls, mub)
     for I in O.interactions:
         if I.phys is None:
             continue
         wall = WALL_OF.get(I.id1, WALL_OF.get(I.id2))
-        I.phys.tangensOfFrictionAngle = mu if wall is None else walls[wall]
+        on_base = I.id1 in common.BASE_IDS or I.id2 in common.BASE_IDS
+        I.phys.tangensOfFrictionAngle = mub if on_base else mu if wall is None else walls[wall]
 
 
 ENERGY_ROWS = []
@@ -144,7 +163,7 @@ def yade_energy():
 # engines
 
 O.dt = P.DT
-O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION)) + [
+O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION, P.BASE_FRICTION)) + [
     common.motion_engine(),
 ] + common.after_motion_engines() + [
     PyRunner(command="yade_energy()", iterPeriod=P.OUT_EVERY, firstIterRun=P.OUT_EVERY - 1, label="energy"),
