@@ -297,16 +297,45 @@ def test_the_lammps_deck_gives_the_base_its_own_friction_and_the_drop_its_rule(t
     assert " 0.4" in pairs[0].split("linear_history")[1] and " 0.1" in pairs[1].split("linear_history")[1]
 
 
-def test_engines_without_a_rough_base_refuse_it_by_name_before_any_work(tmp_path):
-    # a scene they would run as another scene (a smooth floor) is refused, never run with it hidden
+@pytest.mark.parametrize("wall, after", [(None, 0.4), (0.1, 0.1)])
+def test_every_writer_gives_the_base_its_own_friction_and_the_drop_its_rule(tmp_path, wall, after):
+    # the grain-base coefficient as the reference sets it: the base's own 0.4, kept when the grains' drops
+    # to 0.2, the wall friction when the drop gives one -- in LIGGGHTS' type tables and YADE's parameters
+    from toolkit.engines import yade
+    from toolkit.engines.liggghts import case as gcase
+    from toolkit.geometry import build as build_geometry
+
+    rough = f"{{ radius = {RB!r}, spacing = {SPACING!r}, friction = 0.4 }}"
+    drop = '[release]\nkind = "friction_drop"\nat = 0.01\nfriction = 0.2\n' + (f"wall_friction = {wall!r}\n" if wall else "")
+    rough_scene(tmp_path, [(0.05, 0.003, R)], friction=0.5, roughness=rough, duration=0.05)
+    text = (tmp_path / "scene.toml").read_text().replace("[packing]", drop + "[packing]")
+    (tmp_path / "scene.toml").write_text(text)
+    sc = scene_mod.load(tmp_path / "scene.toml")
+    parts = packing.initial(sc)
+    pl = gcase.plan(sc, parts)
+    b = pl.types.base_type - 1
+    before = gcase.pair_tables(sc, pl.types, build_geometry(sc))["coefficientFriction"]
+    drop_ = gcase.pair_tables(sc, pl.types, build_geometry(sc), sc.release.friction,
+                              sc.release.wall_friction)["coefficientFriction"]
+    assert before[0, b] == 0.4 and drop_[0, b] == after and drop_[0, 0] == 0.2
+    scene_p = yade.parameters(sc, parts, 1)["scene"]
+    assert scene_p["BASE_FRICTION"] == 0.4 and scene_p["DROP_BASE_FRICTION"] == after
+
+
+def test_every_shipped_engine_builds_a_rough_base():
+    # the four engines read the same fixed grains: a comparison on a rough floor compares like with like
+    assert set(BUILDERS) == set(engines.names())
+
+
+def test_an_engine_without_a_rough_base_refuses_it_by_name_before_any_work(tmp_path, monkeypatch):
+    # a scene it would run as another scene (a smooth floor) is refused, never run with it hidden; the
+    # fake engine of tests/fake_engine.py builds none
+    monkeypatch.setitem(engines.REGISTRY, "fake", "fake_engine")
     sc = rough_scene(tmp_path, [(0.05, 0.003, R)])
-    assert engines.get("ref").refuses(sc) is None
-    for name in (n for n in engines.names() if n not in BUILDERS):
-        assert "rough base" in engines.get(name).refuses(sc)
-        if engines.get(name).unavailable() is None:
-            with pytest.raises(EngineError, match="does not build a rough base"):
-                engines.simulate(name, sc, tmp_path / name, progress=False)
-            assert not (tmp_path / name).exists()
+    assert "rough base" in engines.get("fake").refuses(sc)
+    with pytest.raises(EngineError, match="does not build a rough base"):
+        engines.simulate("fake", sc, tmp_path / "fake", progress=False)
+    assert not (tmp_path / "fake").exists()
 
 
 def test_a_scene_without_roughness_has_no_base():
