@@ -295,6 +295,8 @@ def test_cache_cut_at_a_row_boundary_is_rebuilt_with_a_note(tmp_path, monkeypatc
     (lambda rows: rows[0].__setitem__(2, "-0.01"), "on the other side of a wall"),      # y: below the floor
     (lambda rows: rows[0].__setitem__(1, "5.0"), "outside domain.bounds"),               # x
     (lambda rows: rows[0].__setitem__(3, "0.0025001"), "radii that are not the generated packing's"),
+    # a grain lifted straight up into the air above the column, crossing nothing: at rest on nothing
+    (lambda rows: (rows[0].__setitem__(1, "0.02"), rows[0].__setitem__(2, "0.13")), "alone in space"),
 ])
 def test_a_forged_cache_with_a_valid_checksum_is_settled_again(tmp_path, monkeypatch, counted_settling, capsys,
                                                                forge, words):

@@ -245,7 +245,39 @@ def implausible(scene, seed: int, p: Particles) -> str | None:
     crossed = _paths_crossing(np.stack([start.x[idx], start.y[idx]], 1), np.stack([p.x, p.y], 1), seg)
     if crossed >= 0:
         return f"has grain {crossed} on the other side of a wall from where it was generated"
+    alone = unsupported(scene, p)
+    if alone >= 0:
+        return (f"has grain {alone} alone in space, farther than its radius from every grain and wall: settling "
+                "leaves every grain resting on something")
     return None
+
+
+def unsupported(scene, p: Particles) -> int:
+    """The first grain of a packing at rest that touches nothing within its own radius -- no grain, no
+    base grain, no wall -- or -1. Settling ends at rest, so every grain rests on something (a rattler in
+    its cage is within a fraction of a radius of its neighbours); a grain floating far below an open floor
+    end, say, was not put there by settling (1 m/s^2 of gravity settles nothing: no such check then)."""
+    if len(p) == 0 or not np.hypot(*scene.gravity) > 0:
+        return -1
+    from scipy.spatial import cKDTree
+
+    from .geometry import build
+    from .geometry.start import nearest_wall
+
+    g = build(scene)
+    x, y, r = (np.asarray(v, float) for v in (p.x, p.y, p.r))
+    bx, by, br = (np.concatenate([v, getattr(g.base, k)]) for v, k in ((x, "x"), (y, "y"), (r, "r")))
+    gap = np.full(len(x), np.inf)
+    if len(bx) > 1:
+        # the nearest few centres hold every grain touching this one (at most 6 of equal size in 2D); a gap
+        # farther than the radius is what is looked for, so a bigger grain just past them changes nothing
+        k = min(13, len(bx))
+        d, j = cKDTree(np.stack([bx, by], 1)).query(np.stack([x, y], 1), k=k)
+        g_ij = d[:, 1:] - r[:, None] - br[j[:, 1:]]
+        gap = g_ij.min(axis=1)
+    walls = nearest_wall(g, p, reach=2.0 * float(r.max()))[0] - r if g.n_segments else np.full(len(x), np.inf)
+    alone = np.flatnonzero((gap > r) & (walls > r))
+    return int(alone[0]) if len(alone) else -1
 
 
 def _paths_crossing(a, b, seg, chunk: int = 1 << 21) -> int:

@@ -16,14 +16,14 @@ from .distance import distance_to_segment
 from .enclosure import stray_words, strays
 
 
-def nearest_wall(geometry, particles) -> tuple[np.ndarray, np.ndarray]:
-    """Each grain's distance to the nearest segment within reach of it (m; inf beyond the largest
-    radius in x), and that segment's owner index into ``geometry.owners``."""
+def nearest_wall(geometry, particles, reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Each grain's distance to the nearest segment within reach of it (m; inf beyond ``reach`` in x,
+    default the largest radius), and that segment's owner index into ``geometry.owners``."""
     x, y, r = (np.asarray(v, float) for v in (particles.x, particles.y, particles.r))
     # each segment looks only at the grains whose x is within reach of its own (x sorted once): a
     # million grains on a long slope would otherwise cost grains x segments distances
     order = np.argsort(x, kind="stable")
-    xs, reach = x[order], float(r.max())
+    xs, reach = x[order], float(r.max()) if reach is None else float(reach)
     nearest = np.full(len(x), np.inf)
     owner = np.zeros(len(x), dtype=int)
     for k, s in enumerate(geometry.seg):
