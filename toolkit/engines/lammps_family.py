@@ -15,12 +15,29 @@ import numpy as np
 
 from .. import physics
 from ..errors import EngineError
+from ..geometry.roughness import Base
 from ..particles import Particles
 from .codegen import deck_number as num
 
 THERMO = re.compile(r"^\s*(\d+)\s+(\d+)((?:\s+\S+)+)\s*$")
 LOOP = re.compile(r"Loop time of (\S+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 MARKER = "runout: "
+
+
+class BaseAtoms:
+    """What a LIGGGHTS or LAMMPS plan knows of a rough base (its ``base``: the fixed grains, atoms after
+    the grains): how many, and the group the moving grains are in."""
+    base: Base
+
+    @property
+    def nb(self) -> int:
+        """Fixed grains of the rough base: atoms n+1 .. n+nb."""
+        return len(self.base)
+
+    @property
+    def grains(self) -> str:
+        """The group of the moving grains: ``grains`` beside a rough base, else ``all``."""
+        return "grains" if self.nb else "all"
 
 
 def density_for_mass(scene, r, law: str):

@@ -104,7 +104,7 @@ DECK = "in.runout"    # the deck's name: no scene string names a file either
 
 
 @dataclass
-class Plan:
+class Plan(lammps_family.BaseAtoms):
     """The numbers the deck is made of (also what the runner needs to read it back)."""
     dt: float
     dt_crit: float
@@ -132,16 +132,6 @@ class Plan:
     g: float            # m/s^2, gravity's magnitude
     rest: physics.RestRule  # the at-rest rule
     base: Base = field(default_factory=Base)  # the rough base's fixed grains (len 0: none)
-
-    @property
-    def nb(self) -> int:
-        """Fixed grains of the rough base: atoms n+1 .. n+nb, type 2."""
-        return len(self.base)
-
-    @property
-    def grains(self) -> str:
-        """The group of the moving grains: ``grains`` (type 1) beside a rough base, else ``all``."""
-        return "grains" if self.nb else "all"
 
 
 def rolling_parameters(scene, particles, wall: bool = False) -> tuple:

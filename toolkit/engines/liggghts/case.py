@@ -227,7 +227,7 @@ def differences(scene, particles=None) -> list[str]:
 
 
 @dataclass
-class Plan:
+class Plan(lammps_family.BaseAtoms):
     """The numbers the input script is made of: the shared step schedule and LIGGGHTS' own layout."""
     sched: physics.Schedule
     dim: int
@@ -242,15 +242,6 @@ class Plan:
     rmin: float = 0.0     # m, smallest radius
     base: Base = field(default_factory=Base)  # a rough base's fixed grains (len 0: none)
     rough: tuple = ()     # the scene's rough curves' roughness
-
-    @property
-    def nb(self) -> int:
-        return len(self.base)
-
-    @property
-    def grains(self) -> str:
-        """The group of the moving grains: ``grains`` beside a rough base, else ``all``."""
-        return "grains" if self.nb else "all"
 
     def __getattr__(self, name):   # dt, dt_crit, total, out_every, sample, drop_step
         return getattr(self.sched, name)
