@@ -398,3 +398,21 @@ def test_a_rough_case_run_by_hand_imports_as_its_grains(tmp_path, name):
     imported = json.loads((tmp_path / "imported" / "result.json").read_text())
     assert imported["n_particles"] == 2 and imported["lost"] == 0
     assert (tmp_path / "imported" / "final.csv").read_bytes() == (tmp_path / "runout" / "final.csv").read_bytes()
+
+
+def test_base_grains_that_overlap_each_other_are_never_a_contact(tmp_path, rough_engine):
+    # a spacing below the base diameter (allowed down to half a radius) overlaps neighbouring base grains by
+    # 0.7 of a radius: no engine may count that as a contact (an overlap beyond its limit would stop the
+    # run as unstable); a grain set on the base comes to rest on it
+    spacing = 0.0013
+    rough = f"{{ radius = {RB!r}, spacing = {spacing!r} }}"
+    sc = rough_scene(tmp_path, [(0.0, 0.0, R)], roughness=rough)
+    b = build(sc).base
+    x = 0.5 * (b.x[20] + b.x[21])
+    y = math.sqrt((R + RB) ** 2 - (0.5 * spacing) ** 2) + 0.0001
+    sc = rough_scene(tmp_path, [(x, y, R)], roughness=rough, friction=0.5, duration=0.2)
+    name, options = rough_engine
+    info = engines.simulate(name, sc, tmp_path / name, progress=False, **options)
+    final = results.read(tmp_path / name).final
+    assert info["status"] == "ok", info["message"]
+    assert len(final) == 1 and abs(final.x[0] - x) < 0.01 * R and abs(final.y[0] - (y - 0.0001)) < 0.01 * R
