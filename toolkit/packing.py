@@ -262,7 +262,6 @@ def unsupported(scene, p: Particles) -> int:
     from scipy.spatial import cKDTree
 
     from .geometry import build
-    from .geometry.start import nearest_wall
 
     g = build(scene)
     x, y, r = (np.asarray(v, float) for v in (p.x, p.y, p.r))

@@ -91,11 +91,15 @@ def seeds_or_auto(text: str):
         if sep:
             raise argparse.ArgumentTypeError(f"{shown(text)!r}: expected a number of packings, auto or auto:MAX")
         return seeds(text)
-    if not sep:
-        return ("auto", sequential.MAX_DEFAULT)
+    return ("auto", most_packings(rest) if sep else sequential.MAX_DEFAULT)
+
+
+def most_packings(text: str) -> int:
+    """The most packings per group of a study in rounds: from its first look (3) to MAX_SEEDS."""
+    from ..analysis import sequential
+
     first = sequential.SCHEDULE[0]
-    return ("auto", _integer(rest, first, MAX_SEEDS, f"the most packings of a study in rounds, from its first look "
-                                                     f"({first})"))
+    return _integer(text, first, MAX_SEEDS, f"the most packings of a study in rounds, from its first look ({first})")
 
 
 def processes(text: str) -> int:

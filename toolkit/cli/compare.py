@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import RunoutError
-from .common import load_scene
+from .common import load_scene, most_packings
 
 
 def add(sub):
@@ -32,18 +32,11 @@ def add(sub):
     p.add_argument("--metrics", default=None, metavar="A,B,...",
                    help="the headline family for your question: these metrics are judged under their own Holm "
                         "adjustment and lead the report (default: front_q90, com_travel, h_over_l, deposit_area)")
-    p.add_argument("--sequential", type=_most, default=None, metavar="MAX",
+    p.add_argument("--sequential", type=most_packings, default=None, metavar="MAX",
                    help="judge the runs as a study in rounds of at most MAX packings per group: looks at 3, 5, 8, "
                         "12 ... packings (seed order) each at the alpha it spends (O'Brien-Fleming), a verdict once "
                         "reached standing; the design `runout run --seeds auto:MAX` judges by")
     p.set_defaults(func=main)
-
-
-def _most(text: str) -> int:
-    from ..analysis import sequential
-    from .common import MAX_SEEDS, _integer
-
-    return _integer(text, sequential.SCHEDULE[0], MAX_SEEDS, "the most packings of a study in rounds")
 
 
 def parse_runs(items):

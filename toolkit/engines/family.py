@@ -139,10 +139,11 @@ class FamilyEngine(ExternalEngine):
         ``atoms``: names.json's ``base_grains`` (0 where it says none, or is not what the case wrote)."""
         import json
 
+        from ..fileio import LIMITS, read_regular
         from .codegen import NAMES_FILE
 
-        try:
-            doc = json.loads((Path(case) / NAMES_FILE).read_text())
+        try:       # a case may come from anyone: a regular file of bounded size (a FIFO would hang)
+            doc = json.loads(read_regular(Path(case) / NAMES_FILE, LIMITS["json"]))
         except (OSError, ValueError, RecursionError):
             return 0
         n = doc.get("base_grains") if isinstance(doc, dict) else None

@@ -40,6 +40,14 @@ class BaseAtoms:
         return "grains" if self.nb else "all"
 
 
+def with_base(particles, base) -> Particles:
+    """The atoms of a data file beside a rough base: the grains, then the base's fixed grains at rest."""
+    zero = np.zeros(len(base))
+    return Particles(np.concatenate([particles.x, base.x]), np.concatenate([particles.y, base.y]),
+                     np.concatenate([particles.r, base.r]), np.concatenate([particles.vx, zero]),
+                     np.concatenate([particles.vy, zero]), np.concatenate([particles.omega, zero]))
+
+
 def density_for_mass(scene, r, law: str):
     """Per-grain densities (kg/m^3) that make a read_data file give each grain the scene's mass
     (:func:`toolkit.physics.mass`) under the engine's mass law: ``sphere`` 4/3 pi r^3 rho (LAMMPS in

@@ -116,10 +116,9 @@ def differences(scene, particles=None, model: str = "exact") -> list[str]:
 
     g = build(scene)
     out = _wall_differences(scene, g)
-    left = len(g.base) - len(roughness.inside_domain(scene, g.base))
+    left = roughness.left_out_words(scene, g.base, "YADE's DomainLimiter would delete them")
     if left:
-        out.append(f"rough base: {left} of its {len(g.base)} fixed grains lie outside domain.bounds and are left out "
-                   "(YADE's DomainLimiter would delete them); only a grain leaving the domain could touch them")
+        out.append(left)
     if model == "native":
         return out + yade_native.differences(scene, particles)
     return out

@@ -75,6 +75,22 @@ def inside_domain(scene, base):
     return Base(base.x[k], base.y[k], base.r[k], base.mu[k], base.owner[k])
 
 
+def left_out_words(scene, base, why: str) -> str | None:
+    """The declared difference of an engine that lays only the base grains inside domain.bounds
+    (:func:`inside_domain`); ``why``: the engine's reason, in a few words. None when none is left out."""
+    left = len(base) - len(inside_domain(scene, base))
+    if not left:
+        return None
+    return (f"rough base: {left} of its {len(base)} fixed grains lie outside domain.bounds and are left out "
+            f"({why}); only a grain leaving the domain could touch them")
+
+
+def follows_grains(scene) -> bool:
+    """Whether the rough base's coefficient is the grains' (no roughness.friction given): then a drop of
+    the grains' friction reaches it too."""
+    return all(c.roughness.is_grains for c in scene.slope if c.roughness is not None)
+
+
 def friction_on_base(scene, grains=None, wall=None):
     """The Coulomb coefficient of a grain on a rough base's fixed grain: ``wall`` (a wall friction after a
     drop: the base is the bed) if given, else ``grains`` (the grains' after a drop; None: the scene's)
@@ -82,7 +98,7 @@ def friction_on_base(scene, grains=None, wall=None):
     (Simulation.set_friction). ``grains`` may be a deck variable's reference (``${friction}``)."""
     if wall is not None:
         return wall
-    rough = [c.roughness for c in scene.slope if c.roughness is not None]
-    if all(r.is_grains for r in rough):
+    if follows_grains(scene):
         return scene.material.friction if grains is None else grains
+    rough = [c.roughness for c in scene.slope if c.roughness is not None]
     return float(rough[0].friction_with(scene.material))

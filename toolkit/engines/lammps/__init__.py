@@ -107,8 +107,10 @@ def _names(case: Path, key: str = "walls") -> dict:
     """A table of the case's names file (default: deck wall id -> the scene's wall name)."""
     import json
 
-    try:
-        data = json.loads((case / _case.NAMES_FILE).read_text())
+    from ...fileio import LIMITS, read_regular
+
+    try:       # a case may come from anyone: a regular file of bounded size (a FIFO would hang)
+        data = json.loads(read_regular(case / _case.NAMES_FILE, LIMITS["json"]))
     except (OSError, ValueError, RecursionError):
         return {}
     return data.get(key, {}) if isinstance(data, dict) else {}

@@ -57,7 +57,6 @@ import numpy as np
 
 from ... import __version__, physics
 from ...fileio import atomic_write_text
-from ...particles import Particles
 from ...geometry import build as build_geometry
 from ...geometry import roughness
 from ...geometry.roughness import Base
@@ -246,11 +245,9 @@ def differences(scene, particles=None) -> list[str]:
                    "replaced and the grain-wall tangential springs restart from zero (grain-grain ones are kept)")
     base = build_geometry(scene).base
     if len(base):
-        out_of_box = len(base) - len(roughness.inside_domain(scene, base))
-        if out_of_box:
-            out.append(f"rough base: {out_of_box} of its {len(base)} fixed grains lie outside domain.bounds and are "
-                       "left out (LAMMPS reads no atom outside its box); only a grain leaving the domain could "
-                       "touch them")
+        left = roughness.left_out_words(scene, base, "LAMMPS reads no atom outside its box")
+        if left:
+            out.append(left)
         if physics.epsd(mat) and mat.rolling_damping > 0:
             out.append("rough base: the rolling dashpot of a grain on a base grain is that of a pair of median "
                        "grains (pair_coeff 1 2 takes one gamma_roll); the reference's follows the grain's own "
@@ -297,12 +294,8 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
              "Atoms: id type diameter density x y z; Velocities: id vx vy vz wx wy wz")
     atoms = particles
     if pl.nb:
-        b = pl.base
-        zero = np.zeros(pl.nb)
-        atoms = Particles(np.concatenate([particles.x, b.x]), np.concatenate([particles.y, b.y]),
-                          np.concatenate([r, b.r]), np.concatenate([particles.vx, zero]),
-                          np.concatenate([particles.vy, zero]), np.concatenate([particles.omega, zero]))
-        rho = np.concatenate([rho, lammps_family.density_for_mass(scene, b.r, "sphere")])
+        atoms = lammps_family.with_base(particles, pl.base)
+        rho = np.concatenate([rho, lammps_family.density_for_mass(scene, pl.base.r, "sphere")])
     return lammps_family.data_text(title, atoms, _Types(pl.n, pl.nb), rho,
                                    ((xmin, xmax), (ymin, ymax), (-pl.z_box, pl.z_box)))
 

@@ -27,7 +27,6 @@ from ...geometry import roughness
 from ...geometry.roughness import Base
 from ...geometry.segments import write_stl
 from ...fileio import atomic_write_text
-from ...particles import Particles
 from .. import lammps_family
 from . import exits
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
@@ -166,6 +165,10 @@ def differences(scene, particles=None) -> list[str]:
     """What LIGGGHTS does differently from the reference DEM for this scene (and these radii)."""
     mat = scene.material
     out = []
+    left = roughness.left_out_words(scene, build_geometry(scene).base,
+                                    "the exit checks would take one for a grain that left")
+    if left:
+        out.append(left)
     if particles is not None:
         geometry = build_geometry(scene)
         types = atom_types(scene, particles, geometry)
@@ -241,7 +244,7 @@ class Plan(lammps_family.BaseAtoms):
     margin: float = 0.0   # m, how far the box reaches beyond domain.bounds (see the exit checks)
     rmin: float = 0.0     # m, smallest radius
     base: Base = field(default_factory=Base)  # a rough base's fixed grains (len 0: none)
-    rough: tuple = ()     # the scene's rough curves' roughness
+    base_follows_grains: bool = True  # the base's coefficient is the grains' (roughness.follows_grains)
 
     def __getattr__(self, name):   # dt, dt_crit, total, out_every, sample, drop_step
         return getattr(self.sched, name)
@@ -262,7 +265,7 @@ def plan(scene, particles) -> Plan:
                 margin=exits.margin(scene, rmax), rmin=float(r.min()),
                 rest=physics.rest_rule(scene, float(r.min()), rmax, sched),
                 base=roughness.inside_domain(scene, geometry.base),
-                rough=tuple(c.roughness for c in scene.slope if c.roughness is not None))
+                base_follows_grains=roughness.follows_grains(scene))
 
 
 def data_text(scene, particles, pl: Plan, seed: int) -> str:
@@ -277,12 +280,9 @@ def data_text(scene, particles, pl: Plan, seed: int) -> str:
     e = pl.margin
     atoms, types = particles, pl.types
     if pl.nb:
-        b, zero = pl.base, np.zeros(pl.nb)
-        atoms = Particles(np.concatenate([particles.x, b.x]), np.concatenate([particles.y, b.y]),
-                          np.concatenate([r, b.r]), np.concatenate([particles.vx, zero]),
-                          np.concatenate([particles.vy, zero]), np.concatenate([particles.omega, zero]))
+        atoms = lammps_family.with_base(particles, pl.base)
         rho = np.concatenate([rho, BASE_MASS_FACTOR * lammps_family.density_for_mass(
-            scene, b.r, "disk" if pl.dim == 2 else "sphere")])
+            scene, pl.base.r, "disk" if pl.dim == 2 else "sphere")])
         types = replace(pl.types, ptype=np.concatenate([pl.types.ptype, np.full(pl.nb, pl.types.base_type)]))
     return lammps_family.data_text(title, atoms, types, rho,
                                    ((xmin - e, xmax + e), (ymin - e, ymax + e), (-pl.z_box, pl.z_box)))
@@ -317,7 +317,7 @@ def friction_cells(pl: Plan, fr, grains: bool = True, walls: bool = True) -> lis
             if walls:
                 cells[a][t - 1] = cells[t - 1][a] = f"${{wall_friction_{pl.ids[owner]}}}"
     b = pl.types.base_type
-    if b and grains and walls and all(r.is_grains for r in pl.rough):
+    if b and grains and walls and pl.base_follows_grains:
         for a in range(k):
             cells[a][b - 1] = cells[b - 1][a] = "${friction}"
     return cells
