@@ -321,14 +321,16 @@ def simulate_ref(scene_path: str, out: str, seed: int, changes: dict | None = No
 
 
 @pytest.fixture(scope="session")
-def settled_templates():
+def settled_templates(tmp_path_factory):
     """Every shipped template's packing settled in its cache beside the template (where the committed
     inputs, `runout run` and the tests find it): those not cached yet, on every core at once, the
-    largest first. Returns the template names."""
-    todo = []
-    for name in templates.names():
-        sc = scene_mod.load(templates.path(name))
-        if packing.needs_settling(sc) and packing.cached(sc, sc.packing.seed, look_only=True) is None:
-            todo.append((len(packing.generate(sc)), str(sc.path), sc.packing.seed))
-    in_processes(settle_packing, [(path, seed) for _, path, seed in sorted(todo, reverse=True)])
+    largest first, by whichever xdist worker asks first (the others wait, then find them cached).
+    Returns the template names."""
+    with _locked(_run_wide(tmp_path_factory, "templates") / "settle.lock"):
+        todo = []
+        for name in templates.names():
+            sc = scene_mod.load(templates.path(name))
+            if packing.needs_settling(sc) and packing.cached(sc, sc.packing.seed, look_only=True) is None:
+                todo.append((len(packing.generate(sc)), str(sc.path), sc.packing.seed))
+        in_processes(settle_packing, [(path, seed) for _, path, seed in sorted(todo, reverse=True)])
     return tuple(templates.names())

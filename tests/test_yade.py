@@ -130,14 +130,17 @@ def test_small_column_runs_to_rest_within_reference_spread(column_reference):
 # emitted scripts
 
 
-@needs_yade
 @pytest.mark.parametrize("template", sorted(p.parent.name for p in TEMPLATES.glob("*/scene.toml")))
 def test_emitted_case_is_deterministic(tmp_path, template):
+    # same scene and grains -> the same bytes, twice; the grains unsettled, as the other engines' tests:
+    # writing does not depend on settling (which cost ~3 min of the suite where packings were not cached)
+    from toolkit import packing
     from toolkit import scene as scene_mod
 
     sc = scene_mod.load(TEMPLATES / template / "scene.toml")
-    a = engines.emit("yade", sc, tmp_path / "a", progress=False)
-    b = engines.emit("yade", sc, tmp_path / "b", progress=False)
+    grains = packing.generate(sc, sc.packing.seed)
+    a = yade_module.write(sc, grains, tmp_path / "a", sc.packing.seed)
+    b = yade_module.write(sc, grains, tmp_path / "b", sc.packing.seed)
     names = sorted(p.name for p in a.parent.iterdir())
     assert names == sorted(p.name for p in b.parent.iterdir())
     assert {"runout_yade.py", "runout_yade_common.py", "parameters.json", "particles.txt", "walls.txt",
