@@ -18,6 +18,10 @@ from toolkit import scene as scene_mod
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
 
+# every name runout writes into a folder must be on that folder's list (toolkit.runfolder): here a name
+# that is not fails the test that writes it (a user gets a note), so the lists stay whole
+os.environ["RUNOUT_CHECK_WRITES"] = "1"
+
 
 def write_scene(folder: Path, toml: str, particles=None, name="scene.toml"):
     """Write ``toml`` (dedented) and, if given, ``particles`` rows (x, y, r[, vx, vy, omega]) as

@@ -22,6 +22,7 @@ def _engine():
         inputs_title = "Fake cases"
         rerun = "cd {dir} && python fake_engine.py {input}"
         options = ("speed",)
+        case_files = ("grains.json", "out/final.json")    # what it writes (toolkit.runfolder's lists)
         option_specs = (RunOption("speed", "--fake-speed", "count", "how fast the fake engine pretends to be"),)
         program = Program("fake", "RUNOUT_FAKE", (Path(sys.executable).name,), "it is Python",
                           ("--version",), lambda text: "fake 1.0")

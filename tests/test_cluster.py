@@ -148,6 +148,20 @@ def test_a_killed_shard_rerun_completes_without_redoing_finished_runs(local, tmp
     assert _tables(plan) == local["tables"]
 
 
+def test_a_run_whose_folder_was_refused_is_tried_again_by_the_next_shard_run(local, tmp_path, capsys):
+    # a folder that could not be written (here a user's file in it) says nothing of the run: not kept as its end
+    plan = _plan(local, tmp_path)
+    blocked = plan / "runs" / "friction=0.2" / "seed-2"
+    blocked.mkdir(parents=True)
+    (blocked / "mine.txt").write_text("mine")
+    assert cli_main(["sweep", "--run", str(plan), "--jobs", "1"]) != 0
+    assert "friction=0.2 seed 2: failed" in capsys.readouterr().out
+    (blocked / "mine.txt").unlink()
+    assert cli_main(["sweep", "--run", str(plan), "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "friction=0.2 seed 2: ok" in out and out.count("(kept;") == 3
+
+
 def test_shard_and_manifest_errors_are_named(local, tmp_path, capsys):
     assert cli_main(["sweep", "--run", str(tmp_path / "nothing")]) == 2
     assert "no sweep manifest here" in capsys.readouterr().err

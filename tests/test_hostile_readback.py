@@ -375,3 +375,37 @@ def test_a_lock_holding_an_impossible_pid_is_taken_over(tmp_path, scene, pid):
     (out / runfolder.LOCK).write_text(json.dumps({"pid": pid, "host": socket.gethostname()}))
     engines.simulate("ref", scene, out, progress=False)
     assert (out / "result.json").is_file() and not (out / runfolder.LOCK).exists()
+
+
+@pytest.mark.parametrize("listed", ["notes.md", "frames/mine.txt", "case/thesis.tex", "report.md"])
+def test_a_manifest_listing_a_name_a_run_folder_never_holds_is_refused_whole(tmp_path, scene, listed):
+    # a downloaded run folder whose manifest names the user's own file beside the results: a name runout
+    # never writes there, so the whole manifest is a forgery and nothing is deleted
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    (out / listed).parent.mkdir(parents=True, exist_ok=True)
+    (out / listed).write_text("mine")
+    doc = json.loads((out / runfolder.MANIFEST).read_text())
+    forge(out, files=doc["files"] + [listed], dirs=doc["dirs"])
+    with pytest.raises(RunoutError, match="never holds; nothing was deleted"):
+        engines.simulate("ref", scene, out, progress=False)
+    assert (out / listed).read_text() == "mine" and (out / "result.json").is_file()
+
+
+def test_the_names_of_a_run_folder_are_matched_part_by_part():
+    # '*' stays within one name: frames/*.vtu does not reach into a folder below frames/
+    names = ("frames/frame_*.vtu", "inputs/**", "case/meshes/*.stl")
+    assert runfolder.matches("frames/frame_00001.vtu", names)
+    assert not runfolder.matches("frames/sub/frame_00001.vtu", names)
+    assert not runfolder.matches("frames/frame_1.txt", names)
+    assert runfolder.matches("inputs/a/b/c.csv", names) and runfolder.matches("inputs/x", names)
+    assert runfolder.holds_dir("case/meshes", names) and runfolder.holds_dir("inputs/deep", names)
+    assert not runfolder.holds_dir("case/post", names)
+
+
+def test_every_name_a_committed_run_writes_is_on_its_folders_list(tmp_path, scene):
+    # the lists are the contract a rerun checks a manifest against: a run's own manifest always passes
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    listed = json.loads((out / runfolder.MANIFEST).read_text())["files"]
+    assert listed and all(runfolder.matches(f, engines.run_files()) for f in listed)

@@ -126,7 +126,7 @@ def test_an_engine_folder_that_is_a_symlink_is_refused(tmp_path, scene):
     target.mkdir()
     (target / "data.txt").write_text("keep")
     (out / "case" / "post").symlink_to(target)
-    folder = runfolder.RunFolder(out)
+    folder = runfolder.RunFolder(out, engines.run_files())
     with folder, pytest.raises(RunoutError, match="symbolic link"):
         folder.engine_dir("case/post")
     assert (target / "data.txt").read_text() == "keep"
@@ -134,7 +134,7 @@ def test_an_engine_folder_that_is_a_symlink_is_refused(tmp_path, scene):
 
 def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, scene):
     out = tmp_path / "run"
-    with runfolder.RunFolder(out):
+    with runfolder.RunFolder(out, engines.run_files()):
         with pytest.raises(RunoutError, match="another runout"):
             engines.simulate("ref", scene, out, progress=False)
 
@@ -241,7 +241,7 @@ def _enospc(*_a, **_k):
 
 def test_a_full_disk_at_the_manifest_leaves_no_part_file_and_no_lock(tmp_path, monkeypatch):
     # the folder stays free for the rerun, and no half-written manifest sits beside the last whole one
-    folder = runfolder.RunFolder(tmp_path / "run")
+    folder = runfolder.RunFolder(tmp_path / "run", engines.run_files())
     folder.open()
     # the temporary manifest is written, then the disk refuses its rename (as a full disk refuses a flush)
     monkeypatch.setattr(runfolder.os, "replace", _enospc)
@@ -275,7 +275,7 @@ def test_the_disk_check_counts_what_a_rerun_replaces_as_free(tmp_path, scene, mo
     out = tmp_path / "run"
     engines.simulate("ref", scene, out, progress=False)
     est = budget.estimate(scene)
-    held = runfolder.replaced_bytes(out)
+    held = runfolder.replaced_bytes(out, engines.run_files())
     assert held > 0
     monkeypatch.setattr(machine, "free_disk", lambda _p: max(est.disk_bytes - held // 2, 0))
     assert not [p for p in budget.problems(est, out) if "on disk" in p]
@@ -286,13 +286,29 @@ def test_a_file_a_rerun_would_not_free_is_not_counted_as_free(tmp_path):
     # a second name (a hard link) or a link to another folder: the clearing frees nothing there
     out = tmp_path / "run"
     (tmp_path / "elsewhere").mkdir()
-    (tmp_path / "elsewhere" / "big.bin").write_bytes(b"x" * 5000)
-    with runfolder.RunFolder(out):
+    (tmp_path / "elsewhere" / "frame_00000.vtu").write_bytes(b"x" * 5000)
+    with runfolder.RunFolder(out, engines.run_files()):
         pass
-    (out / "sub").symlink_to(tmp_path / "elsewhere")
-    (out / "mine.bin").write_bytes(b"y" * 7000)
-    os.link(out / "mine.bin", tmp_path / "second-name.bin")
-    (out / "own.bin").write_bytes(b"z" * 300)
-    (out / runfolder.MANIFEST).write_text(json.dumps({"written_by": "runout",
-                                                      "files": ["sub/big.bin", "mine.bin", "own.bin"], "dirs": []}))
-    assert runfolder.replaced_bytes(out) == 300
+    (out / "frames").symlink_to(tmp_path / "elsewhere")
+    (out / "final.csv").write_bytes(b"y" * 7000)
+    os.link(out / "final.csv", tmp_path / "second-name.csv")
+    (out / "result.json").write_bytes(b"z" * 300)
+    (out / runfolder.MANIFEST).write_text(json.dumps({"written_by": "runout", "dirs": [],
+                                                      "files": ["frames/frame_00000.vtu", "final.csv", "result.json"]}))
+    assert runfolder.replaced_bytes(out, engines.run_files()) == 300
+
+
+def test_a_run_killed_while_writing_its_first_manifest_is_rerun(tmp_path, scene, capsys):
+    # SIGKILL between the manifest's temporary write and its rename (seen once in a killed sweep shard):
+    # the temporary file is runout's own, so the rerun takes the folder over instead of calling it a user's
+    out = tmp_path / "run"
+    out.mkdir()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (out / runfolder.LOCK).write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname()}))
+    part = out / f"{runfolder.MANIFEST}.{dead.pid}.140157229915008.part"
+    part.write_text('{\n "written_by": "runout",\n "files": [],\n "dirs": []\n}\n')
+    assert runfolder.foreign_problem(out) is None
+    assert engines.simulate("ref", scene, out, progress=False)["status"] == "ok"
+    assert "took over the lock" in capsys.readouterr().err
+    assert not part.exists() and not (out / runfolder.LOCK).exists()

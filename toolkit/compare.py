@@ -49,6 +49,7 @@ from .report.markdown import comparison_markdown, short_value
 
 REST_FRACTION = 0.01
 STOPS = ("at_rest", "duration", "all_lost", "unstable", "failed", "interrupted")
+REPORT_FILES = ("report.md", "metrics.json", "*.png")    # what a report folder holds (toolkit.runfolder)
 
 
 # ----------------------------------------------------------------------------------------------

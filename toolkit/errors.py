@@ -2,6 +2,17 @@
 from __future__ import annotations
 
 
+def disk_full_advice(exc: OSError) -> str:
+    """What to do where ``exc`` says the disk (or the quota) is full, "" otherwise: one wording for every
+    message that meets it."""
+    import errno
+
+    if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+        return ""
+    return ("the disk holding the output is full; free space and run the same command again (a run folder keeps "
+            "what it wrote, and the rerun replaces it)")
+
+
 class RunoutError(Exception):
     """Base of every error the CLI reports as a message instead of a traceback."""
 
@@ -22,6 +33,11 @@ class SceneError(RunoutError):
         # rebuilt from its parts when it comes back from a worker process (the default pickles only the
         # message, which __init__ cannot take)
         return (SceneError, (self.file, self.key, self.value, self.problem))
+
+
+class FolderError(RunoutError):
+    """A folder runout may not write into now (busy, not its own, a forged manifest): nothing about the
+    run itself, so a sweep does not keep it as the run's end (the same run may succeed once it is mended)."""
 
 
 class EngineError(RunoutError):

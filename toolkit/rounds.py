@@ -122,7 +122,7 @@ def run_rounds(scene, out, engines, first_seed: int, design, jobs: int = 1, opti
         done_before = n
         folders = [run_dir(out, e, first_seed + s) for e in engines for s in range(ran[e])]
         folders = [f for f in folders if (f / "result.json").is_file()]
-        with RunFolder(out / "report", allow_foreign=use_nonempty, what="report folder"):
+        with RunFolder(out / "report", compare.REPORT_FILES, allow_foreign=use_nonempty, what="report folder"):
             report = compare.compare(folders, out / "report", tolerances=tolerances, headline=headline, design=design)
         data = compare.read_metrics(report.parent)
         ref_group = {data["runs"][r]["engine"] for r in data["groups"].get(data["reference"], {}).get("runs", [])}

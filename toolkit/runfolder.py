@@ -10,6 +10,12 @@ the results survives; no folder is ever removed recursively. A non-empty folder 
 not a runout folder and is refused unless the caller passes ``allow_foreign`` (``--use-nonempty`` on the
 command line) — and even then no file runout did not write is overwritten or deleted.
 
+Each kind of folder declares the names it can hold (``writes``: patterns such as ``frames/frame_*.vtu``,
+``*`` within one name, ``**`` any depth). A manifest is data anyone may have written (a downloaded or
+shared run folder): one that lists a name the folder's kind never holds is refused whole and nothing is
+deleted, so a forged manifest cannot name a user's ``notes.md`` beside the results. What an engine writes
+into its folders counts as runout's only where it matches too.
+
 ``.runout.lock`` holds the pid and host of the run writing into the folder: a second run is refused
 with a named error; a lock whose process no longer runs on this host is taken over, with a note.
 """
@@ -17,8 +23,10 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fnmatch
 import json
 import os
+import re
 import socket
 import stat
 import sys
@@ -26,13 +34,15 @@ import threading
 import time
 from pathlib import Path
 
-from .errors import RunoutError
+from .errors import FolderError, RunoutError
 
 MANIFEST = ".runout-manifest.json"
 LOCK = ".runout.lock"
 _HIDDEN = {MANIFEST, LOCK, ".runout-study.json"}   # the last: toolkit.studyfolder
 ENGINE_DIRS = "case"             # engine folders are case/NAME (toolkit.engines.base: case/post, case/out)
 MAX_MANIFEST_BYTES = 64 << 20
+# the manifest's temporary name while _save writes it: left behind by a run killed in that instant
+_MANIFEST_PART = re.compile(re.escape(MANIFEST) + r"\.\d+\.\d+\.part")
 
 _active: list["RunFolder"] = []      # open folders, innermost last (a sweep's runs sit inside the sweep)
 _guard = threading.Lock()
@@ -41,8 +51,9 @@ _guard = threading.Lock()
 class RunFolder:
     """Ownership, cleanup and the lock of one output folder (see the module docstring)."""
 
-    def __init__(self, path, *, allow_foreign: bool = False, what: str = "output folder"):
+    def __init__(self, path, writes: tuple[str, ...], *, allow_foreign: bool = False, what: str = "output folder"):
         self.path = Path(path)
+        self.writes = tuple(writes)         # the names this kind of folder holds (see the module docstring)
         self.allow_foreign = allow_foreign
         self.what = what
         self.files: set[str] = set()        # written by this run (relative, posix)
@@ -67,16 +78,20 @@ class RunFolder:
         try:
             p.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise RunoutError(f"{p}: cannot create the {self.what} ({exc.strerror or exc})") from None
+            raise FolderError(f"{p}: cannot create the {self.what} ({exc.strerror or exc})") from None
         if not os.access(p, os.W_OK | os.X_OK):
-            raise RunoutError(f"{p}: the {self.what} is not writable")
+            raise FolderError(f"{p}: the {self.what} is not writable")
         self._lock()
         try:
+            for c in p.iterdir():        # the lock is ours: a manifest's temporary file here is a killed run's
+                if _MANIFEST_PART.fullmatch(c.name) and c.is_file() and not c.is_symlink():
+                    with contextlib.suppress(OSError):
+                        c.unlink()
             manifest = self._read_manifest()
             if manifest is None:
                 problem = None if self.allow_foreign else foreign_problem(p, self.what)
                 if problem:
-                    raise RunoutError(problem)
+                    raise FolderError(problem)
                 manifest = {"files": [], "dirs": []}
             self.previous = set(manifest["files"])
             for rel in manifest["dirs"]:     # an earlier run's engine folder: what it holds is that run's
@@ -115,10 +130,12 @@ class RunFolder:
         target = self.path / rel
         for parent in Path(rel).parents:
             if str(parent) != "." and (self.path / parent).is_symlink():
-                raise RunoutError(f"{self.path / parent}: is a symbolic link; runout does not write through "
+                raise FolderError(f"{self.path / parent}: is a symbolic link; runout does not write through "
                                   "links inside its folders")
+        if not matches(rel, self.writes):
+            _unlisted(self, rel)
         if (target.exists() or target.is_symlink()) and rel not in self.files and rel not in self.previous:
-            raise RunoutError(f"{target}: exists and was not written by runout; not overwritten "
+            raise FolderError(f"{target}: exists and was not written by runout; not overwritten "
                               f"(move it away, or write into another folder)")
         self.files.add(rel)
         self._save()
@@ -131,7 +148,7 @@ class RunFolder:
             if q == self.path:
                 break
             if q.is_symlink():
-                raise RunoutError(f"{q}: is a symbolic link; runout does not let an engine write through it")
+                raise FolderError(f"{q}: is a symbolic link; runout does not let an engine write through it")
         d.mkdir(parents=True, exist_ok=True)
         self.dirs.add(rel)
         self._snap[rel] = {c.name for c in d.iterdir()}
@@ -142,6 +159,8 @@ class RunFolder:
         """Record a file that runout (or its engine) wrote without toolkit.fileio (a streamed log)."""
         rel = self._rel(path)
         if rel is not None:
+            if not matches(rel, self.writes):
+                _unlisted(self, rel)
             self.files.add(rel)
 
     def _collect(self, rel):
@@ -149,8 +168,8 @@ class RunFolder:
         if not d.is_dir() or d.is_symlink():
             return
         before = self._snap.get(rel, set())
-        for c in d.iterdir():
-            if c.name not in before and (c.is_file() or c.is_symlink()):
+        for c in d.iterdir():    # only names runout knows: another's are left alone on the rerun
+            if c.name not in before and (c.is_file() or c.is_symlink()) and matches(f"{rel}/{c.name}", self.writes):
                 self.files.add(f"{rel}/{c.name}")
 
     # -- internals ------------------------------------------------------------------------------
@@ -180,7 +199,8 @@ class RunFolder:
         d = self.path / rel
         if d.is_symlink() or not d.is_dir() or (self.path / ENGINE_DIRS).is_symlink():
             return set()
-        return {f"{rel}/{c.name}" for c in d.iterdir() if c.is_symlink() or c.is_file()}
+        return {f"{rel}/{c.name}" for c in d.iterdir()
+                if (c.is_symlink() or c.is_file()) and matches(f"{rel}/{c.name}", self.writes)}
 
     def _read_manifest(self):
         """The manifest's files and dirs, checked whole: every entry a plain relative path inside the
@@ -192,23 +212,25 @@ class RunFolder:
             return None
         where = f"{f}: not a manifest runout wrote"
         if f.is_symlink() or not f.is_file():
-            raise RunoutError(f"{where} (not a regular file); move it away to use this folder")
+            raise FolderError(f"{where} (not a regular file); move it away to use this folder")
         try:
             if f.stat().st_size > MAX_MANIFEST_BYTES:
                 raise ValueError(f"larger than {MAX_MANIFEST_BYTES} bytes")
             data = json.loads(f.read_text(encoding="utf-8"))
         except (OSError, ValueError, RecursionError) as exc:
-            raise RunoutError(f"{where} ({exc}); move it away to use this folder") from None
+            raise FolderError(f"{where} ({exc}); move it away to use this folder") from None
         if not isinstance(data, dict):
-            raise RunoutError(f"{where} (not a table); move it away to use this folder")
+            raise FolderError(f"{where} (not a table); move it away to use this folder")
         for key in ("files", "dirs"):
             entries = data.get(key, [])
             if not isinstance(entries, list) or not all(isinstance(e, str) for e in entries):
-                raise RunoutError(f"{where}: '{key}' must be a list of paths; nothing was deleted")
+                raise FolderError(f"{where}: '{key}' must be a list of paths; nothing was deleted")
             for e in entries:
                 why = _bad_entry(e, engine_dir=key == "dirs")
+                if why is None and not (holds_dir(e, self.writes) if key == "dirs" else matches(e, self.writes)):
+                    why = f"a name a {self.what} of runout never holds"
                 if why:
-                    raise RunoutError(f"{where}: '{key}' lists {e[:200]!r}, {why}; nothing was deleted")
+                    raise FolderError(f"{where}: '{key}' lists {e[:200]!r}, {why}; nothing was deleted")
         return {"files": data.get("files", []), "dirs": data.get("dirs", [])}
 
     def _save(self):
@@ -232,7 +254,7 @@ class RunFolder:
             except FileExistsError:
                 holder = _read_lock(lock)
                 if holder is not None and _alive(holder):
-                    raise RunoutError(
+                    raise FolderError(
                         f"{self.path}: another runout (pid {holder.get('pid')} on {holder.get('host')}) is writing "
                         f"into this folder; wait for it, or choose another folder") from None
                 with contextlib.suppress(FileNotFoundError):
@@ -242,10 +264,10 @@ class RunFolder:
                           f"(pid {holder.get('pid')} on {holder.get('host')})", file=sys.stderr)
                 continue
             except OSError as exc:
-                raise RunoutError(f"{self.path}: cannot write into the {self.what} ({exc.strerror or exc})") from None
+                raise FolderError(f"{self.path}: cannot write into the {self.what} ({exc.strerror or exc})") from None
             self._locked = True
             return
-        raise RunoutError(f"{self.path}: cannot take the folder's lock {lock}")
+        raise FolderError(f"{self.path}: cannot take the folder's lock {lock}")
 
     def _unlock(self):
         if self._locked:
@@ -284,11 +306,12 @@ def _take(lock: Path, me: dict):
             tmp.unlink()
 
 
-def replaced_bytes(path) -> int:
+def replaced_bytes(path, writes: tuple[str, ...] = ("**",)) -> int:
     """Bytes held by the files an earlier run wrote into folder ``path`` (its manifest's, read as a stranger's
-    file), which a rerun there deletes before it writes: space a disk check may count as free. 0 where the
-    folder has no valid manifest."""
-    folder = RunFolder(path)
+    file; ``writes``: the names that kind of folder holds, by default any: a manifest that lists another is
+    refused when the folder opens, so counting it only delays that error), which a rerun there deletes
+    before it writes: space a disk check may count as free. 0 where the folder has no valid manifest."""
+    folder = RunFolder(path, writes)
     if not folder.path.is_dir():
         return 0
     try:
@@ -321,13 +344,53 @@ def foreign_problem(path, what: str = "output folder") -> str | None:
     p = Path(path)
     if not p.is_dir() or (p / MANIFEST).exists() or (p / MANIFEST).is_symlink():
         return None
-    foreign = [c.name for c in p.iterdir() if c.name not in _HIDDEN and not c.name.startswith(LOCK + ".")]
+    foreign = [c.name for c in p.iterdir() if c.name not in _HIDDEN and not c.name.startswith(LOCK + ".")
+               and not _MANIFEST_PART.fullmatch(c.name)]
     if not foreign:
         return None
     names = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")
     return (f"{p}: the {what} is not empty and was not written by runout ({names}); choose an empty or new "
             f"folder, or pass --use-nonempty to write beside those files (runout will neither overwrite nor "
             f"delete them)")
+
+
+def matches(rel: str, patterns) -> bool:
+    """Whether the relative posix path ``rel`` is one of ``patterns``: matched part by part, ``*`` and
+    ``?`` within one name (fnmatch, case-sensitive), ``**`` any number of parts."""
+    parts = rel.split("/")
+    return any(_match(parts, p.split("/")) for p in patterns)
+
+
+def holds_dir(rel: str, patterns) -> bool:
+    """Whether some pattern of ``patterns`` names files inside the folder ``rel`` (an engine folder)."""
+    parts = rel.split("/")
+    for p in patterns:
+        folder = p.split("/")
+        folder = folder if folder[-1] == "**" else folder[:-1]
+        if "**" in folder:
+            folder = folder[:folder.index("**")]
+            if len(parts) >= len(folder) and _match(parts[:len(folder)], folder):
+                return True
+        elif _match(parts, folder):
+            return True
+    return False
+
+
+def _match(parts: list[str], pattern: list[str]) -> bool:
+    if not pattern:
+        return not parts
+    if pattern[0] == "**":
+        return any(_match(parts[i:], pattern[1:]) for i in range(len(parts) + 1))
+    return bool(parts) and fnmatch.fnmatchcase(parts[0], pattern[0]) and _match(parts[1:], pattern[1:])
+
+
+def _unlisted(folder: "RunFolder", rel: str):
+    """runout wrote a name its folder's kind does not list: a gap in the list (the next run would refuse the
+    manifest that records it). The tests make it an error (RUNOUT_CHECK_WRITES) so the lists stay whole."""
+    text = f"runout wrote {rel!r}, which is not among the names a {folder.what} holds ({folder.path})"
+    if os.environ.get("RUNOUT_CHECK_WRITES"):
+        raise RuntimeError(text + ": add it to that folder's list of names")
+    print(f"note: {text}; please report it", file=sys.stderr)
 
 
 def _bad_entry(rel: str, engine_dir: bool = False) -> str | None:

@@ -24,11 +24,15 @@ def add(sub):
     p.set_defaults(func=main)
 
 
+# what a build folder holds (toolkit.runfolder): a manifest that lists another name is refused
+BUILD_FILES = ("geometry/segments.csv", "geometry/*.stl", "packing.csv", "packing.vtu", "scene.png")
+
+
 def main(args):
     sc = load_scene(args.scene)
     out = Path(args.out)
     common.preflight(sc, [out], args.seed, runs=False)  # writable folders before settling
-    with RunFolder(out, allow_foreign=args.use_nonempty):
+    with RunFolder(out, BUILD_FILES, allow_foreign=args.use_nonempty, what="build folder"):
         return _build(sc, out, args)
 
 

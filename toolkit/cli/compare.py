@@ -80,7 +80,7 @@ def main(args):
     scenes = [load_scene(s) for s in args.scene]
     runs = parse_runs(args.runs)
     refuse_report_among_inputs(Path(args.out), runs)
-    with RunFolder(args.out, allow_foreign=args.use_nonempty, what="report folder"):
+    with RunFolder(args.out, compare.REPORT_FILES, allow_foreign=args.use_nonempty, what="report folder"):
         report = compare.compare(runs, Path(args.out), across_scenes=args.across_scenes,
                                  scenes=scenes, tolerances=tolerances, headline=headline,
                                  design=sequential.design(args.sequential) if args.sequential else None)

@@ -144,7 +144,7 @@ def main(args):
         from .. import compare
         from ..report import markdown
 
-        with runfolder.RunFolder(out / "report", allow_foreign=args.use_nonempty, what="report folder"):
+        with runfolder.RunFolder(out / "report", compare.REPORT_FILES, allow_foreign=args.use_nonempty, what="report folder"):
             report = compare.compare(runs, out / "report", tolerances=tolerances, headline=headline)
         for line in markdown.headline_lines(compare.read_metrics(report.parent)):
             print(line)

@@ -46,6 +46,23 @@ def run_options() -> list:
     return out
 
 
+def case_files() -> tuple[str, ...]:
+    """The names a case folder holds, any engine's (patterns, :mod:`toolkit.runfolder`): a case folder's
+    manifest that lists another is refused whole and nothing is deleted."""
+    from .base import CASE_FILES
+
+    return tuple(dict.fromkeys([*CASE_FILES, *(p for n in names() for p in get(n).case_files)]))
+
+
+def run_files() -> tuple[str, ...]:
+    """The names a run folder holds, any engine's: a folder run in one engine may be rerun in another."""
+    from .base import RUN_FILES, ExternalEngine
+
+    logs = [f"{n}.log" for n in names() if isinstance(get(n), ExternalEngine)]   # the program's printed output
+    return tuple(dict.fromkeys([*RUN_FILES, *logs, *(p for n in names() for p in get(n).run_files),
+                                *(f"case/{p}" for p in case_files())]))
+
+
 def get(name: str):
     """The engine called ``name``."""
     if name not in REGISTRY:
@@ -124,7 +141,7 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     if refused:
         raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
-    with RunFolder(out_dir, allow_foreign=use_nonempty, what="run folder") as folder:
+    with RunFolder(out_dir, run_files(), allow_foreign=use_nonempty, what="run folder") as folder:
         particles = packing.initial(scene, seed, progress=progress)
         out = Path(out_dir)
         geometry = build(scene)
@@ -165,7 +182,7 @@ def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = T
     if refused:
         raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
-    with RunFolder(case_dir, allow_foreign=use_nonempty, what="case folder"):
+    with RunFolder(case_dir, case_files(), allow_foreign=use_nonempty, what="case folder"):
         particles = packing.initial(scene, seed, progress=progress)
         refused = start.refusals(scene, build(scene), particles)
         if refused:     # what `runout run` refuses: a case run by hand would have no runout to refuse it
@@ -252,6 +269,6 @@ def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
     particles = engine.initial(case)     # the case's own packing (not settled again: it may differ)
     if len(particles) == 0:
         raise RunoutError(f"{shown(case)}: the case's packing holds no grain")
-    with RunFolder(out, allow_foreign=use_nonempty, what="run folder"):
+    with RunFolder(out, run_files(), allow_foreign=use_nonempty, what="run folder"):
         fileio.atomic_write_text(out / "segments.csv", build(scene).to_csv())
         return engine.import_case(scene, particles, case, out, seed, options, rec)

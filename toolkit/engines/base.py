@@ -392,7 +392,10 @@ class Engine:
       :data:`COMMON_OPTIONS` or of its own ``option_specs``, :class:`RunOption`);
     * ``write_options`` -- those of them that change the inputs it writes (a model choice): passed to
       ``write`` and ``differences`` as keywords;
-    * ``program`` -- its :class:`Program` (None: runs in-process).
+    * ``program`` -- its :class:`Program` (None: runs in-process);
+    * ``case_files`` / ``run_files`` -- the names (patterns, :mod:`toolkit.runfolder`) it and its program
+      write into a case folder / the top of a run folder, beyond every engine's (:data:`CASE_FILES`,
+      :data:`RUN_FILES`): a folder's manifest that lists another name is refused, nothing deleted.
     """
 
     name = "?"
@@ -405,6 +408,8 @@ class Engine:
     option_specs: tuple[RunOption, ...] = ()
     write_options: tuple[str, ...] = ()
     program: Program | None = None
+    case_files: tuple[str, ...] = ()
+    run_files: tuple[str, ...] = ()
 
     def unavailable(self) -> str | None:
         return None if self.program is None else self.program.unavailable()
@@ -520,7 +525,7 @@ class ExternalEngine(Engine):
             if shown is not None:
                 bar.update(*shown)
 
-        log = out / f"{self.name}.log"
+        log = out / f"{self.name}.log"     # (toolkit.engines.run_files lists it)
         if folder is not None:
             folder.record(log)
         try:
@@ -626,6 +631,10 @@ class ExternalEngine(Engine):
 
 
 CASE_RECORD = "runout-case.json"     # beside every case's inputs: what wrote it, for `runout import`
+# the names every run folder and every case folder holds, whatever the engine (Engine.run_files and
+# case_files add each engine's); "**/*.csv": the scene's packing file, copied at its own relative path
+RUN_FILES = ("result.json", "final.csv", "segments.csv", "frames.pvd", "frames/frame_*.vtu")
+CASE_FILES = ("scene.toml", CASE_RECORD, "**/*.csv")
 CASE_FORMAT = "runout-case 1"
 
 
@@ -644,7 +653,8 @@ def write_scene_copy(scene, case_dir) -> Path:
     """scene.toml beside a case's inputs (:func:`toolkit.engines.codegen.scene_copy_text`), and an
     explicit packing file at the same relative path, so the copy loads, with the same sha256, from the
     case alone. A packing file that cannot go there (an absolute or ``..`` path, or a name the engine's
-    inputs already use) is left out, and the copy's header says so."""
+    inputs already use, or not a ``.csv``: the names a case folder holds, :data:`CASE_FILES`) is left out,
+    and the copy's header says so."""
     from pathlib import PurePosixPath
 
     from ..fileio import atomic_open
@@ -658,8 +668,9 @@ def write_scene_copy(scene, case_dir) -> Path:
         target = case / rel
         ours = {SCENE_COPY, CASE_RECORD, "log.lammps", "log.liggghts", "README", "README.md"}
         if rel.is_absolute() or ".." in rel.parts or not rel.parts or target.exists() or target.is_symlink() \
-                or rel.as_posix() in ours or rel.parts[0] in ("post", "out"):   # (written later, by the engine)
-            left_out = "its packing file was not copied beside it (an absolute or outside path, or a name this case uses)"
+                or rel.as_posix() in ours or rel.parts[0] in ("post", "out") or rel.suffix != ".csv":
+            left_out = ("its packing file was not copied beside it (an absolute or outside path, a name this case "
+                        "uses, or not a .csv)")
         else:
             with atomic_open(target, "wb") as fh:
                 fh.write(Path(spec).read_bytes())

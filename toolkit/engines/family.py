@@ -45,6 +45,10 @@ class FamilyEngine(ExternalEngine):
     log_name = "log.lammps"
     deck_word = "input"
     loop_field = "loop_seconds"
+    # the deck, its data and names, and what the program dumps into post/ (frames, the last state, the
+    # exits' records: toolkit.engines.liggghts.exits)
+    case_files: tuple[str, ...] = ("in.runout", "README", "names.json", "data/particles.data", "post/README", "post/frame.*.txt",
+                  "post/final.txt", "post/crossed.*.txt", "post/exit.*.txt", "post/fast.txt")
 
     def engine_dirs(self):
         return ("post",)

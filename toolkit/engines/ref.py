@@ -20,6 +20,7 @@ class Reference(Engine):
     name = "ref"
     options = ("threads",)  # the kernels' threads; the result does not depend on them, bit for bit
     rough_base = True
+    run_files = ("inputs/**",)     # the scene as the run read it, its packing under any name (see _inputs)
 
     def version(self) -> str:
         return f"runout-ref {__version__}"

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .. import fileio, results
 from .. import scene as scene_mod
-from ..errors import RunoutError
+from ..errors import FolderError, RunoutError
 from .grid import SweepError
 
 MANIFEST = "manifest.json"
@@ -172,6 +172,10 @@ def run_task(task: Task) -> dict:
     row = {"label": task.label, "seed": task.seed, "run_dir": str(run_dir), "identity": task.identity,
            "status": "failed", "message": "", "stop": "failed", "at_rest": False, "usable": False, "scalars": {}}
     t0 = time.perf_counter()
+    if record.is_file() and not record.is_symlink():
+        # not kept: it is rewritten below, and until then it would make a folder that holds nothing
+        # else (an earlier try refused before the run) look like a user's
+        record.unlink()
     try:
         with _cache(task):
             sc = _scene_of(task)
@@ -187,7 +191,9 @@ def run_task(task: Task) -> dict:
             row["message"] = f"{row['message']}; {note}"
     except RunoutError as exc:
         row["message"] = str(exc)
-        row["failed_before_run"] = not (run_dir / "result.json").is_file()
+        # a folder it could not write into (busy, a killed run's leftovers, a user's file) is no end of
+        # the run: the next --run tries it again
+        row["failed_before_run"] = not isinstance(exc, FolderError) and not (run_dir / "result.json").is_file()
     row["elapsed"] = time.perf_counter() - t0
     fileio.write_json(record, row)     # last: the record is what says the run finished
     row["kept"] = False

@@ -42,6 +42,8 @@ class Liggghts(FamilyEngine):
     label = "LIGGGHTS"
     log_name = "log.liggghts"
     loop_field = "liggghts_loop_seconds"
+    case_files = (*FamilyEngine.case_files, "data/properties.in", "data/properties-drop.in", "data/crossings.in",
+                  "meshes/*.stl")
     inputs_folder = "liggghts_inputs"
     inputs_title = "LIGGGHTS cases"
     rerun = "cd {dir} && liggghts -in {input}    (or mpirun -np 4 liggghts -in {input})"
