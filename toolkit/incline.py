@@ -229,7 +229,7 @@ def run_incline(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
     ``setup`` overrides the study's ``reservoir`` (length, depth in d), ``length`` (d) or ``duration`` (s).
     Writes OUT/incline.md, OUT/incline.json, OUT/incline-runs.csv and OUT/figures/; returns the JSON's dict."""
     from .report.incline import incline_figures, incline_markdown
-    from .validate import _command, _load
+    from .validate import _command, _load, write_study
 
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
@@ -264,13 +264,8 @@ def run_incline(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
             "cpu_count": os.cpu_count(), "law": POULIQUEN, "glass_beads": GLASS_BEADS, "caveat": INCLINE_CAVEAT,
             "angles": table, "fits": fits, "runs": [_record(r) for r in rows], "command": _command()}
     figs = incline_figures(out / "figures", rows, fits)
-    data["figures"] = {k_: str(Path(v).relative_to(out)) for k_, v in figs.items()}
-    fileio.write_json(out / "incline.json", data)
-    write_runs_csv(out / "incline-runs.csv", rows)
-    md = out / "incline.md"
-    fileio.atomic_write_text(md, incline_markdown(data))
-    data["report"] = str(md)
-    return data
+    return write_study(out, "incline", data, figs, "incline-runs.csv", lambda p: write_runs_csv(p, rows),
+                       incline_markdown)
 
 
 def _record(r) -> dict:

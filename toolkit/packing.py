@@ -9,7 +9,6 @@ engine starts from the same grains.
 """
 from __future__ import annotations
 
-import errno
 import hashlib
 import math
 import os
@@ -327,7 +326,9 @@ def writable_problem(folder) -> str | None:
         os.close(fd)
         os.unlink(tmp)
     except OSError as exc:
-        full = "; the disk is full: free space and run again" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+        from .errors import disk_full_advice
+
+        full = f"; {disk_full_advice(exc)}" if disk_full_advice(exc) else ""
         return f"cannot write in {folder} ({exc.strerror or exc}{full})"
     return None
 

@@ -498,11 +498,18 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
             **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = collapse_figures(out / "figures", rows, table, fits)
-    data["figures"] = {k_: str(Path(v).relative_to(out)) for k_, v in figs.items()}
-    fileio.write_json(out / "validation.json", data)
-    write_runs_csv(out / "runs.csv", rows)
-    md = out / "validation.md"
-    fileio.atomic_write_text(md, collapse_markdown(data))
+    return write_study(out, "validation", data, figs, "runs.csv", lambda p: write_runs_csv(p, rows), collapse_markdown)
+
+
+def write_study(out: Path, name: str, data: dict, figures: dict, runs_csv: str, write_runs, markdown) -> dict:
+    """A study's closing files in ``out``: its figures (paths relative to ``out``) recorded in ``data``,
+    NAME.json, the runs' table (``write_runs(path)`` into ``runs_csv``) and the report NAME.md
+    (``markdown(data)``), whose path goes into ``data["report"]``; returns ``data``."""
+    data["figures"] = {k: str(Path(v).relative_to(out)) for k, v in figures.items()}
+    fileio.write_json(out / f"{name}.json", data)
+    write_runs(out / runs_csv)
+    md = out / f"{name}.md"
+    fileio.atomic_write_text(md, markdown(data))
     data["report"] = str(md)
     return data
 
@@ -604,13 +611,8 @@ def run_effects(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, j
             "frozen_left_out": left_out,
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = effects_figures(out / "figures", rows, variants)
-    data["figures"] = {k_: str(Path(v).relative_to(out)) for k_, v in figs.items()}
-    fileio.write_json(out / "effects.json", data)
-    write_runs_csv(out / "effects-runs.csv", rows)
-    md = out / "effects.md"
-    fileio.atomic_write_text(md, effects_markdown(data))
-    data["report"] = str(md)
-    return data
+    return write_study(out, "effects", data, figs, "effects-runs.csv", lambda p: write_runs_csv(p, rows),
+                       effects_markdown)
 
 
 def effect_summary(points, rows) -> list:

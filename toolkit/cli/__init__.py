@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import importlib
 import sys
 
@@ -34,11 +33,10 @@ def main(argv=None) -> int:
         print(f"runout {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     except OSError as exc:  # the file system said no (full, read-only, a name too long): say where, no traceback
-        from ..errors import shown
+        from ..errors import disk_full_advice, shown
 
         where = f" ({shown(exc.filename)})" if exc.filename else ""
-        full = (": the disk holding the output is full; free space and run the same command again (a run folder "
-                "keeps what it wrote, and the rerun replaces it)") if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+        full = f": {disk_full_advice(exc)}" if disk_full_advice(exc) else ""
         print(f"runout {args.command}: error: {exc.strerror or exc}{where}{full}", file=sys.stderr)
         return EXIT_ERROR
     except MemoryError:

@@ -52,6 +52,29 @@ def _one_engine(text: str) -> str:
     return text
 
 
+def _study_options(q, quick: str, per: str, on: str):
+    """The options every study takes: ``quick`` says what --quick cuts, ``per`` what a packing count is per
+    (a column, an angle), ``on`` what --set changes."""
+    q.add_argument("--quick", action="store_true", help=quick)
+    q.add_argument("--seeds", type=common.seeds, default=None, metavar="K", help=f"packings per {per}")
+    q.add_argument("--seed", type=common.seed, default=1, help="the first packing seed (default 1)")
+    q.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
+                   help="worker processes (default: the number of CPUs)")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"a scene change on every {on} (e.g. material.rolling_friction=0.3)")
+    q.add_argument("--force", action="store_true", help="rerun runs already in OUT (default: keep them)")
+    q.add_argument("-o", "--out", required=True, help="output folder")
+
+
+def _engine_option(q, runs: str):
+    """--engine E and every engine's run options (--np, --yade-model, ...)."""
+    from .run import add_engine_options
+
+    q.add_argument("--engine", default="ref", type=_one_engine, metavar="E",
+                   help=f"the engine that runs every {runs} ({', '.join(engines.names())}; default ref)")
+    add_engine_options(q)
+
+
 def add(sub):
     p = sub.add_parser("validate", help="validate the model against experiments (column collapse, rough incline)",
                        description="Column collapses over aspect ratios a = H0/L0 against the published laws "
@@ -67,15 +90,7 @@ def add(sub):
                         "across L0 and polydispersity each do to the prefactor and the exponent: OUT/effects.md, "
                         "effects.json, figures/")):
         q = vs.add_parser(name, help=what, description=what)
-        q.add_argument("--quick", action="store_true", help="fewer columns and packings (minutes on 2 cores)")
-        q.add_argument("--seeds", type=common.seeds, default=None, metavar="K", help="packings per column")
-        q.add_argument("--seed", type=common.seed, default=1, help="the first packing seed (default 1)")
-        q.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
-                       help="worker processes (default: the number of CPUs)")
-        q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="a scene change on every column (e.g. material.rolling_friction=0.3)")
-        q.add_argument("--force", action="store_true", help="rerun runs already in OUT (default: keep them)")
-        q.add_argument("-o", "--out", required=True, help="output folder")
+        _study_options(q, "fewer columns and packings (minutes on 2 cores)", "column", "column")
         if name == "collapse":
             q.add_argument("--aspects", type=_aspects, default=None, metavar="A1,A2,...",
                            help="nominal aspect ratios instead of the study's (settled they are ~0.82 of it)")
@@ -85,30 +100,13 @@ def add(sub):
                            help="mean diameters across L0 (default: 20; 12 with --quick)")
             q.add_argument("--rough-base", type=common.positive_number(10.0), default=None, metavar="F",
                            help="a rough floor: fixed grains of F x the mean radius, touching")
-            q.add_argument("--engine", default="ref", type=_one_engine, metavar="E",
-                           help=f"the engine that runs every column ({', '.join(engines.names())}; default ref)")
-            from .run import add_engine_options
-
-            add_engine_options(q)
+            _engine_option(q, "column")
         q.set_defaults(func=main)
     q = vs.add_parser("incline", help=INCLINE, description=INCLINE)
-    q.add_argument("--quick", action="store_true", help="fewer angles and packings, a smaller reservoir (minutes "
-                                                        "on 2 cores)")
-    q.add_argument("--engine", default="ref", type=_one_engine, metavar="E",
-                   help=f"the engine that runs every release ({', '.join(engines.names())}; default ref)")
+    _study_options(q, "fewer angles and packings, a smaller reservoir (minutes on 2 cores)", "angle", "run")
     q.add_argument("--angles", type=_angles, default=None, metavar="T1,T2,...",
                    help="inclinations in degrees instead of the study's (" + _study_angles() + ")")
-    q.add_argument("--seeds", type=common.seeds, default=None, metavar="K", help="packings per angle")
-    q.add_argument("--seed", type=common.seed, default=1, help="the first packing seed (default 1)")
-    q.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
-                   help="worker processes (default: the number of CPUs)")
-    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a scene change on every run (e.g. material.rolling_friction=0.3)")
-    q.add_argument("--force", action="store_true", help="rerun runs already in OUT (default: keep them)")
-    q.add_argument("-o", "--out", required=True, help="output folder")
-    from .run import add_engine_options
-
-    add_engine_options(q)
+    _engine_option(q, "release")
     q.set_defaults(func=main_incline)
     s = vs.add_parser("scene", help="write one of the validation's collapse scenes (to calibrate, or to run)",
                       description="Write the validation's column-collapse scene at a nominal aspect ratio.")
