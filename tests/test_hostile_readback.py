@@ -409,3 +409,61 @@ def test_every_name_a_committed_run_writes_is_on_its_folders_list(tmp_path, scen
     engines.simulate("ref", scene, out, progress=False)
     listed = json.loads((out / runfolder.MANIFEST).read_text())["files"]
     assert listed and all(runfolder.matches(f, engines.run_files()) for f in listed)
+
+
+def _a_report(tmp_path, scene):
+    runs = []
+    for s in (1, 2):
+        engines.simulate("ref", scene, tmp_path / f"r{s}", seed=s, progress=False)
+        runs.append(tmp_path / f"r{s}")
+    from toolkit import compare
+
+    return compare.compare(runs, tmp_path / "report").parent
+
+
+@pytest.mark.parametrize("field, value, named", [
+    ("reference", 5, "reference must be text"),
+    ("verdicts", "abc", "verdicts must be a list"),
+    ("excluded", [{"run": "x"}], "excluded[0].reason is missing"),
+    ("groups", {"g": {"runs": "r1", "engine": ["ref"]}}, "groups['g'].runs must be a list"),
+])
+def test_a_forged_metrics_file_gets_a_named_error(tmp_path, scene, field, value, named):
+    # a downloaded report is a stranger's: a wrong field is named, not met as a KeyError in the summary
+    from toolkit import compare
+    from toolkit.report import markdown
+
+    report = _a_report(tmp_path, scene)
+    data = json.loads((report / "metrics.json").read_text())
+    assert markdown.headline_lines(compare.read_metrics(report))      # runout's own file reads
+    data[field] = value
+    (report / "metrics.json").write_text(json.dumps(data))
+    with pytest.raises(RunoutError, match=named.replace("[", r"\[").replace("]", r"\]")):
+        compare.read_metrics(report)
+
+
+def test_a_verdict_row_with_a_wrong_count_is_named_by_its_path(tmp_path, scene):
+    from toolkit import compare
+
+    report = _a_report(tmp_path, scene)
+    data = json.loads((report / "metrics.json").read_text())
+    data["verdicts"] = [{"reference": "a", "group": "b", "paired": True, "holm_m": 1, "dropped": [],
+                         "rows": [{**_ROW, "n_a": "3"}]}]
+    (report / "metrics.json").write_text(json.dumps(data))
+    with pytest.raises(RunoutError, match=r"verdicts\[0\]\.rows\[0\]\.n_a must be a whole number, not text"):
+        compare.read_metrics(report)
+
+
+_ROW = {"metric": "front_q90", "unit": "m", "verdict": "differ", "n_a": 3, "n_b": 3, "tolerance_spec": "5 %",
+        "flags": [], "packings_needed": None, "note": "", "difference": 0.1, "interval": [0.05, 0.15],
+        "mean_a": 1.0, "mean_b": 1.1, "sd_a": 0.01, "sd_b": 0.01, "p": 0.01, "p_adjusted": 0.02, "p_tost": 0.9}
+
+
+def test_a_metrics_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
+    import os
+
+    from toolkit import compare
+
+    (tmp_path / "report").mkdir()
+    os.mkfifo(tmp_path / "report" / "metrics.json")
+    with pytest.raises(RunoutError, match="not a readable comparison"):
+        compare.read_metrics(tmp_path / "report")

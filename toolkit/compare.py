@@ -551,8 +551,39 @@ def _velocity_profiles(groups):
         rm.series["velocity_profiles"] = out
 
 
+def _metrics_shape():
+    """What of metrics.json the report's lines and the rounds read (toolkit.schema): checked first."""
+    from .schema import BOOL, INT, NUMBER, TEXT, Map, OneOf, Opt
+
+    row = {"metric": TEXT, "unit": TEXT, "verdict": OneOf(*S.VERDICTS), "n_a": INT, "n_b": INT,
+           "tolerance_spec": TEXT, "flags": [TEXT], "packings_needed": Opt(INT), "packings_at_least?": Opt(INT),
+           "note": Opt(TEXT), "family?": Opt(TEXT), "role?": Opt(TEXT), "difference": Opt(NUMBER),
+           "interval": Opt([NUMBER]), "reached_at?": Opt(INT), "mean_a": Opt(NUMBER), "mean_b": Opt(NUMBER),
+           "sd_a": Opt(NUMBER), "sd_b": Opt(NUMBER), "p": Opt(NUMBER), "p_adjusted": Opt(NUMBER),
+           "p_tost": Opt(NUMBER)}
+    design = Opt({"looks": [INT], "judged_looks?": Opt([INT]), "max?": INT, "beyond?": Opt(INT)})
+    verdict = {"reference": TEXT, "group": TEXT, "paired": BOOL, "holm_m": INT, "holm?": Map(INT), "rows": [row],
+               "dropped": [{"run": TEXT, "stop": Opt(TEXT)}], "design?": design}
+    return {"format?": TEXT, "reference": TEXT, "verdicts": [verdict], "excluded": [{"run": TEXT, "reason": TEXT}],
+            "groups": Map({"runs": [TEXT], "engine": [TEXT], "engine_version?": [TEXT],
+                           "runout_version?": [TEXT], "scene_sha256?": [TEXT]}),
+            "runs": Map({"group": TEXT, "engine": TEXT, "seed?": Opt(INT), "status?": Opt(TEXT)})}
+
+
 def read_metrics(report_dir) -> dict:
-    """metrics.json of a report folder (or the file itself), as written."""
+    """metrics.json of a report folder (or the file itself), read as a stranger's file: a regular file
+    of a bounded size whose fields have the shape runout writes (toolkit.schema); else a RunoutError that
+    names the file and the field."""
+    from .errors import shown
+    from .schema import problem
+
     p = Path(report_dir)
     p = p / "metrics.json" if p.is_dir() else p
-    return json.loads(p.read_text())
+    try:
+        data = json.loads(fileio.read_regular(p, fileio.LIMITS["json"]))
+    except (OSError, ValueError, RecursionError) as exc:     # JSONDecodeError is a ValueError
+        raise RunoutError(f"{shown(p)}: not a readable comparison ({exc})") from None
+    why = problem(data, _metrics_shape())
+    if why:
+        raise RunoutError(f"{shown(p)}: not a comparison runout wrote: {why}")
+    return data
