@@ -276,6 +276,39 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     assert log.getvalue().count("kept") == 6
 
 
+def _ladder(values_by_count):
+    """A synthetic table and runs of one nominal a at several grain counts: {count: [runout of each run]}."""
+    table, rows = [], []
+    for k, (n, values) in enumerate(sorted(values_by_count.items())):
+        label = f"a=2,grains_across={n}"
+        entry = {"label": label, "role": "main" if k == 0 else "resolution", "nominal": 2.0}
+        for key in (*V.RESOLUTION_KEYS, "aspect", "grains_across"):
+            entry[key] = {"mean": float(np.mean(values)) if key != "grains_across" else float(n), "sd": None, "n": 3}
+        table.append(entry)
+        rows += [{"point": label, "collapse": {"runout": v, "runout_q95": v, "runout_q99": v, "height": 0.5}}
+                 for v in values]
+    return table, rows
+
+
+def test_the_resolution_steps_say_which_doubling_converged():
+    # 10 -> 20 across moves the runout by a fifth, 20 -> 40 by under 1 %: the first still changes, the
+    # second has converged within 5 % (two one-sided tests); a step with one run at a count cannot say
+    table, rows = _ladder({10: [2.00, 2.04, 1.96], 20: [2.40, 2.44, 2.36], 40: [2.41, 2.43, 2.39]})
+    steps = V.resolution_check(table, rows)
+    assert [s["grains_across"] for s in steps] == [[10.0, 20.0], [20.0, 40.0]]
+    assert steps[0]["steps"]["runout"]["verdict"] == "differ"
+    assert steps[1]["steps"]["runout"]["verdict"] == "equivalent"
+    assert steps[1]["steps"]["height"]["verdict"] == "equivalent"      # no change at all
+    table, rows = _ladder({10: [2.0], 20: [2.4, 2.5]})
+    assert V.resolution_check(table, rows)[0]["steps"]["runout"]["verdict"] == "inconclusive"
+
+
+def test_the_report_states_the_finest_step_of_each_aspect_in_words():
+    table, rows = _ladder({10: [2.00, 2.04, 1.96], 20: [2.40, 2.44, 2.36], 40: [2.41, 2.43, 2.39]})
+    lines = report_validation._convergence_lines(V.resolution_check(table, rows))
+    assert len([x for x in lines if x]) == 1 and "20 → 40 across" in lines[-1] and "converged:" in lines[-1]
+
+
 def saved_resolution(out):
     import json
 
@@ -309,3 +342,21 @@ def test_the_collapse_study_runs_on_a_rough_floor_in_every_engine(tmp_path, engi
     assert run["engine"] == engine and run["collapse"]["runout"] > 0
     md = (tmp_path / "val" / "validation.md").read_text()
     assert ("reference DEM" if engine == "ref" else f"in **{engine}**") in md
+
+
+def test_resolution_counts_put_every_aspect_at_each_count(tmp_path, monkeypatch, capsys):
+    # --aspects 2,6 --grains-across 10 --resolution 20,40: a ladder of three counts at each aspect
+    seen = {}
+
+    def fake(out, **kw):
+        seen.update(kw)
+        return {"fits": {}, "report": "r", "wall_seconds": 0.0, "runs": []}
+
+    monkeypatch.setattr(V, "run_collapse", fake)
+    args = ["validate", "collapse", "--aspects", "2,6", "--grains-across", "10", "-o", str(tmp_path / "v")]
+    assert cli_main(args + ["--resolution", "20,40"]) == 0
+    assert seen["resolution"] == ((2.0, 20.0), (2.0, 40.0), (6.0, 20.0), (6.0, 40.0))
+    assert cli_main(args + ["--resolution", "10,20"]) == 2
+    assert "the columns' own grain count" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(args + ["--resolution", "20", "--no-resolution"])

@@ -489,7 +489,7 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     fits = law_fits(a, R, H)
     # every fit for every measure: which front is taken can change the conclusion
     fits_by = {key: law_fits(*collapse_xy(rows, key=key)) for key, _, _ in RUNOUT_MEASURES if key != "runout"}
-    res = resolution_check(table)
+    res = resolution_check(table, rows)
     wall = time.perf_counter() - t0
     data = {"study": "collapse", "quick": quick, "seeds": seed_list, "jobs": jobs, "fixed": fixed,
             "base_roughness": base_roughness, "engine": engine, "options": dict(options or {}),
@@ -542,21 +542,51 @@ def write_runs_csv(path, rows):
     fileio.atomic_write_text(path, buf.getvalue())
 
 
-def resolution_check(table) -> list:
-    """Each resolution point against the main point of the same nominal a: the difference of the
-    mean runouts with its Welch 95 % interval (toolkit.stats.difference)."""
+# a measure has converged where doubling the grains across changes it by less than this fraction of
+# its value (judged by two one-sided tests on the runs, as the comparisons judge equivalence)
+CONVERGED = 0.05
+RESOLUTION_KEYS = ("runout", "runout_q95", "runout_q99", "height")
+
+
+def resolution_check(table, rows=()) -> list:
+    """Successive grain counts at each nominal a (its main point and its resolution points, coarse to
+    fine), one row per step: the means of each measure at both counts and, from the runs (``rows``),
+    ``steps[measure]``: the change fine - coarse with its Welch 95 % interval and a verdict at
+    +-CONVERGED of the coarse mean -- ``equivalent`` (converged: two one-sided tests), ``differ`` (the
+    interval excludes 0 and the change exceeds the tolerance) or ``inconclusive``. Each measure and
+    step is judged alone (no multiplicity adjustment: a description of the convergence, not a test
+    family)."""
     out = []
-    mains = {e["nominal"]: e for e in table if e["role"] == "main"}
-    for e in table:
-        if e["role"] != "resolution" or e["nominal"] not in mains:
-            continue
-        m = mains[e["nominal"]]
-        row = {"nominal": e["nominal"], "coarse": m["label"], "fine": e["label"],
-               "grains_across": [m["grains_across"]["mean"], e["grains_across"]["mean"]]}
-        for key in ("runout", "runout_q95", "runout_q99", "height", "aspect"):
-            row[key] = [m[key]["mean"], e[key]["mean"]]
-        out.append(row)
+    for nominal in sorted({e["nominal"] for e in table if e["role"] == "resolution"}):
+        ladder = sorted((e for e in table if e["nominal"] == nominal and e["role"] in ("main", "resolution")
+                         and e["grains_across"]["mean"] is not None), key=lambda e: e["grains_across"]["mean"])
+        for m, e in zip(ladder, ladder[1:]):
+            row = {"nominal": nominal, "coarse": m["label"], "fine": e["label"],
+                   "grains_across": [m["grains_across"]["mean"], e["grains_across"]["mean"]]}
+            for key in (*RESOLUTION_KEYS, "aspect"):
+                row[key] = [m[key]["mean"], e[key]["mean"]]
+            row["steps"] = {key: _resolution_step(rows, m["label"], e["label"], key) for key in RESOLUTION_KEYS}
+            out.append(row)
     return out
+
+
+def _resolution_step(rows, coarse: str, fine: str, key: str) -> dict:
+    from . import stats as S
+
+    def of(label):
+        return np.asarray([r["collapse"][key] for r in rows if r["point"] == label and r.get("collapse")
+                           and r["collapse"].get(key) is not None], float)
+
+    xs, ys = of(coarse), of(fine)
+    if len(xs) < 2 or len(ys) < 2:
+        return {"verdict": "inconclusive", "n": [len(xs), len(ys)], "note": "fewer than 2 runs at a count"}
+    d = S.difference(xs, ys)
+    tol = CONVERGED * abs(float(xs.mean()))
+    t = S.tost(d["estimate"], d["se"], d["df"], tol)
+    verdict = str(S.verdict(d["p"], d["estimate"], tol, t["p"]))
+    return {"verdict": verdict, "n": [len(xs), len(ys)], "estimate": float(d["estimate"]), "low": float(d["low"]),
+            "high": float(d["high"]), "p": float(d["p"]), "tolerance": tol, "tolerance_fraction": CONVERGED,
+            "p_tost": float(t["p"])}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -35,6 +35,10 @@ INCLINE = ("a reservoir released on a long rough incline at several angles; the 
            "h_stop/(L d)): OUT/incline.md, incline.json, incline-runs.csv, figures/")
 
 
+def _counts(text: str) -> list:
+    return _numbers(text, "grains across L0", 2, 1000, "20,40")
+
+
 def _angles(text: str) -> list:
     return _numbers(text, "angle (degrees)", 1, 50, "20,22,24")
 
@@ -94,8 +98,12 @@ def add(sub):
         if name == "collapse":
             q.add_argument("--aspects", type=_aspects, default=None, metavar="A1,A2,...",
                            help="nominal aspect ratios instead of the study's (settled they are ~0.82 of it)")
-            q.add_argument("--no-resolution", action="store_true",
-                           help="leave out the point with twice the grains across L0")
+            res = q.add_mutually_exclusive_group()
+            res.add_argument("--no-resolution", action="store_true",
+                             help="leave out the point with twice the grains across L0")
+            res.add_argument("--resolution", type=_counts, default=None, metavar="N1,N2,...",
+                             help="instead of the study's resolution points: every aspect again at each of these "
+                                  "grain counts across L0 (e.g. --aspects 2,6 --grains-across 10 --resolution 20,40)")
             q.add_argument("--grains-across", type=common.positive_number(1000), default=None, metavar="N",
                            help="mean diameters across L0 (default: 20; 12 with --quick)")
             q.add_argument("--rough-base", type=common.positive_number(10.0), default=None, metavar="F",
@@ -142,7 +150,7 @@ def main(args):
         engine, options = _engine_and_options(args)
         data = validate.run_collapse(args.out, quick=args.quick, seeds=args.seeds, first_seed=args.seed,
                                      jobs=args.jobs, fixed=fixed, force=args.force, aspects=args.aspects,
-                                     resolution=() if args.no_resolution else None,
+                                     resolution=_resolution(args),
                                      grains_across=args.grains_across, base_roughness=args.rough_base,
                                      engine=engine, options=options)
         f = data["fits"].get("all")
@@ -157,6 +165,21 @@ def main(args):
     if bad:
         print(f"{len(bad)} of {len(data['runs'])} runs could not be measured (see the report)")
     return 0 if not bad else 3
+
+
+def _resolution(args):
+    """The resolution points (nominal a, grains across) of --no-resolution / --resolution; None: the study's."""
+    if args.no_resolution:
+        return ()
+    if args.resolution is None:
+        return None
+    from .. import validate
+
+    aspects = args.aspects or validate.STUDIES["collapse"]["quick" if args.quick else "full"][0]
+    main = args.grains_across or validate.STUDIES["collapse"]["quick" if args.quick else "full"][2]
+    if main in args.resolution:
+        raise RunoutError(f"--resolution {main:g}: the columns' own grain count (--grains-across); give the others")
+    return tuple((a, n) for a in aspects for n in args.resolution)
 
 
 def _engine_and_options(args):

@@ -264,6 +264,7 @@ def collapse_markdown(data) -> str:
                 page.append(f"  - {label}: {_fmt(c[0])} → {_fmt(c[1])}"
                             + (f" ({100 * (c[1] - c[0]) / c[0]:+.0f} %)" if None not in c and c[0] else "")
                             + _resolution_verdict(data, r, mkey))
+        page += _convergence_lines(data["resolution"])
         signs = _resolution_signs(data)
         if len(signs) > 1:
             page += ["", "The measures disagree on the direction of the grain count's effect "
@@ -279,6 +280,25 @@ def collapse_markdown(data) -> str:
     return "\n".join(page)
 
 
+def _convergence_lines(steps) -> list:
+    """Per nominal a, its finest step in words: which measures converged, which still change."""
+    out = []
+    finest = {}
+    for r in steps:
+        if r.get("steps") and (r["nominal"] not in finest or r["grains_across"][1] > finest[r["nominal"]]["grains_across"][1]):
+            finest[r["nominal"]] = r
+    for nominal, r in sorted(finest.items()):
+        by = {}
+        for mkey, label, _ in RUNOUT_MEASURES + (HEIGHT_MEASURE,):
+            if mkey in r["steps"]:
+                by.setdefault(_STEP_WORDS[r["steps"][mkey]["verdict"]], []).append(label)
+        frac = next((s["tolerance_fraction"] for s in r["steps"].values() if "tolerance_fraction" in s), None)
+        out.append(f"- **a = {nominal:g}, {_fmt(r['grains_across'][0])} → {_fmt(r['grains_across'][1])} across**"
+                   + (f" (converged: within ±{100 * frac:g} % by two one-sided tests)" if frac else "") + ": "
+                   + "; ".join(f"{w}: {', '.join(v)}" for w, v in by.items()))
+    return ([""] + out) if out else []
+
+
 def _resolution_runs(data, r, key):
     """The coarse and the fine point's values of ``key``, run by run."""
     def of(label):
@@ -287,10 +307,20 @@ def _resolution_runs(data, r, key):
     return of(r["coarse"]), of(r["fine"])
 
 
+_STEP_WORDS = {"equivalent": "converged", "differ": "still changing", "inconclusive": "inconclusive"}
+
+
 def _resolution_verdict(data, r, key: str = "runout") -> str:
-    """The Welch interval of the fine minus the coarse value of ``key``, from the runs."""
+    """The Welch interval of the fine minus the coarse value of ``key`` and whether it has converged
+    (validate.resolution_check's step); from the runs for a validation.json of before the steps."""
     from .. import stats as S
 
+    step = (r.get("steps") or {}).get(key)
+    if step is not None:
+        if "estimate" not in step:
+            return " (too few runs for an interval)"
+        return (f"; difference {step['estimate']:+.2f}, 95 % interval [{step['low']:+.2f}, {step['high']:+.2f}] "
+                f"(Welch); {_STEP_WORDS[step['verdict']]} at ±{100 * step['tolerance_fraction']:g} %")
     xs, ys = _resolution_runs(data, r, key)
     if len(xs) < 2 or len(ys) < 2:
         return " (too few runs for an interval)"
