@@ -168,8 +168,28 @@ def test_a_kept_record_without_a_stop_reason_is_run_again(tmp_path):
     (tmp_path / "result.json").write_text(json.dumps({"status": "ok", "stop": "at_rest", "at_rest": True}))
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok"}))
     assert kept(t) is None
-    (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest"}))
+    (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest",
+                                                         **_RECORD}))
     assert kept(t)["stop"] == "at_rest"
+
+
+_RECORD = {"label": "p", "seed": 1, "scalars": {"front_q90": 0.1}}     # the rest of a record the sweep wrote
+
+
+@pytest.mark.parametrize("field, value", [("scalars", {"front_q90": "far"}), ("scalars", [1]), ("seed", "1"),
+                                          ("label", None)])
+def test_a_kept_record_of_another_shape_is_run_again(tmp_path, field, value):
+    # the record's metrics go into the sweep's tables: one that is not numbers (edited, forged) is no
+    # finished run, so the run is made again rather than a table built from text
+    import json
+
+    t = S.Task(label="p", seed=1, run_dir=str(tmp_path), raw={}, path="x", engine="ref", options={})
+    (tmp_path / "result.json").write_text(json.dumps({"status": "ok", "stop": "at_rest", "at_rest": True}))
+    record = {"identity": t.identity, "status": "ok", "stop": "at_rest", **_RECORD}
+    (tmp_path / "sweep-run.json").write_text(json.dumps(record))
+    assert kept(t) is not None
+    (tmp_path / "sweep-run.json").write_text(json.dumps({**record, field: value}))
+    assert kept(t) is None
 
 
 def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
@@ -180,7 +200,7 @@ def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
     (tmp_path / "result.json").write_text(json.dumps({"status": "unstable", "stop": "unstable", "at_rest": False,
                                                       "message": "unstable at step 9"}))
     (tmp_path / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest",
-                                                         "at_rest": True, "usable": True}))
+                                                         "at_rest": True, "usable": True, **_RECORD}))
     row = kept(t)
     assert row["status"] == "unstable" and row["stop"] == "unstable" and not row["at_rest"] and not row["usable"]
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from .. import fileio, results
 from .. import scene as scene_mod
 from ..errors import FolderError, RunoutError
+from ..schema import BOOL, INT, NUMBER, TEXT, Map, Opt, problem
 from .grid import SweepError
 
 MANIFEST = "manifest.json"
@@ -126,6 +127,11 @@ def _stop_fields(row: dict, info: dict):
         row["message"] = why
 
 
+# what a kept run's record gives the sweep's tables beside result.json (toolkit.schema): its metrics
+_RECORD_SHAPE = {"label": TEXT, "seed": INT, "stop": TEXT, "scalars": Map(Opt(NUMBER)), "message?": TEXT,
+                 "failed_before_run?": BOOL, "elapsed?": NUMBER}
+
+
 def kept(task: Task):
     """The row of an earlier, finished run of exactly this task, or None (also for a record written
     before the structured stop reason: that run is redone)."""
@@ -140,6 +146,8 @@ def kept(task: Task):
     # a run that failed before it started (a packing that cannot settle, a refused option) left no
     # result.json: its record is its end, and rerunning the same task would fail the same way
     if not isinstance(row, dict) or row.get("identity") != task.identity or "stop" not in row:
+        return None
+    if problem(row, _RECORD_SHAPE):     # a record of another shape (edited, forged) is no finished run
         return None
     if not (run_dir / "result.json").is_file():
         return row if row.get("failed_before_run") is True else None
