@@ -12,7 +12,8 @@ from pathlib import Path
 
 
 def _engine():
-    from toolkit.engines.base import ExternalEngine, Outcome, Program, RunOption, stop_message
+    from toolkit.engines.base import ExternalEngine, Outcome, RunOption, stop_message
+    from toolkit.engines.launch import Program
     from toolkit.fileio import atomic_write_text
     from toolkit.particles import Particles
 

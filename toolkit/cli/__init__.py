@@ -5,7 +5,7 @@ import argparse
 import importlib
 import sys
 
-from ..engines.base import Interrupted
+from ..engines.launch import Interrupted
 from ..errors import RunoutError
 from .common import EXIT_ERROR, EXIT_INTERRUPTED, exit_table
 

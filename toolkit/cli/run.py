@@ -270,7 +270,7 @@ def _parallel(sc, todo, options, args):
     from concurrent.futures import as_completed
 
     from .. import packing, workers
-    from ..engines.base import Interrupted, _Signals
+    from ..engines.launch import Interrupted, _Signals
 
     # workers from a fork server (toolkit.workers): this process may have started OpenMP's threads already
     seeds = sorted({seed for _, seed, _ in todo})

@@ -18,7 +18,8 @@ from pathlib import Path
 from .. import physics
 from ..particles import Particles
 from . import lammps_family as lf
-from .base import ExternalEngine, Outcome, mpi_command, stop_message
+from .base import ExternalEngine, Outcome, stop_message
+from .launch import mpi_command
 
 
 class Exits:

@@ -13,7 +13,8 @@ from .. import __version__, physics
 from ..errors import EngineError
 from ..fileio import atomic_write_text
 from ..particles import write_csv
-from .base import Engine, Interrupted, RunWriter, _Signals, stop_message
+from .base import Engine, RunWriter, stop_message
+from .launch import Interrupted, _Signals
 
 
 class Reference(Engine):

@@ -38,7 +38,8 @@ from .. import __version__, physics
 from ..errors import EngineError, RunoutError, shown
 from ..physics import MAX_OVERLAP
 from . import yade_native
-from .base import ExternalEngine, Outcome, Program, RunOption, stop_message
+from .base import ExternalEngine, Outcome, RunOption, stop_message
+from .launch import Program
 from .codegen import SCENE_COPY, deck_number, json_text
 
 SCRIPT = "runout_yade.py"

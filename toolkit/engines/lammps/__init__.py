@@ -13,7 +13,8 @@ import math
 import re
 from pathlib import Path
 
-from ..base import Outcome, Program, RunOption
+from ..base import Outcome, RunOption
+from ..launch import Program
 from ..family import Exits, FamilyEngine
 from . import case as _case
 

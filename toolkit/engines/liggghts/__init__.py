@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..base import Program
+from ..launch import Program
 from ..family import Exits, FamilyEngine
 from . import case as _case
 from . import exits
