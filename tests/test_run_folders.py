@@ -139,12 +139,18 @@ def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, scene):
             engines.simulate("ref", scene, out, progress=False)
 
 
-def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path, scene, capsys):
-    out = tmp_path / "run"
+def _dead_lock(out):
+    """A lock of a process that has ended, in the new folder ``out``; returns the dead pid."""
     out.mkdir()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     (out / runfolder.LOCK).write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname()}))
+    return dead.pid
+
+
+def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path, scene, capsys):
+    out = tmp_path / "run"
+    _dead_lock(out)
     engines.simulate("ref", scene, out, progress=False)
     assert "took over the lock" in capsys.readouterr().err
     assert not (out / runfolder.LOCK).exists()
@@ -302,11 +308,8 @@ def test_a_run_killed_while_writing_its_first_manifest_is_rerun(tmp_path, scene,
     # SIGKILL between the manifest's temporary write and its rename (seen once in a killed sweep shard):
     # the temporary file is runout's own, so the rerun takes the folder over instead of calling it a user's
     out = tmp_path / "run"
-    out.mkdir()
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    (out / runfolder.LOCK).write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname()}))
-    part = out / f"{runfolder.MANIFEST}.{dead.pid}.140157229915008.part"
+    pid = _dead_lock(out)
+    part = out / f"{runfolder.MANIFEST}.{pid}.140157229915008.part"
     part.write_text('{\n "written_by": "runout",\n "files": [],\n "dirs": []\n}\n')
     assert runfolder.foreign_problem(out) is None
     assert engines.simulate("ref", scene, out, progress=False)["status"] == "ok"
