@@ -272,3 +272,32 @@ def test_the_report_says_whether_the_beads_angles_fall_in_a_determined_interval(
     md = _report(lambda th: laws.hstop_law(th, 20.9, 32.76, 1.6) * np.exp(rng.normal(0.0, 0.03, len(th))), angles)
     assert "The beads' θ1: inside the model's 95 % interval" in md
     assert "| 22 | 2 | 2 layer |" in md
+
+
+def test_the_reservoir_bed_and_duration_reach_the_study_from_the_command_line(tmp_path, monkeypatch):
+    # a deeper reservoir widens the window between the held wedge and the monolayer: a user sets it
+    from toolkit import incline
+    from toolkit.cli import main as cli_main
+
+    seen = {}
+
+    def fake(out, **kw):
+        seen.update(kw)
+        return {"fits": {}, "report": "r", "wall_seconds": 0.0, "runs": []}
+
+    monkeypatch.setattr(incline, "run_incline", fake)
+    args = ["validate", "incline", "-o", str(tmp_path / "i")]
+    assert cli_main(args + ["--reservoir", "30,30", "--bed-length", "400", "--duration", "6"]) == 0
+    assert seen["setup"] == {"reservoir": (30.0, 30.0), "length": 400.0, "duration": 6.0}
+    assert cli_main(args) == 0 and seen["setup"] == {}
+    with pytest.raises(SystemExit):
+        cli_main(args + ["--reservoir", "30"])
+
+
+def test_a_bed_shorter_than_twice_the_reservoir_is_a_named_error(tmp_path):
+    from toolkit import incline
+
+    from toolkit.errors import RunoutError
+
+    with pytest.raises(RunoutError, match="a bed at least twice its length"):
+        incline.run_incline(tmp_path / "i", quick=True, angles=[21.0], seeds=1, setup={"length": 50.0})

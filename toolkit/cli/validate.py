@@ -49,6 +49,24 @@ def _study_angles() -> str:
     return "; ".join(f"{k} " + ", ".join(f"{a:g}" for a in v["angles"]) for k, v in STUDIES.items())
 
 
+def _reservoir(text: str) -> tuple:
+    """``L,H``: the reservoir's length and depth in mean diameters (equal values allowed)."""
+    parts = text.split(",")
+    check = common.positive_number(10000)
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"{common.shown(text)}: give the length and the depth, e.g. 50,25")
+    return tuple(check(p) for p in parts)
+
+
+def _study_setup(key: str) -> str:
+    from ..incline import STUDIES
+
+    def text(v):
+        return " x ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}"
+
+    return "; ".join(f"{k} {text(v[key])}" for k, v in STUDIES.items())
+
+
 def _one_engine(text: str) -> str:
     known = engines.names()
     if text not in known:
@@ -114,6 +132,13 @@ def add(sub):
     _study_options(q, "fewer angles and packings, a smaller reservoir (minutes on 2 cores)", "angle", "run")
     q.add_argument("--angles", type=_angles, default=None, metavar="T1,T2,...",
                    help="inclinations in degrees instead of the study's (" + _study_angles() + ")")
+    q.add_argument("--reservoir", type=_reservoir, default=None, metavar="L,H",
+                   help="the reservoir's length and depth in mean diameters (default: " + _study_setup("reservoir") + ")")
+    q.add_argument("--bed-length", type=common.positive_number(100000), default=None, metavar="L",
+                   help="the rough bed's length in mean diameters, at least twice the reservoir's (default: "
+                        + _study_setup("length") + ")")
+    q.add_argument("--duration", type=common.positive_number(3600), default=None, metavar="T",
+                   help="simulated time of each release in s (default: " + _study_setup("duration") + ")")
     _engine_option(q, "release")
     q.set_defaults(func=main_incline)
     s = vs.add_parser("scene", help="write one of the validation's collapse scenes (to calibrate, or to run)",
@@ -197,9 +222,11 @@ def main_incline(args):
 
     common.check_writable(args.out)
     engine, options = _engine_and_options(args)
+    setup = {k: v for k, v in (("reservoir", args.reservoir), ("length", args.bed_length),
+                                ("duration", args.duration)) if v is not None}
     data = incline.run_incline(args.out, quick=args.quick, seeds=args.seeds, first_seed=args.seed, jobs=args.jobs,
                                fixed=_fixed(args.set), force=args.force, angles=args.angles, engine=engine,
-                               options=options)
+                               options=options, setup=setup)
     f = data["fits"].get("h_top")
     if f:
         ci = lambda k: (f" [{f[k + '_ci'][0]:.3g}, {f[k + '_ci'][1]:.3g}]" if f.get(k + "_ci") else "")  # noqa: E731
