@@ -467,3 +467,44 @@ def test_a_metrics_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
     os.mkfifo(tmp_path / "report" / "metrics.json")
     with pytest.raises(RunoutError, match="not a readable comparison"):
         compare.read_metrics(tmp_path / "report")
+
+
+@pytest.mark.parametrize("engine", ["yade", "liggghts", "lammps"])
+def test_an_emitted_case_lists_only_its_engines_names_and_seals_the_packing_copy(tmp_path, scene, engine):
+    # the case's own manifest passes its own check (a rerun of emit works), and the scene's packing
+    # file, whose name the scene chose, is kept by its sha256 rather than by a pattern
+    case = tmp_path / "case"
+    engines.emit(engine, scene, case, progress=False)
+    doc = json.loads((case / runfolder.MANIFEST).read_text())
+    assert all(runfolder.matches(f, engines.case_files()) for f in doc["files"])
+    assert list(doc["sealed"]) == ["particles.csv"] and len(doc["sealed"]["particles.csv"]) == 64
+    engines.emit(engine, scene, case, progress=False)
+    assert (case / "particles.csv").read_bytes() == (scene.path.parent / "particles.csv").read_bytes()
+
+
+def test_a_forged_sealed_entry_removes_no_file_of_other_bytes(tmp_path, scene):
+    # a stranger can name a user's file as sealed, but not give the sha256 of bytes they have not seen
+    import hashlib
+
+    case = tmp_path / "case"
+    engines.emit("lammps", scene, case, progress=False)
+    (case / "mine.csv").write_text("my measurements")
+    doc = json.loads((case / runfolder.MANIFEST).read_text())
+    doc["sealed"]["mine.csv"] = hashlib.sha256(b"something else").hexdigest()
+    (case / runfolder.MANIFEST).write_text(json.dumps(doc))
+    engines.emit("lammps", scene, case, progress=False)
+    assert (case / "mine.csv").read_text() == "my measurements"
+
+
+def test_a_packing_cache_inside_the_run_folder_is_not_the_runs(tmp_path):
+    # a scene settled inside its own output folder: the cache outlives the run, and the rerun must not
+    # find it listed (it was, and the rerun refused its own manifest)
+    from conftest import small_column
+
+    sc = small_column(tmp_path / "col", settled=False)
+    engines.simulate("ref", sc.with_changes({"run.duration": 0.05}), tmp_path / "col", progress=False,
+                     use_nonempty=True)
+    doc = json.loads((tmp_path / "col" / runfolder.MANIFEST).read_text())
+    assert not [f for f in doc["files"] if ".runout-cache" in f]
+    engines.simulate("ref", sc.with_changes({"run.duration": 0.05}), tmp_path / "col", progress=False,
+                     use_nonempty=True)

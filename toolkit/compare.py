@@ -49,7 +49,9 @@ from .report.markdown import comparison_markdown, short_value
 
 REST_FRACTION = 0.01
 STOPS = ("at_rest", "duration", "all_lost", "unstable", "failed", "interrupted")
-REPORT_FILES = ("report.md", "metrics.json", "*.png")    # what a report folder holds (toolkit.runfolder)
+# what a report folder holds (toolkit.runfolder): the report, its data and toolkit.report.figures' figures
+REPORT_FILES = ("report.md", "metrics.json", "mass_along_path.png", "deposit_profiles.png", "front_position.png",
+                "kinetic_energy.png", "velocity_profiles.png", "final_positions.png")
 
 
 # ----------------------------------------------------------------------------------------------

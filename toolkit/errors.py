@@ -9,8 +9,8 @@ def disk_full_advice(exc: OSError) -> str:
 
     if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
         return ""
-    return ("the disk holding the output is full; free space and run the same command again (a run folder keeps "
-            "what it wrote, and the rerun replaces it)")
+    return ("the disk is full; free space and run the same command again (what was written so far is kept, "
+            "and the rerun replaces it)")
 
 
 class RunoutError(Exception):

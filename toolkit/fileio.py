@@ -28,11 +28,13 @@ def folder_name(text: str, limit: int = 200) -> str:
 
 
 @contextlib.contextmanager
-def atomic_path(path, suffix: str | None = None):
+def atomic_path(path, suffix: str | None = None, claim: bool = True):
     """A temporary file name beside ``path`` for writers that want a name (meshio, matplotlib);
-    renamed onto ``path`` only if the block succeeds."""
+    renamed onto ``path`` only if the block succeeds. ``claim=False``: a file of no run folder even
+    where one is open around it (the settled-packing cache, which outlives every run)."""
     path = Path(path)
-    _claim(path)      # before anything is created: a refused target leaves no trace
+    if claim:
+        _claim(path)      # before anything is created: a refused target leaves no trace
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
                                suffix=f".part{path.suffix}" if suffix is None else suffix)
@@ -48,9 +50,10 @@ def atomic_path(path, suffix: str | None = None):
 
 
 @contextlib.contextmanager
-def atomic_open(path, mode="w"):
-    """Open a temporary file beside ``path``; rename it onto ``path`` only if the block succeeds."""
-    with atomic_path(path, suffix=".part") as tmp, open(tmp, mode) as fh:
+def atomic_open(path, mode="w", claim: bool = True):
+    """Open a temporary file beside ``path``; rename it onto ``path`` only if the block succeeds
+    (``claim``: see :func:`atomic_path`)."""
+    with atomic_path(path, suffix=".part", claim=claim) as tmp, open(tmp, mode) as fh:
         yield fh
 
 

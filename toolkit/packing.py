@@ -359,7 +359,8 @@ def initial(scene, seed: int | None = None, use_cache: bool = True, progress=Non
         data = csv_text(p).encode()   # bytes: the checksum is of exactly what lands on disk
         path = cache_dir(scene) / f"packing-{packing_key(scene, seed)}-{_checksum(data)}.csv"
         try:
-            with atomic_open(path, "wb") as fh:
+            # the cache is no run's output, also where it lies inside a run folder: never recorded there
+            with atomic_open(path, "wb", claim=False) as fh:
                 fh.write(data)
         except OSError as exc:  # late (the folder was writable when settling began): keep the work, say so
             _note(f"the settled packing could not be cached in {path} ({exc.strerror or exc}); it will be "

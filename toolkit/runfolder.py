@@ -16,6 +16,10 @@ shared run folder): one that lists a name the folder's kind never holds is refus
 deleted, so a forged manifest cannot name a user's ``notes.md`` beside the results. What an engine writes
 into its folders counts as runout's only where it matches too.
 
+A file whose name the scene chooses (its packing file, copied beside a case's scene.toml) is on no list:
+it is written *sealed* (:func:`seal`), and the manifest keeps its sha256. A rerun removes it only while
+it still holds exactly those bytes, so a forged entry cannot remove a user's file of that name.
+
 ``.runout.lock`` holds the pid and host of the run writing into the folder: a second run is refused
 with a named error; a lock whose process no longer runs on this host is taken over, with a note.
 """
@@ -41,6 +45,7 @@ LOCK = ".runout.lock"
 _HIDDEN = {MANIFEST, LOCK, ".runout-study.json"}   # the last: toolkit.studyfolder
 ENGINE_DIRS = "case"             # engine folders are case/NAME (toolkit.engines.base: case/post, case/out)
 MAX_MANIFEST_BYTES = 64 << 20
+MAX_SEALED_BYTES = 1 << 30       # a sealed file larger than this is never hashed, so never removed
 # the manifest's temporary name while _save writes it: left behind by a run killed in that instant
 _MANIFEST_PART = re.compile(re.escape(MANIFEST) + r"\.\d+\.\d+\.part")
 
@@ -59,6 +64,8 @@ class RunFolder:
         self.files: set[str] = set()        # written by this run (relative, posix)
         self.previous: set[str] = set()     # written by an earlier run (from the manifest)
         self.dirs: set[str] = set()         # engine folders whose new files are ours
+        self.sealed: dict[str, str | None] = {}   # files of a name the scene chose -> their sha256 (see seal)
+        self._sealing: set[str] = set()
         self._snap: dict[str, set[str]] = {}
         self._locked = False
         self._pid = os.getpid()
@@ -92,11 +99,12 @@ class RunFolder:
                 problem = None if self.allow_foreign else foreign_problem(p, self.what)
                 if problem:
                     raise FolderError(problem)
-                manifest = {"files": [], "dirs": []}
+                manifest = {"files": [], "dirs": [], "sealed": {}}
             self.previous = set(manifest["files"])
             for rel in manifest["dirs"]:     # an earlier run's engine folder: what it holds is that run's
                 self.previous |= self._engine_files(rel)
             self._clear_previous()
+            self._clear_sealed(manifest["sealed"])
             self._save()
         except BaseException:
             self._unlock()
@@ -132,6 +140,13 @@ class RunFolder:
             if str(parent) != "." and (self.path / parent).is_symlink():
                 raise FolderError(f"{self.path / parent}: is a symbolic link; runout does not write through "
                                   "links inside its folders")
+        if rel in self._sealing:
+            if target.exists() or target.is_symlink():
+                raise FolderError(f"{target}: exists and was not written by runout; not overwritten "
+                                  f"(move it away, or write into another folder)")
+            self.sealed[rel] = None       # its sha256 once it is written (_save)
+            self._save()
+            return
         if not matches(rel, self.writes):
             _unlisted(self, rel)
         if (target.exists() or target.is_symlink()) and rel not in self.files and rel not in self.previous:
@@ -154,6 +169,12 @@ class RunFolder:
         self._snap[rel] = {c.name for c in d.iterdir()}
         self._save()
         return d
+
+    def seal(self, path):
+        """Let the next write of ``path`` (a name the scene chose, on no list) go ahead as a sealed file."""
+        rel = self._rel(path)
+        if rel is not None and _bad_entry(rel) is None:
+            self._sealing.add(rel)
 
     def record(self, path):
         """Record a file that runout (or its engine) wrote without toolkit.fileio (a streamed log)."""
@@ -195,6 +216,18 @@ class RunFolder:
                     target.unlink()
         self.previous = set()
 
+    def _clear_sealed(self, sealed: dict):
+        """Remove the sealed files of an earlier run that still hold the bytes it wrote (see seal)."""
+        for rel, digest in sorted(sealed.items()):
+            target = self.path / rel
+            if digest is None or target.is_symlink() or not target.is_file():
+                continue
+            if any((self.path / parent).is_symlink() for parent in Path(rel).parents if str(parent) != "."):
+                continue
+            with contextlib.suppress(OSError):
+                if target.stat().st_size <= MAX_SEALED_BYTES and _sha256(target) == digest:
+                    target.unlink()
+
     def _engine_files(self, rel: str) -> set[str]:
         d = self.path / rel
         if d.is_symlink() or not d.is_dir() or (self.path / ENGINE_DIRS).is_symlink():
@@ -221,6 +254,14 @@ class RunFolder:
             raise FolderError(f"{where} ({exc}); move it away to use this folder") from None
         if not isinstance(data, dict):
             raise FolderError(f"{where} (not a table); move it away to use this folder")
+        sealed = data.get("sealed", {})
+        if not isinstance(sealed, dict) or not all(
+                isinstance(k, str) and (v is None or (isinstance(v, str) and len(v) == 64)) for k, v in sealed.items()):
+            raise FolderError(f"{where}: 'sealed' must be a table of paths and sha256s; nothing was deleted")
+        for e in sealed:
+            why = _bad_entry(e)
+            if why:
+                raise FolderError(f"{where}: 'sealed' lists {e[:200]!r}, {why}; nothing was deleted")
         for key in ("files", "dirs"):
             entries = data.get(key, [])
             if not isinstance(entries, list) or not all(isinstance(e, str) for e in entries):
@@ -230,11 +271,17 @@ class RunFolder:
                 if why is None and not (holds_dir(e, self.writes) if key == "dirs" else matches(e, self.writes)):
                     why = f"a name a {self.what} of runout never holds"
                 if why:
-                    raise FolderError(f"{where}: '{key}' lists {e[:200]!r}, {why}; nothing was deleted")
-        return {"files": data.get("files", []), "dirs": data.get("dirs", [])}
+                    raise FolderError(f"{where}: '{key}' lists {e[:200]!r}, {why}; nothing was deleted (move the "
+                                      f"manifest away, or write into another folder)")
+        return {"files": data.get("files", []), "dirs": data.get("dirs", []), "sealed": sealed}
 
     def _save(self):
-        data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs)}
+        for rel, digest in self.sealed.items():
+            f = self.path / rel
+            if digest is None and f.is_file() and not f.is_symlink() and f.stat().st_size <= MAX_SEALED_BYTES:
+                self.sealed[rel] = _sha256(f)
+        data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs),
+                "sealed": dict(sorted(self.sealed.items()))}
         target = self.path / MANIFEST
         tmp = target.with_name(f"{MANIFEST}.{os.getpid()}.{threading.get_ident()}.part")
         try:
@@ -352,6 +399,24 @@ def foreign_problem(path, what: str = "output folder") -> str | None:
     return (f"{p}: the {what} is not empty and was not written by runout ({names}); choose an empty or new "
             f"folder, or pass --use-nonempty to write beside those files (runout will neither overwrite nor "
             f"delete them)")
+
+
+def seal(path):
+    """Before writing ``path``, a file whose name the scene chose (its packing file copied beside a case):
+    the open folder around it records it sealed (:meth:`RunFolder.seal`); outside any folder, nothing."""
+    folder = active_for(path)
+    if folder is not None:
+        folder.seal(path)
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def matches(rel: str, patterns) -> bool:

@@ -394,9 +394,10 @@ class ExternalEngine(Engine):
 
 CASE_RECORD = "runout-case.json"     # beside every case's inputs: what wrote it, for `runout import`
 # the names every run folder and every case folder holds, whatever the engine (Engine.run_files and
-# case_files add each engine's); "**/*.csv": the scene's packing file, copied at its own relative path
+# case_files add each engine's); the scene's packing file, copied at its own relative path, is on no
+# list: it is written sealed (toolkit.runfolder.seal)
 RUN_FILES = ("result.json", "final.csv", "segments.csv", "frames.pvd", "frames/frame_*.vtu")
-CASE_FILES = ("scene.toml", CASE_RECORD, "**/*.csv")
+CASE_FILES = ("scene.toml", CASE_RECORD)
 CASE_FORMAT = "runout-case 1"
 
 
@@ -415,8 +416,8 @@ def write_scene_copy(scene, case_dir) -> Path:
     """scene.toml beside a case's inputs (:func:`toolkit.engines.codegen.scene_copy_text`), and an
     explicit packing file at the same relative path, so the copy loads, with the same sha256, from the
     case alone. A packing file that cannot go there (an absolute or ``..`` path, or a name the engine's
-    inputs already use, or not a ``.csv``: the names a case folder holds, :data:`CASE_FILES`) is left out,
-    and the copy's header says so."""
+    inputs already use) is left out, and the copy's header says so. The copy is written sealed
+    (:func:`toolkit.runfolder.seal`: a rerun removes it only while it holds these bytes)."""
     from pathlib import PurePosixPath
 
     from ..fileio import atomic_open
@@ -430,10 +431,12 @@ def write_scene_copy(scene, case_dir) -> Path:
         target = case / rel
         ours = {SCENE_COPY, CASE_RECORD, "log.lammps", "log.liggghts", "README", "README.md"}
         if rel.is_absolute() or ".." in rel.parts or not rel.parts or target.exists() or target.is_symlink() \
-                or rel.as_posix() in ours or rel.parts[0] in ("post", "out") or rel.suffix != ".csv":
-            left_out = ("its packing file was not copied beside it (an absolute or outside path, a name this case "
-                        "uses, or not a .csv)")
+                or rel.as_posix() in ours or rel.parts[0] in ("post", "out"):   # (written later, by the engine)
+            left_out = "its packing file was not copied beside it (an absolute or outside path, or a name this case uses)"
         else:
+            from ..runfolder import seal
+
+            seal(target)
             with atomic_open(target, "wb") as fh:
                 fh.write(Path(spec).read_bytes())
     path = case / SCENE_COPY

@@ -21,7 +21,8 @@ class Reference(Engine):
     name = "ref"
     options = ("threads",)  # the kernels' threads; the result does not depend on them, bit for bit
     rough_base = True
-    run_files = ("inputs/**",)     # the scene as the run read it, its packing under any name (see _inputs)
+    # the scene as the run read it (its packing file beside it, under its own name too: sealed, see _inputs)
+    run_files = ("inputs/scene.toml", "inputs/initial.csv", "inputs/README.md")
 
     def version(self) -> str:
         return f"runout-ref {__version__}"
@@ -55,6 +56,9 @@ def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
         # packings as inputs/NAME of the run)
         dest = inputs / scene.packing.file.name
         if not dest.exists():
+            from ..runfolder import seal
+
+            seal(dest)
             with atomic_open(dest, "wb") as fh:
                 fh.write(scene.packing.file.read_bytes())
     write_csv(inputs / "initial.csv", particles)
