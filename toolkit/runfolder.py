@@ -280,8 +280,9 @@ class RunFolder:
             f = self.path / rel
             if digest is None and f.is_file() and not f.is_symlink() and f.stat().st_size <= MAX_SEALED_BYTES:
                 self.sealed[rel] = _sha256(f)
-        data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs),
-                "sealed": dict(sorted(self.sealed.items()))}
+        data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs)}
+        if self.sealed:        # (only then: a manifest of no sealed file reads as before)
+            data["sealed"] = dict(sorted(self.sealed.items()))
         target = self.path / MANIFEST
         tmp = target.with_name(f"{MANIFEST}.{os.getpid()}.{threading.get_ident()}.part")
         try:
