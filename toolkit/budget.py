@@ -214,8 +214,9 @@ def _wall_grid(scene, geo, reach, cell, n):
     return wncx * wncy, entries, int(box.max(initial=0))
 
 
-def problems(est: Estimate, out_dir=None, memory_limit: int | None = None) -> list[str]:
-    """Every limit ``est`` passes, in words (empty when the run fits)."""
+def problems(est: Estimate, out_dir=None, memory_limit: int | None = None, writes=("**",)) -> list[str]:
+    """Every limit ``est`` passes, in words (empty when the run fits); ``writes``: the names a run folder
+    holds (toolkit.engines.run_files), of which an earlier run's in ``out_dir`` count as free space."""
     out = []
     have = machine_memory() if memory_limit is None else memory_limit
     if est.memory_bytes > have:
@@ -238,7 +239,7 @@ def problems(est: Estimate, out_dir=None, memory_limit: int | None = None) -> li
         if free is not None:      # a rerun deletes what the earlier run wrote there before it writes
             from .runfolder import replaced_bytes
 
-            free += replaced_bytes(out_dir)
+            free += replaced_bytes(out_dir, writes)
         if free is not None and est.disk_bytes > free:
             out.append(f"its frames need about {est.disk_bytes / 2**30:.3g} GiB on disk, more than the "
                        f"{free / 2**30:.3g} GiB free under {out_dir}: raise run.output_interval")
@@ -256,13 +257,13 @@ class Refusal:
         return self.text + (f" ({self.lifted_by} runs it anyway)" if self.lifted_by else " (no flag lifts it)")
 
 
-def refusals(scene, est: Estimate, out_dir=None, memory_limit: int | None = None) -> list[Refusal]:
+def refusals(scene, est: Estimate, out_dir=None, memory_limit: int | None = None, writes=("**",)) -> list[Refusal]:
     """Every refusal ``runout run`` makes before anything starts: the costs of :func:`problems` and
     the time steps no engine can run right (:func:`toolkit.physics.step_problem`, for the scene's
     smallest grain: a packing holds it or, generated, may). ``runout check`` prints the same list."""
     from . import physics
 
-    out = [Refusal(text, OVERRIDE) for text in problems(est, out_dir, memory_limit)]
+    out = [Refusal(text, OVERRIDE) for text in problems(est, out_dir, memory_limit, writes)]
     # a generated packing is judged by the smallest radius the scene allows, whatever one seed drew,
     # so that `check` (which draws one) and `run` (which has not yet) say the same
     rmin = scene.packing.rmin if scene.packing.file is None else est.rmin

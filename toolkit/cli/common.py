@@ -194,7 +194,9 @@ def preflight(scene, out_dirs, seed: int | None = None, allow_large: bool = Fals
     for d in outs:
         check_writable(d)
     est = budget.estimate(scene, seed)
-    found = [r for r in budget.refusals(scene, est, outs[0] if outs else None)
+    from ..engines import run_files
+
+    found = [r for r in budget.refusals(scene, est, outs[0] if outs else None, writes=run_files())
              if runs and not (allow_large and r.lifted_by == budget.OVERRIDE)]
     if found:
         raise budget.BudgetError(f"{scene.label}: refused before starting: " + "; ".join(r.words() for r in found)
