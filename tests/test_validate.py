@@ -161,6 +161,13 @@ def test_a_fit_needs_two_aspect_ratios():
     assert fits.prefactor_fit([2.0], [2.4], 1.0) is None
 
 
+def test_no_power_law_is_fitted_through_one_columns_settling_scatter():
+    # one nominal a: its packings settle to a = 1.62-1.70, and a slope through that scatter gave
+    # "runout = 0.134 a^4.82" -- a number with no law behind it
+    assert fits.power_fit([1.62, 1.65, 1.70], [3.3, 3.2, 3.6]) is None
+    assert fits.power_fit([1.6, 1.7, 2.5], [3.3, 3.2, 5.0]) is not None
+
+
 def test_the_fixed_exponent_prefactor_is_the_mean_ratio_with_its_t_interval():
     f = fits.prefactor_fit([1.0, 2.0, 4.0], [1.1, 2.6, 4.8], 1.0)
     ratios = np.array([1.1, 1.3, 1.2])

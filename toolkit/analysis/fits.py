@@ -11,16 +11,21 @@ import numpy as np
 from .laws import LARGE_A, SMALL_A
 
 
+MIN_SPAN = 1.5     # a power law is fitted only over a that span at least this factor
+
+
 def power_fit(a, y, level: float = 0.95) -> dict | None:
     """y = prefactor x a^exponent by least squares on log y against log a (each run one point), with
     ``level`` confidence intervals from Student's t on n - 2 degrees of freedom; the prefactor's is
-    the interval of the line at a = 1. None with fewer than three points or two distinct a."""
+    the interval of the line at a = 1. None with fewer than three points or two distinct a, or where
+    the a span less than :data:`MIN_SPAN` (one column's packings, whose settled a scatter by a few per
+    cent: a slope through that scatter is no law)."""
     from scipy import stats
 
     a, y = np.asarray(a, float), np.asarray(y, float)
     keep = np.isfinite(a) & np.isfinite(y) & (a > 0) & (y > 0)
     a, y = a[keep], y[keep]
-    if len(a) < 3 or len(np.unique(np.round(a, 6))) < 2:
+    if len(a) < 3 or len(np.unique(np.round(a, 6))) < 2 or a.max() < MIN_SPAN * a.min():
         return None
     fit = stats.linregress(np.log(a), np.log(y))
     n = len(a)

@@ -182,6 +182,14 @@ def main(args):
         if f:
             print(f"runout = {f['prefactor']:.3g} a^{f['exponent']:.3g} (exponent 95 % interval "
                   f"[{f['exponent_ci'][0]:.3g}, {f['exponent_ci'][1]:.3g}]); experiments 1.2 a, 1.9 a^(2/3) at large a")
+        else:
+            from ..analysis.fits import MIN_SPAN
+
+            print(f"no runout law fitted: it needs three measured columns whose settled a span at least {MIN_SPAN:g}x")
+        for r in data.get("resolution") or []:
+            words = ", ".join(f"{k} {s['verdict']}" for k, s in (r.get("steps") or {}).items())
+            print(f"a = {r['nominal']:g}, {r['grains_across'][0]:.3g} -> {r['grains_across'][1]:.3g} across: {words} "
+                  f"(equivalent: converged within {100 * validate.CONVERGED:g} %)")
     else:
         data = validate.run_effects(args.out, quick=args.quick, seeds=args.seeds, first_seed=args.seed,
                                     jobs=args.jobs, fixed=fixed, force=args.force)

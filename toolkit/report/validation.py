@@ -295,8 +295,8 @@ def _convergence_lines(steps) -> list:
         frac = next((s["tolerance_fraction"] for s in r["steps"].values() if "tolerance_fraction" in s), None)
         a0, a1 = r.get("aspect") or [None, None]
         out.append(f"- **a = {nominal:g}, {_fmt(r['grains_across'][0])} → {_fmt(r['grains_across'][1])} across**"
-                   + (f" (converged: the change's 90 % interval within ±{100 * frac:g} % of the coarser count's mean, "
-                      "two one-sided tests)" if frac else "") + ": "
+                   + (f" (\"converged\" where the change's 90 % interval lies within ±{100 * frac:g} % of the coarser "
+                      "count's mean, two one-sided tests)" if frac else "") + ": "
                    + "; ".join(f"{w}: {', '.join(v)}" for w, v in by.items())
                    + (f". The settled a moves too ({_fmt(a0)} → {_fmt(a1)}): part of a change may be the aspect's"
                       if a0 and a1 and abs(a1 - a0) > 0.01 * a0 else ""))
