@@ -141,10 +141,10 @@ class RunFolder:
                 raise FolderError(f"{self.path / parent}: is a symbolic link; runout does not write through "
                                   "links inside its folders")
         if rel in self._sealing:
-            if target.exists() or target.is_symlink():
+            if (target.exists() or target.is_symlink()) and rel not in self.sealed:
                 raise FolderError(f"{target}: exists and was not written by runout; not overwritten "
                                   f"(move it away, or write into another folder)")
-            self.sealed[rel] = None       # its sha256 once it is written (_save)
+            self.sealed[rel] = None       # its sha256 once it is written (_save; again if written again)
             self._save()
             return
         if not matches(rel, self.writes):
