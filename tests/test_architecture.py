@@ -114,6 +114,14 @@ def test_no_module_imports_a_layer_above_its_own():
     assert not upward, "\n".join(sorted(upward))
 
 
+def test_no_module_of_the_package_is_over_700_lines():
+    # a file that long does several jobs: split it by job before it grows further
+    root = Path(__file__).resolve().parents[1] / "toolkit"
+    long = [f"{p.relative_to(root)}: {n} lines" for p in sorted(root.rglob("*.py"))
+            if (n := len(p.read_text().splitlines())) > 700]
+    assert not long, "; ".join(long)
+
+
 def test_dem_writes_no_files():
     # dem/ takes arrays and returns state; result files are the engines' business
     for f in (PKG / "dem").glob("*.py"):

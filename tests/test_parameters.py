@@ -21,6 +21,7 @@ from toolkit import packing, physics
 from toolkit.cli import check as check_cli
 from toolkit.engines import lammps_family, yade
 from toolkit.engines.liggghts import case as lcase
+from toolkit.engines.liggghts.differences import differences as lg_differences
 from toolkit.errors import SceneError
 from toolkit.geometry import ParametricSpline, build, cut_by_tolerance, overshoot
 from conftest import run, trajectories, write_scene
@@ -329,9 +330,9 @@ def test_liggghts_declares_its_coulomb_cap_only_with_tension(tmp_path):
     clipped = oblique(tmp_path / "b", 30.0, no_tension=True)
     z = physics.zeta(E_OBLIQUE)
     assert lammps_family.cap_excess(pulled) == pytest.approx(physics.pull_impulse(z) / (1 + physics.restitution_of(z, True)))
-    assert any("mu*|Fn|" in d for d in lcase.differences(pulled))
+    assert any("mu*|Fn|" in d for d in lg_differences(pulled))
     assert lammps_family.cap_excess(clipped) == 0.0
-    assert not any("mu*|Fn|" in d for d in lcase.differences(clipped))
+    assert not any("mu*|Fn|" in d for d in lg_differences(clipped))
     assert not any("tangential force" in d for d in yade.differences(pulled))   # YADE's law caps as we do
 
 

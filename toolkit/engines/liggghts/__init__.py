@@ -13,6 +13,7 @@ from pathlib import Path
 from ..launch import Program
 from ..family import Exits, FamilyEngine
 from . import case as _case
+from . import differences as _differences
 from . import exits
 
 
@@ -54,7 +55,7 @@ class Liggghts(FamilyEngine):
     rough_base = True       # a type of heavy atoms outside every integrating fix (liggghts/case.py)
 
     def differences(self, scene, particles=None) -> list[str]:
-        return _case.differences(scene, particles)
+        return _differences.differences(scene, particles)
 
     def write(self, scene, particles, case_dir, seed) -> Path:
         return _case.write_case(scene, particles, Path(case_dir), seed)
