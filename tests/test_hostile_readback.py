@@ -508,3 +508,10 @@ def test_a_packing_cache_inside_the_run_folder_is_not_the_runs(tmp_path):
     assert not [f for f in doc["files"] if ".runout-cache" in f]
     engines.simulate("ref", sc.with_changes({"run.duration": 0.05}), tmp_path / "col", progress=False,
                      use_nonempty=True)
+
+
+def test_a_yade_runners_temporary_file_left_by_a_killed_run_is_runouts_to_clear():
+    # the runner writes out/.NAME.part then renames it: a kill in between leaves it, and an earlier
+    # runout recorded it; the rerun may clear it (it is no user's name)
+    assert runfolder.matches("case/out/.frame_00003.txt.part", engines.run_files())
+    assert not runfolder.matches("case/out/notes.txt", engines.run_files())

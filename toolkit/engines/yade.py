@@ -392,10 +392,11 @@ class Yade(ExternalEngine):
                     "dashpot, mass or stability bound), and one line per job (`'column-collapse' 'cc-mu03' 0.3`), "
                     "then `yade-batch --job-threads=1 TABLE runout_yade.py` here.")
     options = ("threads", "model")
-    # the scene folder, the bundled runners, and what they write into out/ (runout_yade_common.py)
+    # the scene folder, the bundled runners, and what they write into out/ (runout_yade_common.py; a
+    # run killed mid-write leaves its temporary out/.NAME.part, which the rerun clears)
     case_files = ("README.md", "parameters.json", "particles.txt", "walls.txt", "base.txt", SCRIPT,
                   yade_native.SCRIPT, COMMON, "out/frame_*.txt", "out/contacts_*.txt", "out/energy.txt",
-                  "out/summary.json", "out/yade_energy.txt")
+                  "out/summary.json", "out/yade_energy.txt", "out/.*.part")
     option_specs = (RunOption("model", "--yade-model", "choice",
                               f"YADE's model: exact (the reference's terms, per-step Python) or native (YADE's C++ "
                               f"engines only, a viscous rolling law); default {DEFAULT_MODEL}", choices=MODELS,
