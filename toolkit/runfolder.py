@@ -136,22 +136,19 @@ class RunFolder:
         if rel is None:
             return
         target = self.path / rel
-        for parent in Path(rel).parents:
-            if str(parent) != "." and (self.path / parent).is_symlink():
-                raise FolderError(f"{self.path / parent}: is a symbolic link; runout does not write through "
-                                  "links inside its folders")
+        link = self._link_above(rel)
+        if link is not None:
+            raise FolderError(f"{link}: is a symbolic link; runout does not write through links inside its folders")
         if rel in self._sealing:
             if (target.exists() or target.is_symlink()) and rel not in self.sealed:
-                raise FolderError(f"{target}: exists and was not written by runout; not overwritten "
-                                  f"(move it away, or write into another folder)")
+                raise _not_ours(target)
             self.sealed[rel] = None       # its sha256 once it is written (_save; again if written again)
             self._save()
             return
         if not matches(rel, self.writes):
             _unlisted(self, rel)
         if (target.exists() or target.is_symlink()) and rel not in self.files and rel not in self.previous:
-            raise FolderError(f"{target}: exists and was not written by runout; not overwritten "
-                              f"(move it away, or write into another folder)")
+            raise _not_ours(target)
         self.files.add(rel)
         self._save()
 
@@ -204,12 +201,17 @@ class RunFolder:
             return None
         return rel.as_posix()
 
+    def _link_above(self, rel: str) -> Path | None:
+        """The first folder between this folder and ``rel`` that is a symbolic link, or None."""
+        for parent in reversed(Path(rel).parents):
+            if str(parent) != "." and (self.path / parent).is_symlink():
+                return self.path / parent
+        return None
+
     def _clear_previous(self):
         for rel in sorted(self.previous):
             target = self.path / rel
-            if ".." in Path(rel).parts:
-                continue
-            if any((self.path / parent).is_symlink() for parent in Path(rel).parents if str(parent) != "."):
+            if ".." in Path(rel).parts or self._link_above(rel) is not None:
                 continue   # never reach through a link to delete
             with contextlib.suppress(FileNotFoundError, IsADirectoryError, NotADirectoryError):
                 if target.is_symlink() or target.is_file():
@@ -220,9 +222,7 @@ class RunFolder:
         """Remove the sealed files of an earlier run that still hold the bytes it wrote (see seal)."""
         for rel, digest in sorted(sealed.items()):
             target = self.path / rel
-            if digest is None or target.is_symlink() or not target.is_file():
-                continue
-            if any((self.path / parent).is_symlink() for parent in Path(rel).parents if str(parent) != "."):
+            if digest is None or target.is_symlink() or not target.is_file() or self._link_above(rel) is not None:
                 continue
             with contextlib.suppress(OSError):
                 if target.stat().st_size <= MAX_SEALED_BYTES and _sha256(target) == digest:
@@ -377,7 +377,7 @@ def replaced_bytes(path, writes: tuple[str, ...] = ("**",)) -> int:
         f = folder.path / rel
         # what the rerun's clearing really frees: a plain file with no other name, on this folder's disk,
         # not reached through a link (which the clearing never follows)
-        if any((folder.path / p).is_symlink() for p in Path(rel).parents if str(p) != "."):
+        if folder._link_above(rel) is not None:
             continue
         with contextlib.suppress(OSError):
             st = f.lstat()
@@ -400,6 +400,11 @@ def foreign_problem(path, what: str = "output folder") -> str | None:
     return (f"{p}: the {what} is not empty and was not written by runout ({names}); choose an empty or new "
             f"folder, or pass --use-nonempty to write beside those files (runout will neither overwrite nor "
             f"delete them)")
+
+
+def _not_ours(target: Path) -> FolderError:
+    return FolderError(f"{target}: exists and was not written by runout; not overwritten "
+                       f"(move it away, or write into another folder)")
 
 
 def seal(path):

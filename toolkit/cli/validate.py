@@ -208,8 +208,8 @@ def _resolution(args):
         return None
     from .. import validate
 
-    aspects = args.aspects or validate.STUDIES["collapse"]["quick" if args.quick else "full"][0]
-    main = args.grains_across or validate.STUDIES["collapse"]["quick" if args.quick else "full"][2]
+    spec = validate.STUDIES["collapse"]["quick" if args.quick else "full"]
+    aspects, main = args.aspects or spec[0], args.grains_across or spec[2]
     if main in args.resolution:
         raise RunoutError(f"--resolution {main:g}: the columns' own grain count (--grains-across); give the others")
     return tuple((a, n) for a in aspects for n in args.resolution)

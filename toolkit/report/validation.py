@@ -314,39 +314,42 @@ def _resolution_runs(data, r, key):
 _STEP_WORDS = {"equivalent": "converged", "differ": "still changing", "inconclusive": "inconclusive"}
 
 
-def _resolution_verdict(data, r, key: str = "runout") -> str:
-    """The Welch interval of the fine minus the coarse value of ``key`` and whether it has converged
-    (validate.resolution_check's step); from the runs for a validation.json of before the steps."""
+def _resolution_step(data, r, key: str) -> dict:
+    """The step of ``key`` at resolution row ``r`` (validate.resolution_check: ``estimate``, ``low``,
+    ``high`` of the fine minus the coarse value, Welch 95 %, and its verdict); for a validation.json of
+    before the steps, the Welch interval from its runs, with no verdict. {} with too few runs."""
     from .. import stats as S
 
     step = (r.get("steps") or {}).get(key)
     if step is not None:
-        if "estimate" not in step:
-            return " (too few runs for an interval)"
-        return (f"; difference {step['estimate']:+.2f}, 95 % interval [{step['low']:+.2f}, {step['high']:+.2f}] "
-                f"(Welch); {_STEP_WORDS[step['verdict']]} at ±{100 * step['tolerance_fraction']:g} %")
+        return step if "estimate" in step else {}
     xs, ys = _resolution_runs(data, r, key)
     if len(xs) < 2 or len(ys) < 2:
-        return " (too few runs for an interval)"
+        return {}
     d = S.difference(np.asarray(xs, float), np.asarray(ys, float))
-    return (f"; difference {float(d['estimate']):+.2f}, 95 % interval [{float(d['low']):+.2f}, "
-            f"{float(d['high']):+.2f}] (Welch)")
+    return {"estimate": float(d["estimate"]), "low": float(d["low"]), "high": float(d["high"])}
+
+
+def _resolution_verdict(data, r, key: str = "runout") -> str:
+    """The Welch interval of the fine minus the coarse value of ``key`` and whether it has converged."""
+    step = _resolution_step(data, r, key)
+    if not step:
+        return " (too few runs for an interval)"
+    text = f"; difference {step['estimate']:+.2f}, 95 % interval [{step['low']:+.2f}, {step['high']:+.2f}] (Welch)"
+    if "verdict" in step:
+        text += f"; {_STEP_WORDS[step['verdict']]} at ±{100 * step['tolerance_fraction']:g} %"
+    return text
 
 
 def _resolution_signs(data) -> list:
     """The measures whose finer-grain change is significant, as "NAME up|down at a = A"; more than one
     direction among them means the measures disagree."""
-    from .. import stats as S
-
     seen = {}
     for r in data["resolution"]:
         for mkey, label, _ in RUNOUT_MEASURES:
-            xs, ys = _resolution_runs(data, r, mkey)
-            if len(xs) < 2 or len(ys) < 2:
-                continue
-            d = S.difference(np.asarray(xs, float), np.asarray(ys, float))
-            if float(d["low"]) > 0 or float(d["high"]) < 0:
-                seen.setdefault("up" if float(d["low"]) > 0 else "down", []).append(f"{label} at a = {r['nominal']:g}")
+            step = _resolution_step(data, r, mkey)
+            if step and (step["low"] > 0 or step["high"] < 0):
+                seen.setdefault("up" if step["low"] > 0 else "down", []).append(f"{label} at a = {r['nominal']:g}")
     return [f"{', '.join(v)} {k}" for k, v in seen.items()] if len(seen) > 1 else []
 
 
