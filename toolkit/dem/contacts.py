@@ -22,19 +22,57 @@ from .integration import integrate_strips
 
 
 @kernel
-def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, prm, sacc):
+def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
+    """Which listed pairs owned by the ranks q0..q1-1 touch: their (owner << 32 | pair index)
+    written in list order into pp_c from pp_start[q0] on; returns how many. A pair that no longer
+    touches gets its tangential and rolling springs reset (the contact starts afresh next time);
+    a pair with a grain gone, or of two fixed base grains, is neither counted nor reset.
+
+    Branch-free on the data: about 40 % of listed pairs do not touch, in no order a branch predictor
+    can learn. Written with `and`/`or` and an `if` per pair, this pass took 381 us at N = 1.1e4 (a
+    settled column, one thread, this 2-core machine), written so 203 us; the forces of the touching
+    pairs then follow without a mispredicted branch (benchmarks/contact_cost.py)."""
+    order = iw[ORDER]
+    x, y, r, invm = state[X], state[Y], state[R], state[INVM]
+    base = U(pp_start[q0])
+    n = 0
+    for q in range(U(q0), U(q1)):
+        i = U(order[q])
+        xi, yi, ri = x[i], y[i], r[i]
+        live_i = alive[i] != 0
+        moves_i = invm[i] != 0.0
+        for k in range(U(pp_start[q]), U(pp_start[q + 1])):
+            j = U(pp_j[k])
+            dx = x[j] - xi
+            dy = y[j] - yi
+            rs = ri + r[j]
+            # & and | on bools, not `and`/`or`: these must not branch
+            live = live_i & (alive[j] != 0) & (moves_i | (invm[j] != 0.0))
+            near = dx * dx + dy * dy < rs * rs
+            keep = np.float64(near | (not live))
+            pp_s[k] *= keep
+            pp_m[k] *= keep
+            pp_c[base + U(n)] = (np.int64(i) << 32) | np.int64(k)
+            n += np.int64(live & near)
+    return n
+
+
+@kernel
+def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, pp_c, prm, sacc):
     """Add the forces and torques of the listed pairs owned by the strips 2t + colour, t0 <= t < t1,
     strip by strip; returns the status of the first strip that failed. A failure ends its strip's
     pass, not the others': what was summed then depends on the strip alone, not on how the strips
     were shared out.
 
     Sums each strip's elastic energy (J) into its row of sacc and records its largest overlap ratio
-    (and who, if too large)."""
-    order, ncontact = iw[ORDER], iw[NC_ACC]
+    (and who, if too large). pp_c is scratch, as long as the pair list: each strip first lists its
+    touching pairs (:func:`touching`) in its own part of it, so the forces are summed in list order."""
+    ncontact = iw[NC_ACC]
     x, y, vx, vy, w, r = state[X], state[Y], state[VX], state[VY], state[W], state[R]
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
     dt, kn, kt, c0, mu_gg, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MU], prm[P_MUR]
+    inv_kt = 1.0 / kt if kt > 0.0 else 0.0
     mub = prm[P_MUB]
     epsd, krf, etar = prm[P_EPSD] > 0.0, prm[P_KRF], prm[P_ETAR]
     ids = iw[ID]
@@ -46,91 +84,76 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
         sn = 2 * t + colour
         elastic = 0.0
         worst = 0.0
-        touch = 0
-        bad = False
-        for q in range(U(strip_start[sn]), U(strip_start[sn + 1])):
-            if bad:
-                break
-            i = U(order[q])
-            if not alive[i]:
-                continue
-            for k in range(U(pp_start[q]), U(pp_start[q + 1])):
-                j = U(pp_j[k])
-                if not alive[j]:
-                    continue
-                # a rough base's grains (1/m = 0) are fixed: two of them never interact, and a grain on
-                # one has the base's friction
-                mu = mu_gg
-                if invm[i] == 0.0 or invm[j] == 0.0:
-                    if invm[i] == invm[j]:
-                        continue
-                    mu = mub
-                dx = x[j] - x[i]
-                dy = y[j] - y[i]
-                rs = r[i] + r[j]
-                d2 = dx * dx + dy * dy
-                if d2 >= rs * rs:
-                    pp_s[k] = 0.0  # contact lost: the tangential spring starts afresh next time
-                    pp_m[k] = 0.0  # and so does the rolling one
-                    continue
-                d = math.sqrt(d2)
-                nx = dx / d
-                ny = dy / d
-                delta = rs - d
-                ratio = delta / min(r[i], r[j])
-                if ratio > worst:
-                    worst = ratio
-                    if ratio > maxov:
-                        status = fail(sacc, sn, BAD_OVERLAP, i, j, ratio)
-                        bad = True
-                        break
-                dvx = vx[i] - vx[j]
-                dvy = vy[i] - vy[j]
-                vn = dvx * nx + dvy * ny
-                vt = -dvx * ny + dvy * nx
-                if rotation:
-                    # the contact point is the middle of the overlap (as in YADE and LIGGGHTS): arms r - delta/2
-                    ai = r[i] - 0.5 * delta
-                    aj = r[j] - 0.5 * delta
-                    vt += w[i] * ai + w[j] * aj
-                meff = 1.0 / (invm[i] + invm[j])
-                fn, ft, s = contact_law(delta, vn, vt, meff, pp_s[k], kn, kt, c0, mu, no_tension, dt)
-                pp_s[k] = s
-                # force on i: -fn n + ft t, with t = (-ny, nx); on j the opposite
-                fxi = -fn * nx - ft * ny
-                fyi = -fn * ny + ft * nx
-                fx[i] += fxi
-                fy[i] += fyi
-                fx[j] -= fxi
-                fy[j] -= fyi
-                if rotation:
-                    tq[i] += ai * ft
-                    tq[j] += aj * ft
-                    if mur > 0.0:
-                        reff = r[i] * r[j] / rs
-                        if epsd:
-                            # the spring is kept as the torque on the grain of lower id, so it does not
-                            # depend on which grain owns the pair in the list (owners change at rebuilds)
-                            sg = 1.0 if ids[i] < ids[j] else -1.0
-                            kr = krf * kt * reff * reff
-                            cr = 0.0
-                            if etar > 0.0:  # the two divisions stay off the hot path without a dashpot
-                                cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i])
-                                                     + rocking_inverse_inertia(invm[j], invi[j], r[j]))
-                            m, mk = rolling_spring(sg * pp_m[k], w[i] - w[j], fn, reff, mur, kr, cr, dt)
-                            pp_m[k] = sg * mk
-                            if kr > 0.0:
-                                elastic += 0.5 * mk * mk / kr
-                        else:
-                            m = rolling_torque(w[i] - w[j], fn, reff, mur, dt, invi[i] + invi[j])
-                        tq[i] += m
-                        tq[j] -= m
-                ncontact[i] += 1
-                ncontact[j] += 1
-                touch += 1
-                elastic += 0.5 * kn * delta * delta
-                if kt > 0.0:
-                    elastic += 0.5 * kt * s * s
+        base = U(pp_start[strip_start[sn]])
+        touch = touching(strip_start[sn], strip_start[sn + 1], alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c)
+        for c in range(U(touch)):
+            code = pp_c[base + c]
+            i = U(code >> 32)
+            k = U(code & 0xFFFFFFFF)
+            j = U(pp_j[k])
+            # a rough base's grains (1/m = 0) are fixed: a grain on one has the base's friction
+            mu = mub if (invm[i] == 0.0) | (invm[j] == 0.0) else mu_gg
+            dx = x[j] - x[i]
+            dy = y[j] - y[i]
+            rs = r[i] + r[j]
+            d = math.sqrt(dx * dx + dy * dy)
+            inv_d = 1.0 / d  # one division for both components of the normal
+            nx = dx * inv_d
+            ny = dy * inv_d
+            delta = rs - d
+            rmin = min(r[i], r[j])
+            if delta > worst * rmin:  # the overlap ratio only where it can be the strip's largest
+                ratio = delta / rmin
+                worst = max(worst, ratio)
+                if ratio > maxov:
+                    status = fail(sacc, sn, BAD_OVERLAP, i, j, ratio)
+                    break
+            dvx = vx[i] - vx[j]
+            dvy = vy[i] - vy[j]
+            vn = dvx * nx + dvy * ny
+            vt = -dvx * ny + dvy * nx
+            if rotation:
+                # the contact point is the middle of the overlap (as in YADE and LIGGGHTS): arms r - delta/2
+                ai = r[i] - 0.5 * delta
+                aj = r[j] - 0.5 * delta
+                vt += w[i] * ai + w[j] * aj
+            meff = 1.0 / (invm[i] + invm[j])
+            fn, ft, s = contact_law(delta, vn, vt, meff, pp_s[k], kn, kt, inv_kt, c0, mu, no_tension, dt)
+            er = 0.0  # the rolling spring's energy (J)
+            pp_s[k] = s
+            # force on i: -fn n + ft t, with t = (-ny, nx); on j the opposite
+            fxi = -fn * nx - ft * ny
+            fyi = -fn * ny + ft * nx
+            fx[i] += fxi
+            fy[i] += fyi
+            fx[j] -= fxi
+            fy[j] -= fyi
+            if rotation:
+                tq[i] += ai * ft
+                tq[j] += aj * ft
+                if mur > 0.0:
+                    reff = r[i] * r[j] / rs
+                    if epsd:
+                        # the spring is kept as the torque on the grain of lower id, so it does not
+                        # depend on which grain owns the pair in the list (owners change at rebuilds)
+                        sg = 1.0 if ids[i] < ids[j] else -1.0
+                        kr = krf * kt * reff * reff
+                        cr = 0.0
+                        if etar > 0.0:  # the two divisions stay off the hot path without a dashpot
+                            cr = rolling_dashpot(kr, etar, rocking_inverse_inertia(invm[i], invi[i], r[i])
+                                                 + rocking_inverse_inertia(invm[j], invi[j], r[j]))
+                        m, mk = rolling_spring(sg * pp_m[k], w[i] - w[j], fn, reff, mur, kr, cr, dt)
+                        pp_m[k] = sg * mk
+                        if kr > 0.0:
+                            er = 0.5 * mk * mk / kr
+                    else:
+                        m = rolling_torque(w[i] - w[j], fn, reff, mur, dt, invi[i] + invi[j])
+                    tq[i] += m
+                    tq[j] -= m
+            ncontact[i] += 1
+            ncontact[j] += 1
+            # one add a contact to the strip's sum (kt s^2 is 0 without a tangential spring)
+            elastic += 0.5 * (kn * delta * delta + kt * s * s) + er
         sacc[sn, S_TOUCH] = touch
         sacc[sn, S_ELASTIC] += elastic
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
@@ -163,6 +186,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
     dt, kn, kt, c0, mur = prm[P_DT], prm[P_KN], prm[P_KT], prm[P_C0], prm[P_MUR]
+    inv_kt = 1.0 / kt if kt > 0.0 else 0.0
     epsd, krf, etar = prm[P_EPSD] > 0.0, prm[P_KRF], prm[P_ETAR]
     no_tension = prm[P_NOTENSION] > 0.0
     rotation = prm[P_ROTATION] > 0.0
@@ -238,12 +262,13 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                     status = fail(sacc, sn, BAD_TUNNEL, i, f, 0.0)
                     bad = True
                     break
-                nx = dx / d
-                ny = dy / d
+                inv_d = 1.0 / d
+                nx = dx * inv_d
+                ny = dy * inv_d
                 delta = r[i] - d
-                ratio = delta / r[i]
-                if ratio > worst:
-                    worst = ratio
+                if delta > worst * r[i]:
+                    ratio = delta / r[i]
+                    worst = max(worst, ratio)
                     if ratio > maxov:
                         status = fail(sacc, sn, BAD_OVERLAP, i, -1 - f, ratio)
                         bad = True
@@ -254,7 +279,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                     arm = r[i] - 0.5 * delta
                     vt += w[i] * arm
                 meff = 1.0 / invm[i]
-                fn, ft, s = contact_law(delta, vn, vt, meff, pw_s[k], kn, kt, c0, mu, no_tension, dt)
+                fn, ft, s = contact_law(delta, vn, vt, meff, pw_s[k], kn, kt, inv_kt, c0, mu, no_tension, dt)
                 pw_s[k] = s
                 fx[i] += -fn * nx - ft * ny
                 fy[i] += -fn * ny + ft * nx
@@ -325,8 +350,8 @@ def strip_work(colour, stepping, nstrip, strip_start, pp_start, pw_start, sacc, 
 
 
 @parallel_kernel
-def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m,
-                 pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
+def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s,
+                 pw_m, pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc):
     """Pair and wall forces of the strips of one colour (0: even strips, 1: odd), a run of them per
     thread, the runs cut for equal work. A strip's pairs reach at most into the next strip, which has
     the other colour; each strip is summed on its own, so how the strips are shared out does not
@@ -343,7 +368,7 @@ def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j
                 sacc[2 * t + colour, c] = 0.0
         # the walls are done even after a failed pair: the failure reported, the first strip's, is
         # then the same however the strips are shared out
-        strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, prm, sacc)
+        strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, pp_s, pp_m, pp_c, prm, sacc)
         strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, pw_s, pw_m, pw_side, seg, seg_vert,
                     seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
         if stepping and colour == 1:
@@ -359,8 +384,8 @@ def contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j
 
 
 @kernel
-def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m, pw_side, seg,
-           seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag):
+def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s, pw_m, pw_side,
+           seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag):
     """Add every contact force (the forces must start at zero) and, if ``stepping``, take the
     leapfrog step with them (its sums gathered by :func:`integrate`); returns the status of the first
     strip that failed, in strip order. diag gets the elastic energy (J) and the largest overlap.
@@ -368,8 +393,8 @@ def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, 
     A step is taken even when a strip failed: which forces a failed strip summed depends on that
     strip alone, so the state it leaves is the same on any number of threads."""
     for colour in range(2):
-        contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m,
-                     pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
+        contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s,
+                     pw_m, pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
     elastic = 0.0
     worst = 0.0
     status = OK

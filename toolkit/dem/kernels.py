@@ -59,7 +59,7 @@ from .tunnelling import crossed_face
 
 @kernel
 def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, sacc, cacc,
-            pp_start, pp_j, pp_s, pp_m, old_start, old_j, old_s, old_m,
+            pp_start, pp_j, pp_s, pp_m, pp_c, old_start, old_j, old_s, old_m,
             seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, wg_start, wg_feat,
             pw_start, pw_f, pw_s, pw_m, pw_side, wold_start, wold_f, wold_s, wold_m, wold_side):
     """Run up to ``nsteps`` steps; returns the status (layout.OK or why it stopped).
@@ -81,8 +81,8 @@ def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, 
             if st != OK:
                 diag[D_STEPS] = steps
                 return st
-        st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pw_start, pw_f, pw_s, pw_m, pw_side, seg,
-                    seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag)
+        st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s, pw_m, pw_side,
+                    seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag)
         steps += 1  # taken, even if a strip failed
         if st != OK:
             diag[D_STEPS] = steps

@@ -14,11 +14,12 @@ from .layout import OK, S_MAXOV, S_STATUS, S_WHAT, S_WHO
 
 
 @kernel
-def contact_law(delta, vn, vt, meff, shear, kn, kt, c0, mu, no_tension, dt):
+def contact_law(delta, vn, vt, meff, shear, kn, kt, inv_kt, c0, mu, no_tension, dt):
     """Normal and tangential force (N) of one contact, and the updated tangential spring (m).
 
     delta: overlap (m); vn: approach speed (m/s); vt: sliding speed of the first body's contact point
-    relative to the second's, along t (m/s); shear: the spring's stretch so far (m)."""
+    relative to the second's, along t (m/s); shear: the spring's stretch so far (m); inv_kt: 1/kt
+    (m/N), 0 without a tangential spring."""
     fn = kn * delta
     if c0 > 0.0:
         fn += c0 * math.sqrt(meff) * vn
@@ -26,11 +27,12 @@ def contact_law(delta, vn, vt, meff, shear, kn, kt, c0, mu, no_tension, dt):
         fn = 0.0
     shear += vt * dt
     ft = -kt * shear
-    fmax = mu * fn if fn > 0.0 else 0.0  # Coulomb: no friction while the dashpot pulls (mu*max(Fn, 0))
-    if abs(ft) > fmax:
-        ft = fmax if ft > 0.0 else -fmax
-        shear = -ft / kt if kt > 0.0 else 0.0
-    return fn, ft, shear
+    fmax = max(mu * fn, 0.0)  # Coulomb: no friction while the dashpot pulls (mu*max(Fn, 0))
+    # the slider, without a branch: whether a contact slides follows no pattern a branch predictor
+    # learns (measured 7 % of the pair pass on a settled column); a sliding spring keeps the capped force
+    capped = min(max(ft, -fmax), fmax)
+    shear = shear if capped == ft else -capped * inv_kt
+    return fn, capped, shear
 
 
 @kernel
@@ -40,9 +42,10 @@ def rolling_torque(wrel, fn, reff, mur, dt, inv_inertia_sum):
     if mur <= 0.0 or wrel == 0.0:
         return 0.0
     m = mur * reff * abs(fn)
-    stop = abs(wrel) / (dt * inv_inertia_sum)
-    if m > stop:
-        m = stop
+    # the torque that stops the relative spin within the step, |wrel| / (dt (1/I_i + 1/I_j)), divided
+    # out only where it binds
+    if m * (dt * inv_inertia_sum) > abs(wrel):
+        m = abs(wrel) / (dt * inv_inertia_sum)
     return -m if wrel > 0.0 else m
 
 

@@ -160,6 +160,7 @@ class Simulation:
         self.pp_j = np.zeros(cap, np.int32)
         self.pp_s = np.zeros(cap)   # tangential springs (m)
         self.pp_m = np.zeros(cap)   # rolling springs (N m, the torque on the grain of lower id)
+        self.pp_c = np.zeros(cap, np.int64)  # scratch: each strip's touching pairs of this step
         self.old_start = np.zeros(n + 1, INDEX)
         self.old_j = np.zeros(cap, np.int32)
         self.old_s = np.zeros(cap)
@@ -318,8 +319,8 @@ class Simulation:
     def _advance(self, nsteps):
         return K.advance(nsteps, self.state, self.alive, self.iw, self.prm, self.iprm, self.diag,
                          self.line_start, self.strip_start, self.sacc, self.cacc,
-                         self.pp_start, self.pp_j, self.pp_s, self.pp_m, self.old_start, self.old_j, self.old_s, self.old_m,
-                         self.geometry.seg, self.geometry.seg_vert, self.seg_mu, self.seg_active,
+                         self.pp_start, self.pp_j, self.pp_s, self.pp_m, self.pp_c, self.old_start, self.old_j, self.old_s,
+                         self.old_m, self.geometry.seg, self.geometry.seg_vert, self.seg_mu, self.seg_active,
                          self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx, self.wg_start,
                          self.wg_feat, self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side,
                          self.wold_start, self.wold_f, self.wold_s, self.wold_m, self.wold_side)
@@ -349,9 +350,9 @@ class Simulation:
         self._use_threads()
         K.clear_forces(self.state, self.iw)
         st = K.forces(False, self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s, self.pp_m,
-                      self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side, self.geometry.seg, self.geometry.seg_vert,
-                      self.seg_mu, self.seg_active, self.geometry.vert, self.vert_mu, self.vs_ptr, self.vs_idx,
-                      self.prm, self.iprm, self.sacc, self.diag)
+                      self.pp_c, self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side, self.geometry.seg,
+                      self.geometry.seg_vert, self.seg_mu, self.seg_active, self.geometry.vert, self.vert_mu, self.vs_ptr,
+                      self.vs_idx, self.prm, self.iprm, self.sacc, self.diag)
         self.iw[L.CONTACTS] = self.iw[L.NC_ACC]
         if st != L.OK:
             raise Unstable(self._describe(st), self.steps)
