@@ -60,14 +60,16 @@ def _forge(case, **changes):
 
 
 @pytest.mark.parametrize("change, words", [
-    ({"format": "runout-case 9"}, "format: must be 'runout-case 1'"),
+    ({"format": "runout-case 9"}, "format must be one of runout-case 1"),
     ({"engine": "ref"}, "engine: 'ref' runs no case folder"),
     ({"engine": "rm -rf"}, "engine: must be one of"),
-    ({"seed": "1"}, "seed: must be a whole number"),
-    ({"seed": True}, "seed: must be a whole number"),
+    ({"engine": 5}, "engine must be text"),
+    ({"seed": "1"}, "seed must be a whole number"),
+    ({"seed": True}, "seed must be a whole number"),
+    ({"seed": -1}, "seed: must be a whole number >= 0"),
     ({"options": {"model": "native"}}, "options: model is not an input option of liggghts"),
-    ({"options": "abc"}, "options: must be a table"),
-    ({"scene_sha256": 5}, "scene_sha256: must be text"),
+    ({"options": "abc"}, "options must be a table"),
+    ({"scene_sha256": 5}, "scene_sha256 must be text"),
 ])
 def test_a_forged_case_record_is_refused_naming_the_file_and_the_key(emitted, tmp_path, change, words):
     # the record decides which engine's reader runs and on what: every field is checked first

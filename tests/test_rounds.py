@@ -109,3 +109,29 @@ def test_run_in_rounds_refuses_what_cannot_be_a_study(tmp_path, capsys, argv, wo
     assert code == 2
     assert words in capsys.readouterr().err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+@pytest.mark.parametrize("record, words", [
+    ({"format": "runout-rounds", "designs": [{"looks": ["3"], "alpha": 0.05}]}, "designs[0].looks[0] must be a whole number"),
+    ({"format": "runout-rounds", "designs": [{"looks": [3, 5]}]}, "designs[0].alpha is missing"),
+    ({"format": "other", "designs": []}, "format must be one of runout-rounds"),
+    ({"format": "runout-rounds", "designs": "abc"}, "designs must be a list"),
+])
+def test_a_rounds_record_of_another_shape_is_refused_by_name(tmp_path, record, words):
+    # rounds.json says under which designs a folder was judged: one that is not runout's (edited,
+    # forged) is named, field and all, and never read in part
+    from toolkit import rounds
+    from toolkit.errors import RunoutError
+
+    (tmp_path / rounds.RECORD).write_text(json.dumps(record))
+    with pytest.raises(RunoutError, match="move it away") as err:
+        rounds.earlier_designs(tmp_path)
+    assert words in str(err.value)
+
+
+def test_a_rounds_record_runout_wrote_is_read_back(tmp_path):
+    from toolkit import rounds
+
+    (tmp_path / rounds.RECORD).write_text(json.dumps({"format": "runout-rounds",
+                                                      "designs": [{"looks": [3, 5, 8], "alpha": 0.05}]}))
+    assert rounds.earlier_designs(tmp_path) == [{"looks": [3, 5, 8], "alpha": 0.05}]

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from conftest import small_column
+from conftest import small_column, small_column_run
 from test_compare import ensure_stop
 from toolkit import engines
 from toolkit import sweep as S
-from toolkit.sweep.manifest import kept
+from toolkit.sweep.manifest import kept, run_scalars
 from toolkit.sweep.report import _md_cell
 from toolkit.cli import main as cli_main
 
@@ -203,6 +203,25 @@ def test_a_kept_run_ends_as_its_result_says_not_as_its_record_says(tmp_path):
                                                          "at_rest": True, "usable": True, **_RECORD}))
     row = kept(t)
     assert row["status"] == "unstable" and row["stop"] == "unstable" and not row["at_rest"] and not row["usable"]
+
+
+def test_a_kept_runs_metrics_are_taken_from_its_files_not_from_its_record(tmp_path):
+    # a forged number of the right type in sweep-run.json went into the sweep's tables: the tables
+    # are the run's, as compare takes them from its files
+    import json
+    import shutil
+
+    _, shared = small_column_run("ref")
+    run = tmp_path / "run"
+    shutil.copytree(shared, run)
+    t = S.Task(label="p", seed=1, run_dir=str(run), raw={}, path="x", engine="ref", options={})
+    truth, note = run_scalars(run)
+    assert not note and truth["front_q90"] > 0
+    forged = {k: v * 10 if isinstance(v, float) else v for k, v in truth.items()}
+    (run / "sweep-run.json").write_text(json.dumps({"identity": t.identity, "status": "ok", "stop": "at_rest",
+                                                    "label": "p", "seed": 1, "scalars": forged}))
+    row = kept(t)
+    assert row is not None and row["scalars"] == truth
 
 
 def test_each_point_is_judged_against_the_base_scenes_point_else_the_first(tmp_path):

@@ -31,12 +31,21 @@ RECORD = "rounds.json"
 RECORD_FORMAT = "runout-rounds"
 
 
+def _record_shape():
+    """rounds.json's declared shape (toolkit.schema): the designs a folder was judged under."""
+    from .schema import INT, NUMBER, OneOf
+
+    return {"format": OneOf(RECORD_FORMAT), "designs": [{"looks": [INT], "alpha": NUMBER}]}
+
+
 def earlier_designs(out: Path) -> list:
     """The designs (looks, alpha) OUT's study in rounds was judged under before, from OUT/rounds.json
-    (data: only its lists of numbers are taken); [] when there is none. A rounds.json that is not
-    runout's is refused: it will be rewritten."""
+    (data: read against its declared shape, and only its lists of numbers are taken); [] when there
+    is none. A rounds.json of another shape is not runout's and is refused: it is rewritten once moved
+    away."""
     from . import fileio
     from .errors import RunoutError
+    from .schema import problem
 
     path = Path(out) / RECORD
     if not path.exists() and not path.is_symlink():
@@ -45,16 +54,10 @@ def earlier_designs(out: Path) -> list:
         data = json.loads(fileio.read_regular(path, fileio.LIMITS["json"]))
     except (OSError, ValueError, RecursionError) as exc:
         raise RunoutError(f"{path}: not runout's record of a study in rounds ({exc}); move it away") from None
-    if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
-        raise RunoutError(f"{path}: not runout's record of a study in rounds (no format {RECORD_FORMAT!r}); move it away")
-    out_list = []
-    for d in data.get("designs", []) if isinstance(data.get("designs"), list) else []:
-        looks = d.get("looks") if isinstance(d, dict) else None
-        alpha = d.get("alpha") if isinstance(d, dict) else None
-        if (isinstance(looks, list) and looks and all(isinstance(n, int) and not isinstance(n, bool) for n in looks)
-                and isinstance(alpha, (int, float)) and not isinstance(alpha, bool)):
-            out_list.append({"looks": looks, "alpha": float(alpha)})
-    return out_list
+    why = problem(data, _record_shape())
+    if why:
+        raise RunoutError(f"{path}: not runout's record of a study in rounds ({why}); move it away")
+    return [{"looks": d["looks"], "alpha": float(d["alpha"])} for d in data["designs"] if d["looks"]]
 
 
 def _with_history(out: Path, design):

@@ -208,7 +208,8 @@ def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
     from ..errors import shown
     from ..geometry import build
     from ..runfolder import RunFolder
-    from .base import CASE_FORMAT, CASE_RECORD
+    from ..schema import problem
+    from .base import CASE_FORMAT, CASE_RECORD, case_shape
     from .codegen import SCENE_COPY
 
     case = Path(case_dir)
@@ -224,22 +225,20 @@ def import_case(case_dir, out_dir, use_nonempty: bool = False) -> dict:
     def bad(key, what):
         return RunoutError(f"{shown(rec_path)}: {key}: {what}")
 
-    if not isinstance(rec, dict):
-        raise bad("(top)", "must be a JSON object")
-    if rec.get("format") != CASE_FORMAT:
-        raise bad("format", f"must be {CASE_FORMAT!r} (this runout reads that one)")
-    name = rec.get("engine")
-    if not isinstance(name, str) or name not in REGISTRY:
+    why = problem(rec, case_shape())
+    if why:
+        raise RunoutError(f"{shown(rec_path)}: {why}" + (f" (this runout reads {CASE_FORMAT!r})"
+                                                          if why.startswith("format") else ""))
+    name = rec["engine"]
+    if name not in REGISTRY:
         raise bad("engine", f"must be one of {', '.join(names())}")
     engine = get(name)
     if engine.program is None:
         raise bad("engine", f"'{name}' runs no case folder: nothing to import")
-    seed = rec.get("seed")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+    seed = rec["seed"]
+    if not 0 <= seed < 2**63:
         raise bad("seed", "must be a whole number >= 0")
     opts = rec.get("options", {})
-    if not isinstance(opts, dict) or not all(isinstance(k, str) for k in opts):
-        raise bad("options", "must be a table")
     odd = [k for k in opts if k not in engine.write_options]
     if odd:   # only what changes the inputs is recorded; anything else is not runout's
         raise bad("options", f"{shown(odd[0])} is not an input option of {name} "

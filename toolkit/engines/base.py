@@ -401,6 +401,15 @@ CASE_FILES = ("scene.toml", CASE_RECORD)
 CASE_FORMAT = "runout-case 1"
 
 
+def case_shape():
+    """runout-case.json's declared shape (toolkit.schema); what its values may be (an engine of the
+    registry, that engine's options) is `runout import`'s to check."""
+    from ..schema import INT, TEXT, OneOf
+
+    return {"format": OneOf(CASE_FORMAT), "engine": TEXT, "options?": {}, "seed": INT, "scene_sha256": TEXT,
+            "runout_version?": TEXT}
+
+
 def write_case_record(engine: str, scene, case_dir, seed: int, inputs: dict) -> Path:
     """runout-case.json: the engine, its input options (YADE's model), the packing seed and the scene's
     sha256 -- what `runout import` needs to read the case back after a run by hand."""

@@ -157,13 +157,23 @@ def kept(task: Task):
         info = results.read(run_dir).info
     except RunoutError:
         return None
+    _from_result(row, run_dir, info)
+    return row
+
+
+def _from_result(row: dict, run_dir: Path, info: dict):
+    """Fill a run's row from its run folder: how it ended (``info``, its result.json) and its metrics,
+    taken from its files as ``compare`` takes them. A kept run's row gets them the same way, so no
+    number in a sweep's tables is the record's (an edited or forged ``sweep-run.json`` changes none)."""
     row.update(status=info.get("status", "failed"), message=str(info.get("message", "")))
     _stop_fields(row, info)
     for k in RUN_FIELDS:
-        if k != "t_stop":
-            row[k] = info.get(k)
+        row[k] = info.get(k)
     row["t_stop"] = info.get("simulated_time") if row["at_rest"] else None
-    return row
+    scalars, note = run_scalars(run_dir)
+    row["scalars"] = scalars
+    if note:
+        row["message"] = f"{row['message']}; {note}"
 
 
 def run_task(task: Task) -> dict:
@@ -188,15 +198,7 @@ def run_task(task: Task) -> dict:
         with _cache(task):
             sc = _scene_of(task)
             info = engines.simulate(task.engine, sc, run_dir, seed=task.seed, progress=False, **task.options)
-        row.update(status=info.get("status", "failed"), message=info.get("message", ""))
-        _stop_fields(row, info)
-        for k in RUN_FIELDS:
-            row[k] = info.get(k)
-        row["t_stop"] = info.get("simulated_time") if row["at_rest"] else None
-        scalars, note = run_scalars(run_dir)
-        row["scalars"] = scalars
-        if note:
-            row["message"] = f"{row['message']}; {note}"
+        _from_result(row, run_dir, info)
     except RunoutError as exc:
         row["message"] = str(exc)
         # a folder it could not write into (busy, a killed run's leftovers, a user's file) is no end of
