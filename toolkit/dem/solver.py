@@ -160,11 +160,14 @@ class Simulation:
         self.pp_j = np.zeros(cap, np.int32)
         self.pp_s = np.zeros(cap)   # tangential springs (m)
         self.pp_m = np.zeros(cap)   # rolling springs (N m, the torque on the grain of lower id)
-        self.pp_c = np.zeros(cap, np.int64)  # scratch: each strip's touching pairs of this step
         self.old_start = np.zeros(n + 1, INDEX)
         self.old_j = np.zeros(cap, np.int32)
         self.old_s = np.zeros(cap)
         self.old_m = np.zeros(cap)
+        # each strip's touching pairs of a step (contacts.touching) live in old_m's memory: old_m holds
+        # the last list's rolling springs only within a list build (copied in at its start, read by its
+        # end), and no contact pass runs inside a build. 8 bytes a listed pair not spent twice.
+        self.pp_c = self.old_m.view(np.int64)
 
     def _grow_pairs(self, need):
         keep_j, keep_s, keep_m, npp = self.pp_j, self.pp_s, self.pp_m, int(self.pp_start[-1])
