@@ -219,6 +219,27 @@ def _one_grain(tmp_path):
     """, [(0.0, 0.002, 0.001)])
 
 
+@needs_liggghts
+def test_a_case_writes_paraviews_frames_holding_the_grains_runout_reads():
+    # a LIGGGHTS user opens the case's own frames in ParaView: post/frame_<step>.vtu, written by
+    # LIGGGHTS' custom/vtk dump beside the text frames runout reads, are the same grains at the same steps
+    import meshio
+
+    _, run_dir = small_column_run("liggghts")
+    post = run_dir / "case" / "post"
+    vtu = sorted(post.glob("frame_*.vtu"), key=lambda p: int(p.stem.split("_")[1]))
+    txt = sorted(post.glob("frame.*.txt"), key=lambda p: int(p.name.split(".")[1]))
+    assert len(vtu) == len(txt) >= 3
+    for v, t in ((vtu[0], txt[0]), (vtu[-1], txt[-1])):
+        assert v.stem.split("_")[1] == t.name.split(".")[1]
+        m = meshio.read(v)
+        rows = np.loadtxt(t, skiprows=9)   # a LAMMPS dump: nine header lines, then id type radius x y ...
+        rows = rows[np.argsort(rows[:, 0])]
+        assert np.array_equal(m.point_data["id"], rows[:, 0].astype(int))
+        assert np.allclose(m.points[:, 0], rows[:, 3], rtol=1e-5) and np.allclose(m.points[:, 1], rows[:, 4], rtol=1e-5)
+        assert np.allclose(m.point_data["radius"], rows[:, 2], rtol=1e-5)
+
+
 def test_runner_reports_liggghts_errors(tmp_path, monkeypatch):
     exe = _fake_liggghts(tmp_path, 'echo "LIGGGHTS (Version LIGGGHTS-PUBLIC 3.8.0)"\n'
                                    'echo "ERROR: Unknown command: bogus (./src/input.cpp:250)"\nexit 1\n')

@@ -50,6 +50,7 @@ class FamilyEngine(ExternalEngine):
     # exits' records: toolkit.engines.liggghts.exits)
     case_files: tuple[str, ...] = ("in.runout", "README", "names.json", "data/particles.data", "post/README", "post/frame.*.txt",
                   "post/final.txt", "post/crossed.*.txt", "post/exit.*.txt", "post/fast.txt")
+    frame_ext = "txt"   # the frames runout reads: post/frame.<step>.<frame_ext> (LAMMPS dump custom text)
 
     def engine_dirs(self):
         return ("post",)
@@ -191,7 +192,7 @@ class FamilyEngine(ExternalEngine):
         final = post / "final.txt"
         p_final = None
         last_written = None
-        entries = lf.dumps(post) + ([(None, final)] if final.is_file() and walls.keep_final else [])
+        entries = lf.dumps(post, ext=self.frame_ext) + ([(None, final)] if final.is_file() and walls.keep_final else [])
         for _, path in entries:
             s, cols = lf.read_dump(path)
             p, ids = walls.inside(*lf.dump_particles(cols))

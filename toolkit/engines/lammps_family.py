@@ -246,10 +246,10 @@ def read_dump(path: Path):
     return step, {c: data[:, k] if n else np.zeros(0) for k, c in enumerate(cols)}
 
 
-def dumps(post: Path, stem: str = "frame") -> list[tuple[int, Path]]:
-    """The ``<stem>.<step>.txt`` snapshots in ``post``, by step."""
+def dumps(post: Path, stem: str = "frame", ext: str = "txt") -> list[tuple[int, Path]]:
+    """The ``<stem>.<step>.<ext>`` snapshots in ``post``, by step."""
     found = []
-    for p in post.glob(f"{stem}.*.txt"):
+    for p in post.glob(f"{stem}.*.{ext}"):
         try:
             found.append((int(p.name.split(".")[1]), p))
         except (IndexError, ValueError):

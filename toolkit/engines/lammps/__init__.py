@@ -36,6 +36,10 @@ class Lammps(FamilyEngine):
     deck_word = "deck"
     loop_field = "lammps_loop_seconds"
     inputs_folder = "lammps_inputs"
+    # this LAMMPS has no VTK dump: the frames are named as VMD and OVITO take a LAMMPS trajectory, and
+    # `runout import` makes ParaView's .vtu + .pvd of them
+    frame_ext = "lammpstrj"
+    case_files = tuple("post/frame.*.lammpstrj" if f == "post/frame.*.txt" else f for f in FamilyEngine.case_files)
     inputs_title = "LAMMPS cases"
     rerun = "cd {dir} && lmp -in {input}    (or mpirun -np 4 lmp -in {input})"
     options = ("np", "mpirun", "balance")

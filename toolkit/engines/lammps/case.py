@@ -369,7 +369,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("#     refreshed every check); a grain outside costs it a bit test instead of a region test.")
     a("#  5. Motion: velocity Verlet (nve/sphere" + (" disc: I = 0.5 m r^2" if scene.shape == "disk" else
                                                     ": I = 0.4 m r^2") + "), gravity, enforce2d.")
-    a(f"#  6. Output: post/frame.<step>.txt every {pl.out_every} steps; thermo (step, atoms, kinetic and")
+    a(f"#  6. Output: post/frame.<step>.lammpstrj every {pl.out_every} steps; thermo (step, atoms, kinetic and")
     a(f"#     rotational energy, the fastest grain's speed) every {pl.sample} steps, where the rest and exit")
     a("#     checks are made.")
     a("#  7. Release: " + ("the gate's wall fixes are removed at t = 0." if gate else
@@ -481,7 +481,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("thermo_style     custom step atoms c_ket c_erot c_vmax")
     a(f"thermo           {pl.sample}")
     a("thermo_modify    lost ignore norm no flush yes")
-    a(f"dump             frames {pl.grains} custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
+    a(f"dump             frames {pl.grains} custom {pl.out_every} post/frame.*.lammpstrj id type radius x y vx vy omegaz")
     a("dump_modify      frames sort id format float %.17g")
     if pl.near:
         T = pl.sample * pl.dt
@@ -632,7 +632,9 @@ def write_case(scene, particles, case_dir, seed):
     pl = plan(scene, particles)
     atomic_write_text(case / "data" / "particles.data", data_text(scene, particles, pl, seed))
     # LAMMPS writes its dumps into post/ but makes no folder: a file keeps it in a copy or a clone
-    atomic_write_text(case / "post" / "README", "LAMMPS writes its dumps (frame.<step>.txt, final.txt) here.\n")
+    atomic_write_text(case / "post" / "README", "LAMMPS writes its dumps here: frame.<step>.lammpstrj (a LAMMPS "
+                      "trajectory: VMD, OVITO; `runout import` turns a case run by hand into ParaView's .vtu + .pvd), "
+                      "final.txt.\n")
     atomic_write_text(case / NAMES_FILE, names_json(scene, pl, seed))
     atomic_write_text(case / "README", readme_text())
     path = case / DECK

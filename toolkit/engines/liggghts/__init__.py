@@ -43,8 +43,9 @@ class Liggghts(FamilyEngine):
     label = "LIGGGHTS"
     log_name = "log.liggghts"
     loop_field = "liggghts_loop_seconds"
+    # post/frame_<step>.vtu (and LIGGGHTS' own frame_boundingBox_<step>.vtr): the frames again, for ParaView
     case_files = (*FamilyEngine.case_files, "data/properties.in", "data/properties-drop.in", "data/crossings.in",
-                  "meshes/*.stl")
+                  "meshes/*.stl", "post/frame_*.vtu", "post/frame_boundingBox_*.vtr")
     inputs_folder = "liggghts_inputs"
     inputs_title = "LIGGGHTS cases"
     rerun = "cd {dir} && liggghts -in {input}    (or mpirun -np 4 liggghts -in {input})"

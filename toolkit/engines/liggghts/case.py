@@ -385,7 +385,8 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("#     wall through the mesh's atom type.")
     a("#  5. Motion: velocity-Verlet (nve/sphere), gravity, " +
       ("z force zeroed (setforce) so everything stays in the x-y plane." if pl.dim == 3 else "enforce2d."))
-    a(f"#  6. Output: post/frame.<step>.txt every {pl.out_every} steps (run.output_interval), thermo with")
+    a(f"#  6. Output: post/frame.<step>.txt (and frame_<step>.vtu for ParaView) every {pl.out_every} steps "
+      "(run.output_interval), thermo with")
     a(f"#     kinetic (translation + rotation) energy and the atom count every {pl.sample} steps.")
     a("#  7. Release: " + (f"the gate {pl.ids[gate]} is lifted at t = 0 (its mesh and wall fix removed)."
                            if gate else
@@ -469,6 +470,9 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
     a("thermo_modify    lost ignore norm no flush yes")
     a(f"dump             frames {pl.grains} custom {pl.out_every} post/frame.*.txt id type radius x y vx vy omegaz")
     a("dump_modify      frames sort id")
+    a("# the same frames for ParaView (open the frame_..vtu series; runout reads the text ones above)")
+    a(f"dump             vtk {pl.grains} custom/vtk {pl.out_every} post/frame_*.vtu id type radius x y z vx vy vz omegaz")
+    a("dump_modify      vtk binary yes sort id")
     a("")
     a("# ---- 7. release")
     if gate:
@@ -643,7 +647,9 @@ def write_case(scene, particles, case_dir, seed) -> "Path":
     for o in geometry.owners:
         write_stl(case / "meshes" / f"{pl.ids[o]}.stl", geometry, geometry.segments_of(o), pl.z_half)
     # LIGGGHTS writes its dumps into post/ but makes no folder: a file keeps it in a copy or a clone
-    atomic_write_text(case / "post" / "README", "LIGGGHTS writes its dumps (frame.<step>.txt, final.txt) here.\n")
+    atomic_write_text(case / "post" / "README", "LIGGGHTS writes its dumps here: frame.<step>.txt (LAMMPS dump text, "
+                      "what runout reads), frame_<step>.vtu (the same frames for ParaView: open the series), "
+                      "frame_boundingBox_<step>.vtr (the box), final.txt.\n")
     atomic_write_text(case / exits.CROSSINGS, exits.crossings_text(scene, geometry))
     atomic_write_text(case / NAMES_FILE, names_json(scene, pl))
     atomic_write_text(case / "README", readme_text(stem))
