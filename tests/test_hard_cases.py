@@ -798,3 +798,15 @@ def test_frames_guard_takes_the_energy_of_grains_that_left_off_the_reference(tmp
     why = guarded(tmp_path, [(0.0, [(0, 0.02, 0.001, 0.0, 0.0), (1, 0.06, 0.001, 0.0, 0.0)]),
                              (0.02, [(1, 0.06, 0.01, 3.0, 0.0)])])
     assert why is not None and "energy grew" in why
+
+
+@pytest.mark.nojit
+def test_two_grains_at_one_point_stop_as_an_overlap_not_a_division_by_zero(tmp_path):
+    # d = 0 between two grains: the overlap (r_i + r_j over the smaller radius, 2) stops the step
+    # before the normal's 1/d is taken -- also as plain Python, where 1/0 would raise
+    from toolkit.dem.solver import Simulation, Unstable
+
+    sc = write_scene(tmp_path, floor_toml(), [(0.0, 0.01, 0.001, 0.0, 0.0), (0.0, 0.01, 0.001, 0.0, 0.0)])
+    sim = Simulation(sc, packing.initial(sc))
+    with pytest.raises(Unstable, match="overlap"):
+        sim.step(2)

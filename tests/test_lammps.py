@@ -631,3 +631,17 @@ def test_missing_binary_is_reported(tmp_path, monkeypatch):
     monkeypatch.delenv("RUNOUT_LAMMPS")
     monkeypatch.setenv("PATH", str(tmp_path))
     assert "apt-get install lammps" in lm.unavailable()
+
+
+def test_a_case_written_before_its_frames_were_lammpstrj_is_read_by_its_text_frames(tmp_path):
+    # LAMMPS' frames are post/frame.<step>.lammpstrj now; a case emitted and run by hand before that
+    # holds post/frame.<step>.txt, and importing it must still find its frames
+    lmp = engines.get("lammps")
+    post = tmp_path / "post"
+    post.mkdir()
+    for s in (0, 100):
+        (post / f"frame.{s}.txt").write_text("")
+    assert [s for s, _ in lmp.frame_dumps(post)] == [0, 100]
+    for s in (0, 50, 100):
+        (post / f"frame.{s}.lammpstrj").write_text("")
+    assert [p.suffix for _, p in lmp.frame_dumps(post)] == [".lammpstrj"] * 3

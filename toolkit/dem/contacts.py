@@ -97,17 +97,17 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
             dy = y[j] - y[i]
             rs = r[i] + r[j]
             d = math.sqrt(dx * dx + dy * dy)
-            inv_d = 1.0 / d  # one division for both components of the normal
-            nx = dx * inv_d
-            ny = dy * inv_d
             delta = rs - d
             rmin = min(r[i], r[j])
             if delta > worst * rmin:  # the overlap ratio only where it can be the strip's largest
                 ratio = delta / rmin
                 worst = max(worst, ratio)
-                if ratio > maxov:
+                if ratio > maxov:    # also two grains at one point (d = 0): stopped before 1/d
                     status = fail(sacc, sn, BAD_OVERLAP, i, j, ratio)
                     break
+            inv_d = 1.0 / d  # one division for both components of the normal
+            nx = dx * inv_d
+            ny = dy * inv_d
             dvx = vx[i] - vx[j]
             dvy = vy[i] - vy[j]
             vn = dvx * nx + dvy * ny

@@ -55,6 +55,11 @@ class FamilyEngine(ExternalEngine):
     def engine_dirs(self):
         return ("post",)
 
+    def frame_dumps(self, post: Path) -> list:
+        """(step, path) of the frames a case's program wrote, by step: post/frame.<step>.<frame_ext>, or,
+        in a case written before its frames took that name (LAMMPS' were .txt), post/frame.<step>.txt."""
+        return lf.dumps(post, ext=self.frame_ext) or lf.dumps(post)
+
     def initial(self, case):
         """The case's grains from its data file: a rough base's fixed grains, after them, left out."""
         p = lf.read_data(case / "data" / "particles.data")
@@ -192,7 +197,7 @@ class FamilyEngine(ExternalEngine):
         final = post / "final.txt"
         p_final = None
         last_written = None
-        entries = lf.dumps(post, ext=self.frame_ext) + ([(None, final)] if final.is_file() and walls.keep_final else [])
+        entries = self.frame_dumps(post) + ([(None, final)] if final.is_file() and walls.keep_final else [])
         for _, path in entries:
             s, cols = lf.read_dump(path)
             p, ids = walls.inside(*lf.dump_particles(cols))

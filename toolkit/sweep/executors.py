@@ -27,7 +27,7 @@ def to_settle(tasks) -> list:
     """One task per distinct packing that a task still to run needs settled."""
     out, seen = [], set()
     for t in tasks:
-        if not t.force and kept(t):
+        if not t.force and kept(t, metrics=False):
             continue
         key = packing_file(t)
         if key is not None and key not in seen:

@@ -132,9 +132,10 @@ _RECORD_SHAPE = {"label": TEXT, "seed": INT, "stop": TEXT, "scalars": Map(Opt(NU
                  "failed_before_run?": BOOL, "elapsed?": NUMBER}
 
 
-def kept(task: Task):
+def kept(task: Task, metrics: bool = True):
     """The row of an earlier, finished run of exactly this task, or None (also for a record written
-    before the structured stop reason: that run is redone)."""
+    before the structured stop reason: that run is redone). ``metrics``: take its metrics from its
+    files (the sweep's tables need them; whether a run is finished does not)."""
     run_dir = Path(task.run_dir)
     record = run_dir / "sweep-run.json"
     if not record.is_file():
@@ -155,21 +156,24 @@ def kept(task: Task):
     # saying unstable, edited or stale, is not believed)
     try:
         info = results.read(run_dir).info
-    except RunoutError:
+        _from_result(row, run_dir, info, metrics)
+    except RunoutError:     # read again for the metrics, and changed meanwhile: not a finished run now
         return None
-    _from_result(row, run_dir, info)
     return row
 
 
-def _from_result(row: dict, run_dir: Path, info: dict):
-    """Fill a run's row from its run folder: how it ended (``info``, its result.json) and its metrics,
-    taken from its files as ``compare`` takes them. A kept run's row gets them the same way, so no
-    number in a sweep's tables is the record's (an edited or forged ``sweep-run.json`` changes none)."""
+def _from_result(row: dict, run_dir: Path, info: dict, metrics: bool = True):
+    """Fill a run's row from its run folder: how it ended (``info``, its result.json) and its metrics
+    (unless not ``metrics``), taken from its files as ``compare`` takes them. A kept run's row gets them
+    the same way, so no number in a sweep's tables is the record's (an edited or forged
+    ``sweep-run.json`` changes none)."""
     row.update(status=info.get("status", "failed"), message=str(info.get("message", "")))
     _stop_fields(row, info)
     for k in RUN_FIELDS:
         row[k] = info.get(k)
     row["t_stop"] = info.get("simulated_time") if row["at_rest"] else None
+    if not metrics:
+        return
     scalars, note = run_scalars(run_dir)
     row["scalars"] = scalars
     if note:
