@@ -111,7 +111,8 @@ def test_forces_and_contacts_per_grain_do_not_depend_on_the_reordering(tmp_path)
 def test_tangential_and_rolling_springs_survive_a_rebuild_that_reorders(tmp_path):
     # a contact's springs are its memory of sliding and rolling: a list build that permutes the arrays
     # under it (and may list a pair under the other grain) must hand every pair its own values
-    sc = box_scene(tmp_path, random_box_particles())
+    # (the epsd law: the one that keeps rolling springs)
+    sc = box_scene(tmp_path, random_box_particles(), mur=0.3, extra='rolling_model = "epsd"')
     sim = Simulation(sc, packing.initial(sc), max_overlap=10.0, sort_every=0)
     sim.build_lists()  # in input order: ranks are not indices
     rng = np.random.default_rng(7)

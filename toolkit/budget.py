@@ -35,7 +35,10 @@ BASE_BYTES = 200 * 2**20     # the interpreter with numpy, scipy and numba's com
 # pp_start/old_start/pw_start/wold_start int32 (16)
 PARTICLE_BYTES = 104 + 1 + 4 + 8 + 8 + 16 + 16
 PAIR_SLOTS = 4.0             # listed pairs per particle the lists grow to (3 at start, +30 % per growth)
-PAIR_BYTES = 32              # pp_j, old_j, tmp_a, tmp_b int32 (16) + pp_s, old_s float64 (16)
+# pp_j, old_j, tmp_a, tmp_b int32 (16) + pp_s, old_s, old_m float64 (24; old_m also holds the contact
+# pass's touching pairs); pp_m float64 (8) only under the epsd law, the one that keeps rolling springs
+PAIR_BYTES = 40
+ROLLING_SPRING_BYTES = 8
 WALL_SLOTS = 0.5             # listed wall contacts per particle (n/2 + 16 at start)
 WALL_BYTES = 26              # pw_f, wold_f int32 (8) + pw_s, wold_s float64 (16) + sides int8 (2)
 SEGMENT_BYTES = 32 + 8 + 8 + 4 + 8 + 1 + 8   # seg, seg_vert, friction, owner, seg_mu, seg_active, vs_idx
@@ -153,8 +156,9 @@ def estimate(scene, seed: int | None = None, particles=None, geometry=None) -> E
     mem = {"interpreter": BASE_BYTES}
     # a rough base's fixed grains are rows of the kernels' arrays too (and size the cells)
     nb = len(geo.base)
-    solver = n * (PARTICLE_BYTES + PAIR_SLOTS * PAIR_BYTES + WALL_SLOTS * WALL_BYTES) \
-        + nb * (PARTICLE_BYTES + PAIR_SLOTS * PAIR_BYTES)
+    pair = PAIR_BYTES + (ROLLING_SPRING_BYTES if physics.epsd(scene.material) else 0)
+    solver = n * (PARTICLE_BYTES + PAIR_SLOTS * pair + WALL_SLOTS * WALL_BYTES) \
+        + nb * (PARTICLE_BYTES + PAIR_SLOTS * pair)
     cells, grid = (0, 0), (0, 0)
     if not math.isnan(rmax):
         if nb:

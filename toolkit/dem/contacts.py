@@ -34,6 +34,7 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
     pairs then follow without a mispredicted branch (benchmarks/contact_cost.py)."""
     order = iw[ORDER]
     x, y, r, invm = state[X], state[Y], state[R], state[INVM]
+    rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
     base = U(pp_start[q0])
     n = 0
     for q in range(U(q0), U(q1)):
@@ -51,7 +52,8 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
             near = dx * dx + dy * dy < rs * rs
             keep = np.float64(near | (not live))
             pp_s[k] *= keep
-            pp_m[k] *= keep
+            if rolling:
+                pp_m[k] *= keep
             pp_c[base + U(n)] = (np.int64(i) << 32) | np.int64(k)
             n += np.int64(live & near)
     return n

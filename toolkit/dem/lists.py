@@ -264,6 +264,7 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
     nrank = iprm[I_NRANK]
     x, y, r = state[X], state[Y], state[R]
     order, prev, old_rank = iw[ORDER], iw[PREV], iw[OLD_RANK]
+    rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
     for c in prange((nrank + CHUNK - 1) // CHUNK):
         for q in range(c * CHUNK, min(nrank, (c + 1) * CHUNK)):
             i = order[q]
@@ -271,7 +272,8 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
             for k in range(pp_start[q], pp_start[q + 1]):
                 p = old_entry(a, prev[pp_j[k]], old_rank, old_start, old_j)
                 pp_s[k] = old_s[p] if p >= 0 else 0.0
-                pp_m[k] = old_m[p] if p >= 0 else 0.0
+                if rolling:
+                    pp_m[k] = old_m[p] if p >= 0 else 0.0
             w0 = pw_start[q]
             if pw_start[q + 1] > w0:    # none for a base grain (count_contacts)
                 scan_walls(i, x, y, r, prm, iprm, wg_start, wg_feat, seg, vert, pw_f, w0)
@@ -388,7 +390,8 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
     copy_into(pp_start, old_start)
     copy_into(pp_j[:npp], old_j[:npp])
     copy_into(pp_s[:npp], old_s[:npp])
-    copy_into(pp_m[:npp], old_m[:npp])
+    if pp_m.shape[0] == pp_s.shape[0]:  # rolling springs kept (the epsd law)
+        copy_into(pp_m[:npp], old_m[:npp])
     nw = pw_start[n]
     copy_into(pw_start, wold_start)
     copy_into(pw_f[:nw], wold_f[:nw])

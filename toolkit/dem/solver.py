@@ -159,7 +159,9 @@ class Simulation:
         self.pp_start = np.zeros(n + 1, INDEX) if old is None else old
         self.pp_j = np.zeros(cap, np.int32)
         self.pp_s = np.zeros(cap)   # tangential springs (m)
-        self.pp_m = np.zeros(cap)   # rolling springs (N m, the torque on the grain of lower id)
+        # rolling springs (N m, the torque on the grain of lower id), kept only by the epsd law: one
+        # slot otherwise (8 bytes a listed pair not spent), which the kernels read as "none kept"
+        self.pp_m = np.zeros(cap if self.prm[L.P_EPSD] > 0.0 else 1)
         self.old_start = np.zeros(n + 1, INDEX)
         self.old_j = np.zeros(cap, np.int32)
         self.old_s = np.zeros(cap)
