@@ -3,6 +3,7 @@ run, and a real 2 x 2 sweep (2 friction values x 2 seeds) whose table, plots and
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -288,3 +289,84 @@ def test_a_sweep_over_regions_names_them_by_letter_on_the_axis_and_in_full_under
     assert region["letters"][0].startswith("packing.region: A = [[0,0]")
     # along friction the regions name the two series: by letter, spelled out under the axes too
     assert by_key[("friction", "front_q95")]["letters"] == region["letters"]
+
+
+# ---------------------------------------------------------------------------------------------
+# a sweep in rounds (--seeds auto): only the points still open run the next round
+
+
+def test_a_round_grows_only_the_points_asked_for_and_a_shared_run_once(tmp_path):
+    # the plan lists exactly the runs asked for, so --collect never counts an unasked run as missing
+    from toolkit.analysis import sequential
+    from toolkit.sweep.rounds import grow
+
+    base, groups, _, _ = S.study_plan("dissertation", quick=True)
+    p = S.plan(base, out_dir=tmp_path / "study", groups=groups, seeds=3, design=sequential.design(5))
+    g = p.groups[0]
+    other = next(lab for lab in g.labels if lab != g.reference)
+    before = len(p.tasks)
+    added = grow(p, 5, {(g.name, other), (g.name, g.reference)})
+    assert len(added) == 4 and {t.seed for t in added} == {4, 5}
+    assert len(p.point_tasks[(g.name, other)]) == len(p.point_tasks[(g.name, g.reference)]) == 5
+    assert all(len(p.point_tasks[(h.name, lab)]) == 3 for h in p.groups[1:] for lab in h.labels)
+    again = S.load_plan(tmp_path / "study")
+    assert len(again.tasks) == before + 4 and again.meta["design"] == {"looks": [3, 5], "alpha": 0.05}
+    # the standard point recurs in every table: a table that asks for it again adds no run
+    h = p.groups[1]
+    assert len(grow(p, 5, {(h.name, h.reference)})) == 0 and len(p.point_tasks[(h.name, h.reference)]) == 5
+
+
+@pytest.mark.parametrize("design, words", [
+    ({"looks": [5, 3], "alpha": 0.05}, "increasing"),
+    ({"looks": [3, 5], "alpha": 0.9}, "between 0 and 0.5"),
+    ({"looks": "3,5", "alpha": 0.05}, "looks"),
+    ("O'Brien-Fleming", "must be a table"),
+])
+def test_a_plans_design_of_another_shape_is_refused_by_name(tmp_path, design, words):
+    # the manifest is data from anyone: its design decides the alpha of every look
+    from toolkit.sweep.rounds import plan_design
+
+    with pytest.raises(S.SweepError, match=f"meta.design is not a sequential design.*{words}"):
+        plan_design({"design": design}, "out/manifest.json")
+    assert plan_design({}, "out/manifest.json") is None
+
+
+def test_a_sweep_in_rounds_is_not_a_plan_for_shards(tmp_path, capsys):
+    # each round is chosen from the last one's verdicts: shards planned ahead cannot know them
+    small_column(tmp_path / "col")
+    assert cli_main(["sweep", str(tmp_path / "col" / "scene.toml"), "--vary", "friction=0.2,0.5", "--seeds", "auto",
+                     "--plan", str(tmp_path / "p")]) == 2
+    assert "give -o OUT, not --plan" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.study   # ~30-40 s: make test-studies
+def test_a_sweep_in_rounds_runs_a_point_only_while_its_verdicts_are_open(tmp_path, monkeypatch, capsys):
+    # a point whose pair settled costs no more packings; the reference runs as long as any pair is open
+    from conftest import short_column
+
+    monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
+    sc = short_column(tmp_path / "col")
+    out = tmp_path / "out"
+    argv = ["sweep", str(sc.path), "--vary", "material.friction=0.5,0.1,0.48", "--seeds", "auto:5", "--jobs", "2",
+            "-o", str(out)]
+    assert cli_main(argv) == 0
+    said = capsys.readouterr().out
+    assert "round 1 of at most 2: packings 1-3 of 3 grid points (9 runs" in said
+    data = json.loads((out / "verdicts.json").read_text())
+    assert data["sequential"] == {"looks": [3, 5], "alpha": 0.05}
+    p = S.load_plan(out)
+    ref = p.groups[0].reference
+    runs = {lab: len(p.point_tasks[("sweep", lab)]) for lab in p.groups[0].labels}
+    for v in data["verdicts"]:
+        judged = v["design"]["judged_looks"]
+        heads = [r for r in v["rows"] if r["family"] == "headline"]
+        settled_at = max((r["reached_at"] for r in heads), default=None) if all(r["reached_at"] for r in heads) else None
+        # the pair ran its first look, and the next only while a headline verdict was open
+        assert runs[v["group"]] == (settled_at or 5) and judged[-1] == runs[v["group"]]
+        assert f"{v['group']} vs {ref}: " + ("settled by" if settled_at else "open after") in said
+    assert runs[ref] == max(runs[lab] for lab in runs if lab != ref)
+    assert len(p.tasks) == sum(runs.values())       # the plan lists only the runs asked for
+    assert cli_main(argv) == 0                      # a rerun resumes: every run kept
+    assert capsys.readouterr().out.count("(kept;") == len(p.tasks)
+    assert S.collect(out)["missing"] == []           # nothing asked for is unfinished

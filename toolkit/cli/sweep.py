@@ -36,9 +36,12 @@ def add(sub):
     p.add_argument("--quick", action="store_true",
                    help="with --study: two values per parameter and fewer seeds (a few minutes on 2 cores)")
     p.add_argument("--engine", default="ref", choices=engines.names())
-    p.add_argument("--seeds", type=common.seeds, default=None, metavar="K",
+    p.add_argument("--seeds", type=common.seeds_or_auto, default=None, metavar="K|auto[:MAX]",
                    help="packings per grid point: seeds packing.seed .. packing.seed+K-1 (default 2; a "
-                        "study sets its own)")
+                        "study sets its own); or auto: packings in rounds (3, 5, 8, 12 per point) until every "
+                        "point's headline verdicts against its table's reference point are equivalent or "
+                        "differ, at most MAX (default 12), judged as a group-sequential study (O'Brien-Fleming "
+                        "alpha spending); only the points still open run the next round")
     p.add_argument("--seed", type=common.seed, default=None, help="the first packing seed")
     p.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
                    help="worker processes of the local executor (default: the number of CPUs)")
@@ -148,6 +151,16 @@ def main(args):
         k, (v,) = sweep.parse_assignment(spec, "--set", single=True)
         fixed[k] = v
     options = {k: v for k, v in engine_options(args).items() if v is not None}
+    design = None
+    if isinstance(args.seeds, tuple):
+        from ..analysis import sequential
+
+        if args.plan:
+            raise RunoutError("--seeds auto decides each round from the last round's verdicts, so it runs the "
+                              "sweep itself (here, or on a cluster with --executor dask): give -o OUT, not --plan "
+                              "(or plan a fixed number with --seeds K)")
+        design = sequential.design(args.seeds[1])
+        args.seeds = design.looks[0]
     if args.study:
         if args.vary or args.scene:
             raise RunoutError("--study runs its own grid around its own scene: give no SCENE and no --vary")
@@ -186,4 +199,12 @@ def main(args):
             print(f"run: runout sweep --run {p.root} --shard I/N (I = 1..N), anywhere; then runout sweep "
                   f"--collect {p.root}")
         return 0
+    if design is not None:
+        from ..sweep.rounds import sweep_in_rounds
+
+        grid.pop("seeds")
+        res = sweep_in_rounds(grid.pop("base"), design, jobs=args.jobs, force=args.force, **grid, **_executor(args))
+        for line in res["summary"]:
+            print(line)
+        return _done(res)
     return _done(sweep.sweep(grid.pop("base"), jobs=args.jobs, force=args.force, **grid, **_executor(args)))

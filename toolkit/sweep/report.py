@@ -137,8 +137,10 @@ def verdicts(plan, row_of) -> list:
 
     from .. import compare, results
     from ..analysis import verdicts as V      # this function is called verdicts too
-    from .manifest import _scene_of
+    from .manifest import MANIFEST, _scene_of
+    from .rounds import plan_design
 
+    design = plan_design(plan.meta, str(Path(plan.root) / MANIFEST))
     tasks = {t.id: t for t in plan.tasks}
     tolerances = {k: tuple(v) for k, v in (plan.meta.get("tolerances") or {}).items()}
     rms, finals, beds = {}, {}, {}
@@ -208,7 +210,8 @@ def verdicts(plan, row_of) -> list:
                 elif a and b:
                     ca, cb = common_binned(a, b)
                     keys = V.metric_keys({ref: ca, label: cb})
-                    v.update(V.judge_pair(ca, cb, keys, tolerances))
+                    v.update(V.judge_pair(ca, cb, keys, tolerances) if design is None
+                             else V.judge_looks(ca, cb, keys, design, tolerances))
                 else:
                     empty = ref if not a else label
                     nothing(v, f"no run of {empty} finished and ended ok: nothing to judge")
@@ -230,7 +233,7 @@ def write_verdicts(path, verdicts_, meta) -> Path:
                        "and verdicts), on each run's metrics as measured when it finished (sweep-run.json) "
                        "with the deposit profiles (deposit_area, depth_*, segregation) on the bins the pair "
                        "shares, as compare bins them (sweep.csv: each run on its own bins)",
-        "missing": meta.get("missing") or [], "verdicts": verdicts_})
+        "sequential": meta.get("design"), "missing": meta.get("missing") or [], "verdicts": verdicts_})
     return Path(path)
 
 
@@ -356,13 +359,25 @@ def _md_cell(s: dict) -> str:
     return cell + " **clusters**" if s.get("clusters") else cell
 
 
+def _design_words(d) -> str:
+    """The sequential design a plan's meta holds (read by rounds.plan_design before this), in a sentence."""
+    from ..analysis import sequential
+
+    return sequential.summary(d["looks"], d["alpha"])
+
+
 def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
     seeds = meta["seeds"]
     lines = [f"# {meta['title'] or 'Parameter sweep'}", ""]
     if meta["command"]:
         lines += [f"`{meta['command']}`", ""]
+    d = meta.get("design")
+    per = (f"up to {len(seeds)} packings per grid point, in rounds until its headline verdicts settle: "
+           f"{_design_words(d)}" if d else f"{len(seeds)} packings per grid point")
     lines += [f"- base scene: {meta['base']}", f"- engine: {meta['engine']}; seeds {', '.join(map(str, seeds))}"
-              f" ({len(seeds)} packings per grid point); {meta['executor']}"]
+              f" ({per}); {meta['executor']}"]
+    if d and d.get("note"):
+        lines.append(f"- note: {d['note']}")
     if meta["fixed"]:
         lines.append("- set on every point: " + ", ".join(f"`{k} = {format_value(v)}`" for k, v in meta["fixed"].items()))
     lines += ["- each cell: mean ± sample standard deviation over the seeds (min–max): runs that ended ok, and "

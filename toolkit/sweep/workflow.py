@@ -16,7 +16,8 @@ from .manifest import Plan, Task
 from .studies import STUDIES, study_groups
 
 
-WRITES = (manifest.MANIFEST, "runs", "cache", "sweep.csv", "runs.csv", "verdicts.json", "plots", "sweep.md")
+WRITES = (manifest.MANIFEST, "runs", "cache", "sweep.csv", "runs.csv", "verdicts.json", "plots", "sweep.md",
+          "rounds.json")
 
 
 def _a_sweep(out: Path) -> bool:
@@ -30,7 +31,8 @@ def _a_sweep(out: Path) -> bool:
 
 def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
          fixed: dict | None = None, options=None, groups=None, title: str = "", own_cache: bool = False,
-         allow_large: bool = False, tolerances: dict | None = None, use_nonempty: bool = False) -> Plan:
+         allow_large: bool = False, tolerances: dict | None = None, use_nonempty: bool = False,
+         design=None) -> Plan:
     """Every run of a sweep, each grid point validated and its cost checked (toolkit.budget) before
     anything runs; written to OUT/manifest.json. ``own_cache``: the runs' packings go to OUT/cache
     (a plan for other machines carries its packings), else where RUNOUT_CACHE or the scene puts them.
@@ -40,7 +42,9 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     (a study) that share runs; ``fixed``: changes applied to every point (--set); ``tolerances``:
     {metric: ("rel" | "abs", value)} (toolkit.analysis.verdicts.parse_tolerance) over compare's defaults, for the
     verdicts of every point against its table's reference point: the point whose scene is the base
-    scene (the standard one of a study), else the table's first point."""
+    scene (the standard one of a study), else the table's first point. ``design``: the points are
+    judged as a group-sequential study (toolkit.analysis.sequential.Design), a sweep in rounds
+    (:mod:`.rounds`) whose plan grows a round at a time."""
     out = Path(out_dir)
     try:
         studyfolder.claim_study_folder(out, "sweep", WRITES, use_nonempty, also_ours=_a_sweep)
@@ -112,6 +116,8 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     meta = {"title": title, "base": f"{base_sc.name} ({base_sc.path})", "engine": engine, "seeds": seed_list,
             "fixed": fixed, "command": report.command_line(), "n_points": sum(len(g.points) for g in groups),
             "shared": len(groups) > 1, "tolerances": {k: list(v) for k, v in tolerances.items()}}
+    if design is not None:
+        meta["design"] = {"looks": [int(n) for n in design.looks], "alpha": float(design.alpha)}
     p = Plan(root=out, tasks=tasks, groups=groups, point_tasks=point_tasks, meta=meta, cache=cache)
     manifest.save(p)
     return p
@@ -189,15 +195,7 @@ def collect(p, how: str = "", stream=None) -> dict:
     if not isinstance(p, Plan):
         p = manifest.load(p)
     out = p.root
-    row_of, missing = {}, []
-    for t in p.tasks:
-        row = manifest.kept(t)
-        if row is None:
-            missing.append(f"{t.label} seed {t.seed}")
-            row = {"label": t.label, "seed": t.seed, "run_dir": t.run_dir, "identity": t.identity,
-                   "status": "missing", "stop": "", "at_rest": False, "usable": False, "scalars": {},
-                   "message": "missing: not finished (run its shard again)"}
-        row_of[t.id] = row
+    row_of, missing = rows_of(p)
     rows = [row_of[t.id] for t in p.tasks]
     table = []
     for g in p.groups:
@@ -218,6 +216,21 @@ def collect(p, how: str = "", stream=None) -> dict:
               + (", ..." if len(missing) > 10 else ""), file=stream, flush=True)
     return {"rows": rows, "points": table, "csv": csv_path, "md": md_path, "plots": plots, "out": out,
             "missing": missing, "verdicts": verdicts, "verdicts_json": verdicts_path}
+
+
+def rows_of(p: Plan):
+    """({task id: its row}, [runs not finished]): each run's row from its folder (manifest.kept), or a
+    row saying it is missing."""
+    row_of, missing = {}, []
+    for t in p.tasks:
+        row = manifest.kept(t)
+        if row is None:
+            missing.append(f"{t.label} seed {t.seed}")
+            row = {"label": t.label, "seed": t.seed, "run_dir": t.run_dir, "identity": t.identity,
+                   "status": "missing", "stop": "", "at_rest": False, "usable": False, "scalars": {},
+                   "message": "missing: not finished (run its shard again)"}
+        row_of[t.id] = row
+    return row_of, missing
 
 
 def sweep(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, first_seed=None,
