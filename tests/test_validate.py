@@ -212,6 +212,16 @@ def test_a_bad_aspect_list_is_refused_without_a_traceback(tmp_path, capsys):
     assert exc.value.code == 2 and "not a number" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("study", ["collapse", "effects", "incline"])
+def test_packings_in_rounds_are_refused_by_a_validation_saying_why(tmp_path, capsys, study):
+    # rounds stop when verdicts between groups settle; a validation's fits have none to settle
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["validate", study, "--seeds", "auto:8", "-o", str(tmp_path / "v")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "no verdict between two groups" in err and "--seeds K" in err
+    assert not (tmp_path / "v").exists()
+
+
 def test_a_small_collapse_is_measured_at_its_settled_aspect_ratio(tmp_path):
     """One 60-grain collapse end to end: measured a near the nominal (the settled fraction holds),
     the deposit longer than the column, its height below the column's."""

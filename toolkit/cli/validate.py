@@ -74,11 +74,23 @@ def _one_engine(text: str) -> str:
     return text
 
 
+def _fixed_seeds(text: str) -> int:
+    """A number of packings; ``auto`` is refused by why: a validation fits laws to its runs and sets them
+    beside the published ones, so it has no verdict between groups for rounds to settle."""
+    if text.strip().partition(":")[0] == "auto":
+        raise argparse.ArgumentTypeError(
+            "auto: a validation fits laws to its runs and sets them beside the published laws, with 95 % "
+            "intervals; it has no verdict between two groups for packings in rounds to settle. Give --seeds K "
+            "(more packings narrow the intervals); `runout run --seeds auto` and `runout sweep --seeds auto` "
+            "run rounds until their verdicts settle")
+    return common.seeds(text)
+
+
 def _study_options(q, quick: str, per: str, on: str):
     """The options every study takes: ``quick`` says what --quick cuts, ``per`` what a packing count is per
     (a column, an angle), ``on`` what --set changes."""
     q.add_argument("--quick", action="store_true", help=quick)
-    q.add_argument("--seeds", type=common.seeds, default=None, metavar="K", help=f"packings per {per}")
+    q.add_argument("--seeds", type=_fixed_seeds, default=None, metavar="K", help=f"packings per {per}")
     q.add_argument("--seed", type=common.seed, default=1, help="the first packing seed (default 1)")
     q.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
                    help="worker processes (default: the number of CPUs)")
