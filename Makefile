@@ -10,7 +10,7 @@ YADE_MODEL ?= native
 # engine (a few minutes on 2 cores); DEMO_SEEDS=auto runs up to 12, which settles every engine here
 DEMO_SEEDS ?= auto:5
 
-.PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs bench study
+.PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs docs bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test,dask]'
@@ -62,6 +62,12 @@ demo: setup
 # the committed YADE scripts and LIGGGHTS cases of every shipped scene (a test checks they are current)
 inputs: setup
 	$(PY) -m toolkit.inputs
+
+# every marked block of README.md and docs/ (<!-- make docs ... -->) remade by rerunning its command
+# (--quick studies and benchmarks: tens of minutes on 2 cores; run it on an idle machine, since some
+# blocks are timings); `python -m toolkit.docs --check` checks them without running anything
+docs: setup
+	$(PY) -m toolkit.docs
 
 bench: setup
 	$(PY) benchmarks/throughput.py

@@ -86,7 +86,7 @@ LAYERS = (
     ("engines", ("engines", "inputs")),
     ("analysis", ("analysis", "report", "compare")),
     ("studies", ("sweep", "validate", "incline", "calibrate", "rounds")),
-    ("cli", ("cli", "__main__")),
+    ("cli", ("cli", "__main__", "docs")),
 )
 
 

@@ -1,0 +1,80 @@
+"""make docs (toolkit.docs): the numbers of README.md and docs/ that a command produces are written by
+that command into marked blocks, and a block edited by hand, or naming a command runout no longer
+takes, is caught without running anything."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from toolkit import docs
+
+
+def _page(tmp_path: Path, head: str, body: str = "old\n", sha: str | None = None) -> Path:
+    p = tmp_path / "page.md"
+    p.write_text(f"# A page\n\nbefore\n<!-- make docs\n{head}-->\n{body}<!-- end make docs: sha256 "
+                 f"{sha or docs.digest(body)} -->\nafter\n")
+    return p
+
+
+def test_every_marked_block_of_the_docs_is_as_make_docs_wrote_it():
+    # a hand edit inside a block, or a command the parser refuses, would be a number no command gives
+    blocks = [b for p in docs.pages() for b in docs.parse(p)]
+    assert len(blocks) >= 3
+    problems = [p for b in blocks for p in docs.check(b)]
+    assert not problems, "\n".join(problems)
+
+
+def test_a_block_edited_by_hand_is_caught_by_its_hash(tmp_path):
+    p = _page(tmp_path, "run: runout --version\n", body="runout 9.9\n", sha=docs.digest("runout 1.0\n"))
+    (b,) = docs.parse(p)
+    assert any("not what make docs wrote" in m for m in docs.check(b))
+
+
+@pytest.mark.parametrize("head, words", [
+    ("take: stdout\n", "needs a run: line"),
+    ("run: runout --version\ncolour: red\n", "expected one of run:"),
+    ("run: runout --version\nlines: (\n", "lines '('"),
+    ("run: runout --version\nfence: ``` x\n", "a code block's language"),
+])
+def test_a_malformed_block_is_refused_naming_its_page_and_line(tmp_path, head, words):
+    with pytest.raises(docs.DocsError, match=r"page\.md:4: .*" + words.replace("(", r"\(").replace(":", ":")):
+        docs.parse(_page(tmp_path, head))
+
+
+def test_a_block_runs_runout_or_a_benchmark_and_nothing_else(tmp_path):
+    # the docs are read by make docs, which runs them: a line of a page must not become any program
+    for cmd in ("rm -rf /", "python -c 'print(1)'", "python benchmarks/../x.py", "python benchmarks/nosuch.py"):
+        with pytest.raises(docs.DocsError):
+            docs.argv(cmd, tmp_path)
+    assert docs.argv("runout run s.toml -o {out}/r", tmp_path)[-1] == f"{tmp_path}/r"
+    assert docs.argv("python benchmarks/throughput.py --quick", tmp_path)[1].endswith("throughput.py")
+    (b,) = docs.parse(_page(tmp_path, "run: runout run --no-such-flag\n"))
+    assert any("refused by runout's parser" in m for m in docs.check(b))
+
+
+def test_a_section_runs_from_its_heading_to_the_next_of_its_level_or_above():
+    text = "# T\n## A\na1\n### A.1\na2\n## B\nb\n"
+    assert docs.section(text, "A") == "a1\n### A.1\na2\n"
+    assert docs.section(text, "B") == "b\n"
+    with pytest.raises(docs.DocsError, match="no section 'C'"):
+        docs.section(text, "C")
+
+
+def test_make_docs_writes_what_the_command_gave_and_only_inside_the_block(tmp_path):
+    p = _page(tmp_path, "run: runout --version\nlines: ^runout\nfence: text\n")
+    (b,) = docs.parse(p)
+    body = docs.make(b, tmp_path, {})
+    assert body.startswith("```text\nrunout ") and body.endswith("```\n")
+    assert docs.rewrite(p, {b.line: body})
+    text = p.read_text()
+    assert text.startswith("# A page\n\nbefore\n") and text.endswith("-->\nafter\n") and "old" not in text
+    (again,) = docs.parse(p)
+    assert again.body == body and not [m for m in docs.check(again) if "hash" in m or "make docs wrote" in m]
+    assert not docs.rewrite(p, {again.line: body})      # unchanged: not written again
+
+
+def test_a_command_that_fails_is_named_with_its_exit_status(tmp_path):
+    (b,) = docs.parse(_page(tmp_path, "run: runout check /no/such/scene.toml\n"))
+    with pytest.raises(docs.DocsError, match=r"page\.md:4: `runout check /no/such/scene.toml` exited 2"):
+        docs.make(b, tmp_path, {})
