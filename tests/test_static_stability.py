@@ -102,22 +102,27 @@ def test_the_rolling_spring_holds_the_grain_the_constant_torque_lets_creep(tmp_p
     assert abs(float(p.x[0]) - float(p0.x[0])) < 2e-9
 
 
-@pytest.mark.slow   # ~20 s: in the suite, not in test-fast
+@pytest.mark.slow   # ~30 s: in the suite, not in test-fast
 def test_a_thick_layer_that_creeps_under_the_constant_torque_stands_under_the_spring(tmp_path):
     # a 0.02 m layer of ~240 grains settled on the 20 deg slope, then run 0.5 s under its own physics:
-    # with the spring its centre stays within 0.01 mean diameters (benchmarks/statics_layer.py runs a
-    # 0.04 m layer for 5 s in every engine)
+    # under the constant torque the whole layer creeps (half its grains move over 0.01 mean diameters),
+    # under the spring it stands (half of them move under 0.001). The median, not the mass centre: a
+    # packing may leave a few grains perched on its surface that roll off once released (on an AMD Zen 5
+    # with numba 0.68, 12 of 237 went over a diameter under the spring and moved the centre by 0.4 d
+    # while the bulk stood), and that is the surface shedding, not the layer creeping
+    # (benchmarks/statics_layer.py runs a 0.04 m layer for 5 s in every engine)
     raw = scene_mod.load(TEMPLATES / "friction-drop" / "scene.toml").raw
     assert raw["material"]["rolling_model"] == "epsd"
-    sc = scene_mod.from_dict(raw, tmp_path / "layer.toml")
-    p = settle(sc, packing.generate(sc))
-    sim = Simulation(sc, p, threads=1)
-    m = physics.mass(sc, p.r)
-    start = np.array([np.dot(m, p.x), np.dot(m, p.y)]) / m.sum()
-    sim.step(int(round(0.5 / sim.dt)))
-    q, _ = sim.particles()
-    moved = float(np.hypot(*(np.array([np.dot(m, q.x), np.dot(m, q.y)]) / m.sum() - start)))
-    assert moved < 0.01 * 2 * float(np.mean(p.r))
+    moved = {}
+    for model in ("epsd", "constant"):
+        raw = {**raw, "material": {**raw["material"], "rolling_model": model}}
+        sc = scene_mod.from_dict(raw, tmp_path / f"layer-{model}.toml")
+        p = settle(sc, packing.generate(sc))
+        sim = Simulation(sc, p, threads=1)
+        sim.step(int(round(0.5 / sim.dt)))
+        q, _ = sim.particles()
+        moved[model] = float(np.median(np.hypot(q.x - p.x, q.y - p.y))) / (2 * float(np.mean(p.r)))
+    assert moved["epsd"] < 0.001 and moved["constant"] > 0.01, moved
 
 
 def small_layer(tmp_path, mur):

@@ -403,6 +403,44 @@ def rest_rule(scene, rmin: float, rmax: float, plan: "Schedule | None" = None) -
                     g_eff=g_eff)
 
 
+# sleeping grains (run.sleep, the reference only; toolkit/dem/sleep.py)
+SLEEP_SPEED = 0.1    # the sleep speed as a fraction of the at-rest rule's speed (a hop of REST_HOP x r_min)
+SLEEP_ACCEL = 0.05   # the net acceleration a quiet grain stays below, as a fraction of g
+SLEEP_STEPS_MIN = 20
+
+
+@dataclass(frozen=True)
+class SleepRule:
+    """When a reference grain sleeps: slower than ``speed`` (its spin times its radius too) with its net
+    acceleration below ``accel`` for ``steps`` steps in a row. It then leaves the step (not moved, its
+    contacts with other sleepers and with the walls not computed) until a grain moving against it faster
+    than ``speed`` wakes it, a gate is removed or the friction drops.
+
+    ``speed`` is a tenth of the at-rest rule's (:class:`RestRule`): a sleeper is ten times slower than a
+    grain the run already calls at rest. ``accel`` is 5 % of g: gravity balanced by the contacts to within
+    that. ``steps`` is the time a grain at ``accel`` takes to gain ``speed``, ``speed / (accel dt)`` (and at
+    least SLEEP_STEPS_MIN): a grain that is merely at the turning point of a slow rock is not quiet that
+    long. A contact's force changes by about k v dt a step, so the wake speed is the same bound on the
+    force change a step, k ``speed`` dt."""
+    speed: float      # m/s
+    accel: float      # m/s^2
+    steps: int
+
+    def words(self) -> str:
+        return (f"a grain slower than {self.speed:.3g} m/s (spin x radius too) with its net acceleration below "
+                f"{self.accel:.3g} m/s^2 for {self.steps} steps sleeps until a grain moving against it faster "
+                "wakes it (or the gate goes, or the friction drops); the reference only")
+
+
+def sleep_rule(scene, rmin: float, dt: float) -> SleepRule:
+    """The scene's sleeping rule for grains of smallest radius ``rmin`` (m) stepped at ``dt`` (s)."""
+    g = math.hypot(*scene.gravity)
+    speed = SLEEP_SPEED * math.sqrt(2.0 * g * REST_HOP * rmin) if g > 0 else 0.0
+    accel = SLEEP_ACCEL * g
+    steps = max(SLEEP_STEPS_MIN, int(math.ceil(speed / (accel * dt)))) if accel > 0 else SLEEP_STEPS_MIN
+    return SleepRule(speed=speed, accel=accel, steps=steps)
+
+
 class RestWatch:
     """The rule applied check by check (the reference and, replayed from their series, the other engines'
     result records). :meth:`check` returns True at the check that ends the run."""

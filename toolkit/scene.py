@@ -150,6 +150,7 @@ class RunSpec:
     stop_when_kinetic_below: float  # fraction of the peak kinetic energy; 0 never stops early
     dt_fraction: float              # of the critical time step
     output_interval: float          # s between frames
+    sleep: bool = False             # the reference's sleeping grains (physics.sleep_rule); the others integrate all
 
 
 @dataclass
@@ -436,7 +437,7 @@ def from_dict(raw: dict, path) -> Scene:
                       friction=rfr, wall_friction=rwf)
 
     rn = v.table(raw, "run", required=False)
-    check_keys(v, rn, "run", {"duration", "stop_when_kinetic_below", "dt_fraction", "output_interval"})
+    check_keys(v, rn, "run", {"duration", "stop_when_kinetic_below", "dt_fraction", "output_interval", "sleep"})
     duration = v.number(rn, "run.duration", default=2.0, positive=True)
     run = RunSpec(
         duration=duration,
@@ -444,6 +445,7 @@ def from_dict(raw: dict, path) -> Scene:
                                          interval=(0.0, 1.0, "[0, 1)"), closed_low=True, open_high=True),
         dt_fraction=v.number(rn, "run.dt_fraction", default=0.2, positive=True),
         output_interval=v.number(rn, "run.output_interval", default=duration / 40, positive=True),
+        sleep=v.boolean(rn, "run.sleep", False),
     )
     if release.kind == "friction_drop" and release.at >= duration:
         raise SceneError(v.file, "release.at", release.at, f"must be before run.duration = {duration} s")

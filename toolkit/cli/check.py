@@ -125,6 +125,11 @@ def main(args):
         f"{2 * rest.speed / rest.g_eff:.3g} s a grain in flight stays below the speed, half a rocking period "
         f"pi sqrt(2 r_max / g) = {math.pi * math.sqrt(2 * float(parts.r.max()) / rest.g_eff):.3g} s, or "
         f"{physics.REST_CHECKS} checks, the longest)" if rest.on and math.isfinite(rest.speed) else ""))
+    if sc.run.sleep:
+        rule = physics.sleep_rule(sc, float(parts.r.min()), s["dt"])
+        print(f"sleep: on: {rule.words()}; every {rule.steps} steps one step computes every contact")
+    else:
+        print("sleep: off (run.sleep = true lets quiet grains sleep in the reference)")
     for line in s["estimate"].lines():
         print(line)
     for w in s["warnings"][len(sc.warnings):] + overshoots:

@@ -13,26 +13,29 @@ import numpy as np
 from numba import prange
 
 from .jit import inline_kernel, kernel, parallel_kernel
-from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, D_ELASTIC, D_MAXOV, D_WHAT, D_WHO, FX, FY, ID, INVI, INVM,
-                     I_NSEG, I_NSTRIP, I_THREADS, NC_ACC, NSACC_CLEAR, OK, ORDER, P_C0, P_DT, P_EPSD, P_ETAR, P_KN,
-                     P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, R, S_ELASTIC, S_MAXOV, S_STATUS,
-                     S_TOUCH, S_WHAT, S_WHO, S_WORST, TQ, U, VX, VY, W, X, Y)
+from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, D_ELASTIC, D_FROZEN, D_MAXOV, D_WAKE, D_WHAT, D_WHO, FX, FY, ID,
+                     INVI, INVM, I_NSEG, I_NSTRIP, I_THREADS, NC_ACC, NSACC_CLEAR, OK, ORDER, P_C0, P_DT, P_EPSD,
+                     P_ETAR, P_FULL, P_KN, P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, P_SLEEP,
+                     P_VSLEEP2, R, SLEEP, SLEEPING, S_ELASTIC, S_FROZEN, S_MAXOV, S_STATUS, S_TOUCH, S_WAKE, S_WHAT,
+                     S_WHO, S_WORST, TQ, U, VX, VY, W, WAKING, X, Y)
 from .law import contact_law, fail, rocking_inverse_inertia, rolling_dashpot, rolling_spring, rolling_torque
 from .integration import integrate_strips
 
 
 @kernel
-def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
+def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full):
     """Which listed pairs owned by the ranks q0..q1-1 touch: their (owner << 32 | pair index)
     written in list order into pp_c from pp_start[q0] on; returns how many. A pair that no longer
     touches gets its tangential and rolling springs reset (the contact starts afresh next time);
-    a pair with a grain gone, or of two fixed base grains, is neither counted nor reset.
+    a pair with a grain gone, or of two fixed base grains, is neither counted nor reset. Unless the
+    step is ``full``, a touching pair of two sleeping grains is not counted either (dem/sleep.py): its
+    springs are kept as they are, nothing of it moves.
 
     Branch-free on the data: about 40 % of listed pairs do not touch, in no order a branch predictor
     can learn. Written with `and`/`or` and an `if` per pair, this pass took 381 us at N = 1.1e4 (a
     settled column, one thread, this 2-core machine), written so 203 us; the forces of the touching
     pairs then follow without a mispredicted branch (benchmarks/contact_cost.py)."""
-    order = iw[ORDER]
+    order, sl = iw[ORDER], iw[SLEEP]
     x, y, r, invm = state[X], state[Y], state[R], state[INVM]
     rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
     base = U(pp_start[q0])
@@ -42,6 +45,7 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
         xi, yi, ri = x[i], y[i], r[i]
         live_i = alive[i] != 0
         moves_i = invm[i] != 0.0
+        awake_i = full | (sl[i] >= 0)
         for k in range(U(pp_start[q]), U(pp_start[q + 1])):
             j = U(pp_j[k])
             dx = x[j] - xi
@@ -55,7 +59,7 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c):
             if rolling:
                 pp_m[k] *= keep
             pp_c[base + U(n)] = (np.int64(i) << 32) | np.int64(k)
-            n += np.int64(live & near)
+            n += np.int64(live & near & (awake_i | (sl[j] >= 0)))
     return n
 
 
@@ -68,8 +72,15 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
 
     Sums each strip's elastic energy (J) into its row of sacc and records its largest overlap ratio
     (and who, if too large). pp_c is scratch, as long as the pair list: each strip first lists its
-    touching pairs (:func:`touching`) in its own part of it, so the forces are summed in list order."""
+    touching pairs (:func:`touching`) in its own part of it, so the forces are summed in list order.
+
+    With run.sleep (dem/sleep.py) a full step sums the energy of the contacts between sleepers into
+    the strip's S_FROZEN (the other steps leave them out), and a contact between a sleeper and a grain
+    moving against it faster than the sleep speed asks for the sleeper to wake (S_WAKE): the sleeper
+    is the pair's other grain or the owner, so, as for the forces, no other thread writes it."""
     ncontact = iw[NC_ACC]
+    sl = iw[SLEEP]
+    sleep_on, full, v2s = prm[P_SLEEP] > 0.0, prm[P_FULL] > 0.0, prm[P_VSLEEP2]
     x, y, vx, vy, w, r = state[X], state[Y], state[VX], state[VY], state[W], state[R]
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
@@ -85,9 +96,12 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
     for t in range(t0, t1):
         sn = 2 * t + colour
         elastic = 0.0
+        frozen = 0.0
+        wakes = 0.0
         worst = 0.0
         base = U(pp_start[strip_start[sn]])
-        touch = touching(strip_start[sn], strip_start[sn + 1], alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c)
+        touch = touching(strip_start[sn], strip_start[sn + 1], alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c,
+                         full)
         for c in range(U(touch)):
             code = pp_c[base + c]
             i = U(code >> 32)
@@ -155,8 +169,23 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
             ncontact[i] += 1
             ncontact[j] += 1
             # one add a contact to the strip's sum (kt s^2 is 0 without a tangential spring)
-            elastic += 0.5 * (kn * delta * delta + kt * s * s) + er
+            e = 0.5 * (kn * delta * delta + kt * s * s) + er
+            elastic += e
+            if sleep_on:
+                asleep_i = sl[i] < 0
+                asleep_j = sl[j] < 0
+                if asleep_i & asleep_j:
+                    frozen += e      # a full step: the energy the steps until the next one leave out
+                elif asleep_i | asleep_j:
+                    # a contact's force changes by about k v dt a step: a grain moving against a
+                    # sleeper faster than the sleep speed wakes it (a fixed base grain never wakes)
+                    sleeper = i if asleep_i else j
+                    if (vn * vn + vt * vt > v2s) & (sl[sleeper] == SLEEPING) & (invm[sleeper] != 0.0):
+                        sl[sleeper] = WAKING
+                        wakes += 1.0
         sacc[sn, S_TOUCH] = touch
+        sacc[sn, S_FROZEN] += frozen
+        sacc[sn, S_WAKE] += wakes
         sacc[sn, S_ELASTIC] += elastic
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
     return status
@@ -181,8 +210,13 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     2t + colour, t0 <= t < t1, as :func:`strip_pairs` does for pairs; returns the status.
 
     Features f < nseg are segment faces, f >= nseg the vertex f - nseg. pw_side keeps the side of
-    each face a particle was last seen on, to catch a particle that crossed a face between steps."""
+    each face a particle was last seen on, to catch a particle that crossed a face between steps.
+
+    A sleeping grain's wall contacts are left out but at a full step (run.sleep), whose energy of
+    them goes into S_FROZEN: the walls do not move while a grain sleeps (a gate removed wakes all)."""
     order, ncontact = iw[ORDER], iw[NC_ACC]
+    sl = iw[SLEEP]
+    sleep_on, full = prm[P_SLEEP] > 0.0, prm[P_FULL] > 0.0
     nseg = iprm[I_NSEG]
     x, y, vx, vy, w, r = state[X], state[Y], state[VX], state[VY], state[W], state[R]
     invm, invi = state[INVM], state[INVI]
@@ -197,6 +231,7 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
     for t in range(t0, t1):
         sn = 2 * t + colour
         elastic = 0.0
+        frozen = 0.0
         worst = 0.0
         bad = False
         for q in range(U(strip_start[sn]), U(strip_start[sn + 1])):
@@ -204,6 +239,9 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 break
             i = U(order[q])
             if not alive[i]:
+                continue
+            asleep_i = sleep_on and sl[i] < 0
+            if asleep_i and not full:
                 continue
             for k in range(U(pw_start[q]), U(pw_start[q + 1])):
                 f = pw_f[k]
@@ -297,6 +335,8 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                             pw_m[k] = mk
                             if kr > 0.0:
                                 elastic += 0.5 * mk * mk / kr
+                                if asleep_i:
+                                    frozen += 0.5 * mk * mk / kr
                             tq[i] += m
                         else:
                             tq[i] += rolling_torque(w[i], fn, r[i], mur, dt, invi[i])
@@ -304,7 +344,10 @@ def strip_walls(t0, t1, colour, strip_start, state, alive, iw, pw_start, pw_f, p
                 elastic += 0.5 * kn * delta * delta
                 if kt > 0.0:
                     elastic += 0.5 * kt * s * s
+                if asleep_i:
+                    frozen += 0.5 * kn * delta * delta + (0.5 * kt * s * s if kt > 0.0 else 0.0)
         sacc[sn, S_ELASTIC] += elastic
+        sacc[sn, S_FROZEN] += frozen
         sacc[sn, S_WORST] = max(sacc[sn, S_WORST], worst)
     return status
 
@@ -398,10 +441,14 @@ def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, 
         contact_pass(colour, stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s,
                      pw_m, pw_side, seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc)
     elastic = 0.0
+    frozen = 0.0
+    wakes = 0.0
     worst = 0.0
     status = OK
     for s in range(iprm[I_NSTRIP]):
         elastic += sacc[s, S_ELASTIC]
+        frozen += sacc[s, S_FROZEN]
+        wakes += sacc[s, S_WAKE]
         worst = max(worst, sacc[s, S_WORST])
         if status == OK and sacc[s, S_STATUS] != OK:
             status = int(sacc[s, S_STATUS])
@@ -409,7 +456,13 @@ def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, 
             diag[D_WHAT] = sacc[s, S_WHAT]
             if status == BAD_OVERLAP:
                 worst = max(worst, sacc[s, S_MAXOV])
-    diag[D_ELASTIC] = elastic
+    if prm[P_FULL] > 0.0:
+        diag[D_FROZEN] = frozen     # what the steps until the next full one leave out (0 with sleep off)
+        diag[D_ELASTIC] = elastic
+    else:
+        diag[D_ELASTIC] = elastic + diag[D_FROZEN]
+    if wakes > 0.0:
+        diag[D_WAKE] = 1.0
     diag[D_MAXOV] = max(diag[D_MAXOV], worst)
     return status
 

@@ -6,17 +6,22 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .jit import kernel
 from .layout import (BAD_NAN, CONTACTS, D_ELOST, D_KE, D_KEROT, D_LOST, D_PE, D_WHAT, D_WHO, FX, FY, INVI, INVM,
-                     I_NSTRIP, NC_ACC, OK, ORDER, P_ALPHA, P_DT, P_GX, P_GY, P_ROTATION, P_SKIN, P_XMAX, P_XMIN,
-                     P_YMAX, P_YMIN, S_BAD, S_ELOST, S_KE, S_KEROT, S_LOST, S_PE, S_REBUILD, TQ, U, VX, VY, W, X, X0,
-                     Y, Y0)
+                     I_NSTRIP, NC_ACC, OK, ORDER, P_ALPHA, P_ASLEEP2, P_DT, P_FULL, P_GX, P_GY, P_ROTATION, P_SKIN,
+                     P_SLEEP, P_SLEEPK, P_VSLEEP2, P_XMAX, P_XMIN, P_YMAX, P_YMIN, R, SLEEP, S_BAD, S_ELOST, S_KE,
+                     S_KEROT, S_LOST, S_PE, S_REBUILD, TQ, U, VX, VY, W, X, X0, Y, Y0)
 
 
 @kernel
 def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     """Leapfrog step of the particles of ranks lo..hi-1 (see :func:`integrate`); sums into out (a
-    row of sacc), and sets out[S_BAD] to the first particle whose state became NaN/inf, or -1."""
+    row of sacc), and sets out[S_BAD] to the first particle whose state became NaN/inf, or -1. With
+    run.sleep a sleeping grain is not moved (its potential energy still counted), and an awake one
+    counts its quiet steps in a row: slower than the sleep speed, spin included, with its net
+    acceleration below the sleep acceleration (dem/sleep.py)."""
     order = iw[ORDER]
     x, y, vx, vy, w = state[X], state[Y], state[VX], state[VY], state[W]
     invm, invi = state[INVM], state[INVI]
@@ -27,6 +32,10 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     rotation = prm[P_ROTATION] > 0.0
     xmin, ymin, xmax, ymax = prm[P_XMIN], prm[P_YMIN], prm[P_XMAX], prm[P_YMAX]
     half_skin2 = (0.5 * prm[P_SKIN]) ** 2
+    sleep_on = prm[P_SLEEP] > 0.0
+    full = prm[P_FULL] > 0.0
+    sl, r = iw[SLEEP], state[R]
+    v2s, a2s, most = prm[P_VSLEEP2], prm[P_ASLEEP2], np.int32(prm[P_SLEEPK])
     ke = 0.0
     kerot = 0.0
     pe = 0.0
@@ -36,8 +45,11 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     out[S_BAD] = -1.0
     for q in range(U(lo), U(hi)):
         i = U(order[q])
-        # the counts and forces are used: give them to the observers, clear them for the next step
-        contacts[i] = nc[i]
+        asleep = sleep_on and sl[i] < 0
+        # the counts and forces are used: give them to the observers, clear them for the next step (a
+        # sleeper's count is its last full step's: its contacts with sleepers were not counted since)
+        if full or not asleep:
+            contacts[i] = nc[i]
         nc[i] = 0
         Fx0 = fx[i]
         Fy0 = fy[i]
@@ -48,8 +60,12 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
         if not alive[i] or invm[i] == 0.0:
             continue            # gone, or a rough base's fixed grain: never moved, no energy of its own
         m = 1.0 / invm[i]
+        if asleep:
+            pe += -m * (gx * x[i] + gy * y[i])
+            continue
         ax = Fx0 * invm[i] + gx
         ay = Fy0 * invm[i] + gy
+        a2 = ax * ax + ay * ay      # the net acceleration, before local damping takes its share
         if alpha > 0.0:
             # each component of the unbalanced force reduced by alpha*|F| against the motion
             Fx = ax * m
@@ -95,6 +111,10 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
         ke += ke_i
         kerot += kr_i
         pe += pe_i
+        if sleep_on:
+            wr = w[i] * r[i]
+            quiet = (vfx * vfx + vfy * vfy < v2s) & (wr * wr < v2s) & (a2 < a2s)
+            sl[i] = min(sl[i] + 1, most) if quiet else 0
         ddx = x[i] - x0[i]
         ddy = y[i] - y0[i]
         if ddx * ddx + ddy * ddy > half_skin2:

@@ -48,12 +48,13 @@ joint gives exactly one contact: a face or its vertex, never both, and no concav
 from __future__ import annotations
 
 from .jit import kernel
-from .layout import (BAD_ENERGY, BAD_TUNNEL, D_ELASTIC, D_ELOST, D_KE, D_NEED, D_PE, D_STEPS, D_WHAT, D_WHO, OK,
-                     P_EREF, P_ETOL)
+from .layout import (BAD_ENERGY, BAD_TUNNEL, C_ASLEEP, D_ASLEEP, D_ELASTIC, D_ELOST, D_FULLSTEPS, D_KE, D_NEED, D_PE,
+                     D_STEPS, D_WAKE, D_WHAT, D_WHO, OK, P_EREF, P_ETOL, P_FULL, P_SINCE, P_SLEEP, P_SLEEPK)
 # the passes a step is made of; the solver calls build_lists, clear_forces and forces directly too
 from .contacts import clear_forces, forces
 from .integration import integrate
 from .lists import build_lists
+from .sleep import transitions
 from .tunnelling import crossed_face
 
 
@@ -81,6 +82,22 @@ def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, 
             if st != OK:
                 diag[D_STEPS] = steps
                 return st
+        if prm[P_SLEEP] > 0.0:
+            # a full step (every contact) every P_SLEEPK steps and after a wake was asked for: the
+            # sleepers change only there (dem/sleep.py)
+            full = prm[P_SINCE] >= prm[P_SLEEPK] or diag[D_WAKE] > 0.0
+            prm[P_FULL] = 1.0 if full else 0.0
+            if full:
+                transitions(state, alive, iw, prm, cacc)
+                asleep = 0.0
+                for c in range(cacc.shape[0]):
+                    asleep += cacc[c, C_ASLEEP]
+                diag[D_ASLEEP] = asleep
+                diag[D_WAKE] = 0.0
+                prm[P_SINCE] = 0.0
+            prm[P_SINCE] += 1.0
+        if prm[P_FULL] > 0.0:
+            diag[D_FULLSTEPS] += 1.0
         st = forces(True, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, pp_c, pw_start, pw_f, pw_s, pw_m, pw_side,
                     seg, seg_vert, seg_mu, seg_active, vert, vert_mu, vs_ptr, vs_idx, prm, iprm, sacc, diag)
         steps += 1  # taken, even if a strip failed

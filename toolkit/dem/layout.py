@@ -20,17 +20,26 @@ NROWS = 13
  CNT_W,      # by rank: listed wall features
  ID,         # by particle: its index in the input (outputs are given back in that order)
  CONTACTS,   # by particle: contacts at the last step
- NC_ACC) = range(10)  # by particle: contacts being counted in the present step
-NIROWS = 10
+ NC_ACC,     # by particle: contacts being counted in the present step
+ SLEEP) = range(11)   # by particle: SLEEP_* below, or (>= 0) the steps in a row it has been quiet
+NIROWS = 11
+
+# iw[SLEEP] of a grain that is not awake (run.sleep): asleep, or asleep with a wake asked for (the
+# next step, a full one, wakes it); a rough base's fixed grains are always asleep
+SLEEPING, WAKING = -1, -2
 
 # slots of prm (float64)
 # P_EPSD: 1 for the elastic-plastic spring-dashpot rolling law, 0 for the constant torque; P_KRF: its
 # rolling stiffness as a factor of kt*r_eff^2; P_ETAR: its dashpot's ratio to critical
 # P_MUB: the Coulomb coefficient of a grain on a rough base's fixed grain
+# sleeping grains (run.sleep, physics.sleep_rule): P_SLEEP 1 when on; P_VSLEEP2 and P_ASLEEP2 the squared
+# speed (m/s) and acceleration (m/s^2) a grain stays below to count a quiet step; P_SLEEPK the quiet
+# steps in a row before it sleeps, also the period of the full steps; P_FULL 1 when the present step
+# computes every contact (always, with sleep off); P_SINCE the steps since the last full step
 (P_DT, P_KN, P_KT, P_C0, P_MU, P_MUR, P_ALPHA, P_GX, P_GY, P_SKIN, P_CELL, P_XMIN, P_YMIN, P_XMAX,
  P_YMAX, P_MAXOV, P_NOTENSION, P_ROTATION, P_EREF, P_ETOL, P_WCELL, P_WXMIN, P_WYMIN, P_EPSD, P_KRF,
- P_ETAR, P_MUB) = range(27)
-NPRM = 27
+ P_ETAR, P_MUB, P_SLEEP, P_VSLEEP2, P_ASLEEP2, P_SLEEPK, P_FULL, P_SINCE) = range(33)
+NPRM = 33
 
 # slots of iprm (int64); I_NRANK .. I_AXIS are written by every list build; I_THREADS: how many
 # runs of strips a contact pass is cut into (the threads; the result does not depend on it)
@@ -38,22 +47,27 @@ NPRM = 27
  I_AXIS) = range(12)
 NIPRM = 12
 
-# slots of diag (float64), written by the kernels
+# slots of diag (float64), written by the kernels; D_FROZEN: the elastic energy (J) of the contacts
+# between sleeping grains (and walls), taken at the last full step and added to D_ELASTIC between full
+# steps; D_WAKE > 0 asks for a full step next; D_ASLEEP: grains asleep after the last full step;
+# D_FULLSTEPS: full steps taken (all steps with sleep off)
 (D_KE, D_ELASTIC, D_PE, D_ELOST, D_LOST, D_WHO, D_WHAT, D_STEPS, D_REBUILDS, D_NPAIRS, D_NWALL,
- D_NEED, D_MAXOV, D_KEROT, D_SORTS) = range(15)
-NDIAG = 15
+ D_NEED, D_MAXOV, D_KEROT, D_SORTS, D_FROZEN, D_WAKE, D_ASLEEP, D_FULLSTEPS) = range(19)
+NDIAG = 19
 
 # columns of the per-strip results of a step (float64, shape (MAX_STRIPS, NSACC)): the contact pass
 # clears the first NSACC_CLEAR; S_TOUCH (the strip's pairs in contact at its last pass) is kept, to
-# share the next pass out by work; the integration of the strip's particles sets S_KE .. S_BAD
-(S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_TOUCH, S_KE, S_KEROT, S_PE, S_LOST, S_ELOST, S_REBUILD,
- S_BAD) = range(14)
-NSACC_CLEAR = 6
-NSACC = 14
+# share the next pass out by work; the integration of the strip's particles sets S_KE .. S_BAD.
+# S_FROZEN: the elastic energy of its sleeping contacts (a full step); S_WAKE: the wakes it asked for
+(S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_FROZEN, S_WAKE, S_TOUCH, S_KE, S_KEROT, S_PE, S_LOST,
+ S_ELOST, S_REBUILD, S_BAD) = range(16)
+NSACC_CLEAR = 8
+NSACC = 16
 
-# columns of the per-chunk results of the path test at a list build (float64, shape (chunks, NCACC))
-C_BAD, C_FACE = range(2)
-NCACC = 2
+# columns of the per-chunk results of the path test at a list build (float64, shape (chunks, NCACC)),
+# and of the sleep transitions of a full step (C_ASLEEP: the grains asleep after it)
+C_BAD, C_FACE, C_ASLEEP = range(3)
+NCACC = 3
 
 # work split, fixed so that the result never depends on the number of threads
 MAX_STRIPS = 128   # strips of cell lines per contact pass: 64 of each colour

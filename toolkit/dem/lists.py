@@ -13,7 +13,7 @@ from numba import prange
 from .jit import inline_kernel, kernel, parallel_kernel
 from .layout import (CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, INVM, D_NEED, D_NPAIRS, D_NWALL, D_REBUILDS, D_SORTS,
                      GROW_PAIRS, GROW_WALLS, ID, I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG, I_NSTRIP,
-                     I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK, ORDER, PREV,
+                     I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK, ORDER, PREV, SLEEP,
                      P_CELL, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMIN, P_YMIN, R, RANK, X, X0, Y, Y0)
 from .contacts import cut
 
@@ -350,7 +350,7 @@ def reorder(state, alive, iw, iprm, ftmp, itmp):
     for row in range(NROWS):
         gather(state[row], prev, ft)
         copy_into(ft, state[row])
-    for row in (ID, CONTACTS, NC_ACC):
+    for row in (ID, CONTACTS, NC_ACC, SLEEP):
         gather(iw[row], prev, it)
         copy_into(it, iw[row])
     for i in range(n):

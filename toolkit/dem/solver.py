@@ -51,10 +51,13 @@ class Simulation:
     """One scene's particles and walls, ready to step (SI units)."""
 
     def __init__(self, scene, particles: Particles, geometry=None, *, local_damping=None,
-                 max_overlap: float = MAX_OVERLAP, threads: int | None = None, sort_every: int = SORT_EVERY):
-        """``threads``: how many threads the kernels use; by default the run chooses, window by window,
-        between the free cores (capped by $RUNOUT_THREADS) and one, whichever its own steps run
-        faster on (one below jit.PARALLEL_MIN_PARTICLES grains); the result does not depend on it,
+                 max_overlap: float = MAX_OVERLAP, threads: int | None = None, sort_every: int = SORT_EVERY,
+                 sleep: bool | None = None):
+        """``sleep``: grains quiet for long enough leave the step until a moving grain wakes them
+        (physics.sleep_rule, dem/sleep.py; default the scene's run.sleep). ``threads``: how many
+        threads the kernels use; by default the run chooses, window by window, between the free
+        cores (capped by $RUNOUT_THREADS) and one, whichever its own steps run faster on (one below
+        jit.PARALLEL_MIN_PARTICLES grains); the result does not depend on it,
         bit for bit. ``sort_every``: reorder the particle arrays by cell every that
         many list builds (0: never; the result changes at round-off level, not its physics)."""
         self.scene = scene
@@ -84,6 +87,7 @@ class Simulation:
         self.alive = np.ones(nall, dtype=np.uint8)
         self.iw = np.zeros((L.NIROWS, nall), dtype=np.int32)
         self.iw[L.ID] = np.arange(nall)
+        self.iw[L.SLEEP, n:] = L.SLEEPING      # a rough base's fixed grains never move: always asleep
         self.ncontact = self.iw[L.CONTACTS]  # contacts of each particle at the last step (kernel order)
         self.dt, self.dt_crit = physics.time_step(scene, float(r.min()))
         mat = scene.material
@@ -119,6 +123,13 @@ class Simulation:
         spins = bool(np.any(particles.omega != 0.0))
         prm[L.P_ROTATION] = 1.0 if (mat.kt > 0 and max(frictions) > 0) or spins else 0.0
         prm[L.P_EREF] = math.inf
+        prm[L.P_FULL] = 1.0                 # every step computes every contact, unless grains sleep
+        sleep = scene.run.sleep if sleep is None else bool(sleep)
+        self.sleep_rule = physics.sleep_rule(scene, float(r.min()), self.dt) if sleep and n else None
+        if self.sleep_rule is not None:
+            prm[L.P_SLEEP] = 1.0
+            prm[L.P_VSLEEP2], prm[L.P_ASLEEP2] = self.sleep_rule.speed ** 2, self.sleep_rule.accel ** 2
+            prm[L.P_SLEEPK] = self.sleep_rule.steps
         self.prm = prm
         iprm = np.zeros(L.NIPRM, dtype=np.int64)
         iprm[L.I_NCX] = int((xmax - xmin) / cell) + 1
@@ -247,8 +258,35 @@ class Simulation:
     # -- scene events -------------------------------------------------------------------------
 
     def remove_wall(self, wall_id: str):
-        """Deactivate a wall's segments (the gate release): it acts no more from the next step."""
+        """Deactivate a wall's segments (the gate release): it acts no more from the next step. Every
+        grain wakes: the walls no longer hold what they held."""
         self.seg_active[self.geometry.segments_of(wall_id)] = 0
+        self.wake_all()
+
+    def wake_all(self):
+        """Wake every sleeping grain now (a wall removed, the friction dropped): from the next step on
+        every contact is computed again, so none of their energy is held aside."""
+        grains = self.state[L.INVM] > 0.0
+        self.iw[L.SLEEP][grains] = 0
+        self.diag[L.D_FROZEN] = 0.0
+        self.diag[L.D_WAKE] = 0.0
+        self.diag[L.D_ASLEEP] = 0.0
+        self.prm[L.P_FULL] = 1.0
+        self.prm[L.P_SINCE] = 0.0
+
+    def asleep(self) -> int:
+        """Grains asleep now (0 without run.sleep)."""
+        grains = (self.state[L.INVM] > 0.0) & (self.alive > 0)
+        return int(np.count_nonzero(self.iw[L.SLEEP][grains] < 0))
+
+    def sleep_summary(self) -> dict | None:
+        """What sleeping did, for result.json: the rule, the full steps (every contact) among the steps,
+        and the grains asleep at the end; None when grains do not sleep."""
+        if self.sleep_rule is None:
+            return None
+        rule = self.sleep_rule
+        return {"speed": rule.speed, "accel": rule.accel, "steps": rule.steps, "full_steps": int(self.diag[L.D_FULLSTEPS]),
+                "of_steps": int(self.steps), "asleep_at_end": self.asleep()}
 
     def release(self):
         if self.scene.release.kind == "gate":
@@ -266,6 +304,8 @@ class Simulation:
             self.seg_mu[:] = wall_friction
             self.vert_mu[:] = wall_friction
             self.prm[L.P_MUB] = wall_friction
+        if friction is not None or wall_friction is not None:
+            self.wake_all()     # a sleeper held by the old friction may not be held by the new
 
     # -- stepping -----------------------------------------------------------------------------
 

@@ -110,6 +110,16 @@ def stop_message(scene, stop: str, rule: "physics.RestRule | None" = None) -> st
 # engines
 
 
+def integrates_every_grain(scene) -> list[str]:
+    """The difference every other engine declares when the scene lets the reference's grains sleep
+    (run.sleep, toolkit/dem/sleep.py): none of them has that, so each integrates every grain to the end."""
+    if not scene.run.sleep:
+        return []
+    return ["run.sleep: the reference lets quiet grains sleep (not moved, their contacts with other sleepers "
+            "and with walls not computed, until a moving grain wakes them); this engine integrates every grain "
+            "every step"]
+
+
 @dataclass(frozen=True)
 class RunOption:
     """A run option an engine may declare (its key in ``Engine.options``) and how a user gives it: the

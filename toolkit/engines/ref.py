@@ -107,7 +107,8 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
     return writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
                          wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
                          lost=sim.lost, energy={"t": series_t, "kinetic": series_ke},
-                         rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice())
+                         rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
+                         **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
 
 
 def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):

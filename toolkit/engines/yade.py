@@ -38,7 +38,7 @@ from .. import __version__, physics
 from ..errors import EngineError, RunoutError, shown
 from ..physics import MAX_OVERLAP
 from . import yade_native
-from .base import ExternalEngine, Outcome, RunOption, stop_message
+from .base import ExternalEngine, Outcome, RunOption, integrates_every_grain, stop_message
 from .launch import Program
 from .codegen import SCENE_COPY, deck_number, json_text
 
@@ -116,7 +116,7 @@ def differences(scene, particles=None, model: str = "exact") -> list[str]:
     from ..geometry import roughness
 
     g = build(scene)
-    out = _wall_differences(scene, g)
+    out = _wall_differences(scene, g) + integrates_every_grain(scene)
     left = roughness.left_out_words(scene, g.base, "YADE's DomainLimiter would delete them")
     if left:
         out.append(left)

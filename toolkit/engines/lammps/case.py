@@ -59,6 +59,7 @@ from ... import __version__, physics
 from ...fileio import atomic_write_text
 from ...geometry import build as build_geometry
 from ...geometry import roughness
+from ..base import integrates_every_grain
 from ...geometry.roughness import Base
 from .. import lammps_family
 from ..codegen import NAMES_FILE, SCENE_COPY, deck_ids
@@ -196,7 +197,7 @@ def plan(scene, particles) -> Plan:
 def differences(scene, particles=None) -> list[str]:
     """What LAMMPS does differently from the reference DEM for this scene (and these grains)."""
     mat = scene.material
-    out = []
+    out = integrates_every_grain(scene)
     if mat.local:
         out.append(f"local (Cundall) damping (alpha = {mat.local_damping:g}) has no LAMMPS 20220106 equivalent: "
                    "this case runs without it" + ("" if mat.viscous else ", and with no damping at all"))

@@ -6,13 +6,14 @@ from ... import physics
 from ...geometry import build as build_geometry
 from ...geometry import roughness
 from .. import lammps_family
+from ..base import integrates_every_grain
 from .case import BIN_RATIO, DISK_Z_HALF, MAX_TYPES, atom_types, dashpot_error, restitution_range, rolling_model
 
 
 def differences(scene, particles=None) -> list[str]:
     """What LIGGGHTS does differently from the reference DEM for this scene (and these radii)."""
     mat = scene.material
-    out = []
+    out = integrates_every_grain(scene)
     left = roughness.left_out_words(scene, build_geometry(scene).base,
                                     "the exit checks would take one for a grain that left")
     if left:
