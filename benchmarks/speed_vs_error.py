@@ -6,7 +6,9 @@ One knob at a time is varied from the scene's own settings (the *base*):
 
 * ``dt``        -- run.dt_fraction, 0.05 ... 0.8 of the critical step;
 * ``tolerance`` -- the spline tolerance of every [[slope]] spline (the segment count it gives is listed);
-* ``grains``    -- the grain size at the same released mass (radii scaled by s, so N ~ 1/s^2).
+* ``grains``    -- the grain size at the same released mass (radii scaled by s, so N ~ 1/s^2);
+* ``sleep``     -- run.sleep off (0) and on (1) at the scene's own step: the reference's sleeping grains,
+  their error against the converged reference and the wall time each takes, side by side from seed 1.
 
 Every run is measured against a *converged reference*: the finest dt and tolerance, run on several
 packings (seeds) so the seed spread -- the noise below which an error means nothing -- is known. The
@@ -53,7 +55,9 @@ GRIDS = {
     "dt": ([0.05, 0.1, 0.2, 0.4, 0.6, 0.8], [0.1, 0.2, 0.4, 0.8]),
     "tolerance": ([0.004, 0.002, 0.001, 0.0005, 0.00025, 0.0001], [0.004, 0.001, 0.0005]),
     "grains": ([2.0, 1.41, 1.0, 0.71, 0.5], [1.41, 1.0, 0.71]),
+    "sleep": ([0, 1], [0, 1]),
 }
+KNOB_ARG = {"dt": "dt", "tolerance": "tolerance", "sleep": "sleep"}   # the knobs run from seed 1's packing
 REFERENCE = {"full": {"dt": 0.05, "tolerance": 0.0001, "seeds": 3},
              "quick": {"dt": 0.1, "tolerance": 0.00025, "seeds": 3}}
 GRAIN_SEEDS = {"full": 3, "quick": 2}
@@ -68,9 +72,11 @@ def machine() -> str:
 
 # -- scene variants -----------------------------------------------------------------------------
 
-def variant(base, dt=None, tolerance=None, grain_scale=None):
+def variant(base, dt=None, tolerance=None, grain_scale=None, sleep=None):
     """The base scene with one (or more) knobs changed; re-validated."""
     raw = copy.deepcopy(base.raw)
+    if sleep is not None:
+        raw.setdefault("run", {})["sleep"] = bool(sleep)
     if dt is not None:
         raw.setdefault("run", {})["dt_fraction"] = float(dt)
     if tolerance is not None:
@@ -165,7 +171,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="a smaller grid and reference (a few minutes)")
     ap.add_argument("--engines", default=None, help="comma list (default: ref plus every installed engine)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "speed_vs_error"))
-    ap.add_argument("--knobs", default="dt,tolerance,grains")
+    ap.add_argument("--knobs", default="dt,tolerance,grains,sleep")
     args = ap.parse_args(argv)
     mode = "quick" if args.quick else "full"
     names = args.engines.split(",") if args.engines else engines.installed()
@@ -216,10 +222,17 @@ def main(argv=None):
         values = GRIDS[knob][1 if args.quick else 0]
         print(f"knob {knob}: {values}")
         for v in values:
-            sc = variant(base, dt=v) if knob == "dt" else variant(base, tolerance=v)
+            sc = variant(base, **{KNOB_ARG[knob]: v})
             row, h = record(knob, v, "ref", 1, sc, parts[1])
             row.update(ref.errors(row, h))
             base_row.setdefault(knob, {})[v] = row
+    if "sleep" in base_row and all(base_row["sleep"][v]["status"] == "ok" for v in (0, 1)):
+        off, on = base_row["sleep"][0], base_row["sleep"][1]
+        print(f"sleep: the whole run on {off['wall_s'] / on['wall_s']:.2f}x faster with it ({off['wall_s']:.1f} s "
+              f"against {on['wall_s']:.1f} s, same packing, one after the other); runout error "
+              f"{pct(off.get('err_runout'))} off, {pct(on.get('err_runout'))} on (the seed spread is "
+              f"{pct(ref.front_spread)}; one packing: equivalence needs `runout sweep SCENE --vary run.sleep=false,true "
+              "--seeds auto`)")
     for engine in [n for n in names if n != "ref"]:
         print(f"engine {engine}: {EXTERNAL_GRID[mode]}")
         for knob, v in EXTERNAL_GRID[mode]:
@@ -363,7 +376,7 @@ def plot(path, rows, ref, grain_ref, base):
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
     colours = {"ref": "tab:blue", "yade": "tab:green", "liggghts": "tab:red"}
-    markers = {"dt": "o", "tolerance": "s", "grains": "^", "reference": "*", "grains-reference": "*"}
+    markers = {"dt": "o", "tolerance": "s", "grains": "^", "sleep": "D", "reference": "*", "grains-reference": "*"}
     floor_eps = 1e-4
     for engine in sorted({r["engine"] for r in rows}):
         pts = []

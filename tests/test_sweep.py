@@ -324,7 +324,7 @@ def test_a_round_grows_only_the_points_asked_for_and_a_shared_run_once(tmp_path)
 ])
 def test_a_plans_design_of_another_shape_is_refused_by_name(tmp_path, design, words):
     # the manifest is data from anyone: its design decides the alpha of every look
-    from toolkit.sweep.rounds import plan_design
+    from toolkit.sweep.manifest import plan_design
 
     with pytest.raises(S.SweepError, match=f"meta.design is not a sequential design.*{words}"):
         plan_design({"design": design}, "out/manifest.json")

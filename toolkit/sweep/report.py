@@ -137,8 +137,7 @@ def verdicts(plan, row_of) -> list:
 
     from .. import compare, results
     from ..analysis import verdicts as V      # this function is called verdicts too
-    from .manifest import MANIFEST, _scene_of
-    from .rounds import plan_design
+    from .manifest import MANIFEST, _scene_of, plan_design
 
     design = plan_design(plan.meta, str(Path(plan.root) / MANIFEST))
     tasks = {t.id: t for t in plan.tasks}
@@ -360,7 +359,7 @@ def _md_cell(s: dict) -> str:
 
 
 def _design_words(d) -> str:
-    """The sequential design a plan's meta holds (read by rounds.plan_design before this), in a sentence."""
+    """The sequential design a plan's meta holds (read by manifest.plan_design before this), in a sentence."""
     from ..analysis import sequential
 
     return sequential.summary(d["looks"], d["alpha"])

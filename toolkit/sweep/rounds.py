@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 
 from . import executors, manifest, report
-from .grid import SweepError
 from .manifest import Plan
 
 
@@ -126,25 +125,3 @@ def _summary(design) -> str:
     from ..analysis import sequential
 
     return sequential.summary(design.looks, design.alpha)
-
-
-def plan_design(meta: dict, where: str):
-    """The group-sequential design a plan's points are judged under (its meta's ``design``, data from
-    anyone: read against its shape), or None for a sweep of fixed packings."""
-    from ..analysis import sequential
-    from ..schema import INT, NUMBER, problem
-
-    d = meta.get("design")
-    if d is None:
-        return None
-    why = problem(d, {"looks": [INT], "alpha": NUMBER}) if isinstance(d, dict) else "must be a table"
-    if not why and not 0.0 < float(d["alpha"]) < 0.5:
-        why = f"alpha {d['alpha']!r}: must be between 0 and 0.5"
-    if not why:
-        try:
-            sequential.look_alphas(d["looks"], float(d["alpha"]))
-        except ValueError as exc:
-            why = str(exc)
-    if why:
-        raise SweepError(f"{where}: meta.design is not a sequential design ({why})")
-    return sequential.Design(tuple(int(n) for n in d["looks"]), float(d["alpha"]), str(d.get("note") or ""))
