@@ -218,11 +218,13 @@ def main(args=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m toolkit.docs", description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="run nothing: check every block's form, hash and commands")
     ap.add_argument("--list", action="store_true", help="list the blocks and their commands")
-    ap.add_argument("--only", default=None, metavar="TEXT", help="make only the blocks of pages whose path holds TEXT")
+    ap.add_argument("--only", default=None, metavar="TEXT",
+                    help="make only the blocks whose page path or command holds TEXT")
     a = ap.parse_args(args)
     try:
-        texts = {p: p.read_text() for p in pages() if a.only is None or a.only in str(p)}
-        blocks = [b for p, text in texts.items() for b in parse(p, text)]
+        texts = {p: p.read_text() for p in pages()}
+        blocks = [b for p, text in texts.items() for b in parse(p, text)
+                  if a.only is None or a.only in str(p) or any(a.only in cmd for cmd in b.runs)]
     except DocsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
