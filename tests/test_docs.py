@@ -78,3 +78,15 @@ def test_a_command_that_fails_is_named_with_its_exit_status(tmp_path):
     (b,) = docs.parse(_page(tmp_path, "run: runout check /no/such/scene.toml\n"))
     with pytest.raises(docs.DocsError, match=r"page\.md:4: `runout check /no/such/scene.toml` exited 2"):
         docs.make(b, tmp_path, {})
+
+
+def test_a_block_not_made_keeps_its_hash_so_a_hand_edit_stays_caught(tmp_path):
+    # make docs --only remakes some blocks of a page: the others are written back as they were
+    p = tmp_path / "page.md"
+    made = "runout 1\n"
+    p.write_text(f"<!-- make docs\nrun: runout --version\n-->\n{made}<!-- end make docs: sha256 {docs.digest(made)} -->\n"
+                 f"<!-- make docs\nrun: runout --help\n-->\nedited by hand\n<!-- end make docs: sha256 {docs.digest('x')} -->\n")
+    a, b = docs.parse(p)
+    docs.rewrite(p, {a.line: "runout 2\n"})
+    a2, b2 = docs.parse(p)
+    assert a2.sha == docs.digest("runout 2\n") and b2.sha == docs.digest("x") != docs.digest(b2.body)

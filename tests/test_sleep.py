@@ -117,6 +117,25 @@ def test_one_and_two_threads_give_the_same_sleeping_run(tmp_path):
     assert np.array_equal(p1, p2) and e1 == e2 and (s1, a1, f1) == (s2, a2, f2)
 
 
+@pytest.mark.xfail(strict=True, reason="known: a sleeper whose support goes without moving against it faster than the "
+                   "sleep speed is not woken (a wake on the net force at full steps made a settled pile flap "
+                   "between asleep and awake: physics.SleepRule)")
+def test_a_sleeper_whose_support_is_gone_wakes_and_falls(tmp_path):
+    # a support may creep away slower than the sleep speed and wake nothing; here the whole pile under
+    # the top grain is taken away at once, and the grain should fall
+    sc, parts = pile(tmp_path)
+    sim = Simulation(sc, parts, threads=1, sleep=True)
+    sim.step(3000)
+    ids = sim.iw[L.ID]
+    top = int(np.argmax(np.where(ids < sim.n, sim.state[L.Y], -np.inf)))     # the highest grain, kernel index
+    assert sim.iw[L.SLEEP][top] < 0
+    sim.alive[(ids < sim.n) & (np.arange(len(ids)) != top)] = 0              # its whole pile gone
+    sim.diag[L.D_NEED] = 1.0
+    y0 = sim.state[L.Y][top]
+    sim.step(sim.sleep_rule.steps + 2)
+    assert sim.iw[L.SLEEP][top] >= 0 and sim.state[L.VY][top] < 0.0 and sim.state[L.Y][top] < y0
+
+
 def sleeping_ids(sim):
     """The input ids of the grains asleep now (the kernels keep their own order)."""
     ids = sim.iw[L.ID]
@@ -138,9 +157,9 @@ def test_the_sleep_kernels_run_as_plain_python(tmp_path):
     sim.step(12)
     first, before = sleeping_ids(sim), positions(sim)
     assert len(first) == sim.n and sim.diag[L.D_FROZEN] > 0.0
-    elastic = sim.diag[L.D_ELASTIC]
-    sim.step(5)                                  # no full step: nothing moves, the energy is held
-    assert np.array_equal(positions(sim), before) and sim.diag[L.D_ELASTIC] == elastic
+    frozen = sim.diag[L.D_FROZEN]
+    sim.step(5)                                  # no full step: nothing moves, the energy held aside kept
+    assert np.array_equal(positions(sim), before) and sim.diag[L.D_FROZEN] == frozen
     sim.set_friction(0.3)
     assert not sleeping_ids(sim)
     sim.step(2)

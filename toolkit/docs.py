@@ -176,6 +176,7 @@ def make(block: Block, out: Path, done: dict, stream=sys.stderr) -> str:
     else:
         path, _, heading = what.partition("§")
         p = Path(path.strip())
+        p = p if p.is_absolute() else ROOT / p
         if not p.is_file():
             raise DocsError(f"{block.where}: take {block.take!r}: the commands wrote no {p}")
         text = p.read_text()
@@ -205,7 +206,9 @@ def rewrite(page: Path, bodies: dict, was: str | None = None) -> bool:
 
     def sub(m):
         line = text.count("\n", 0, m.start()) + 1
-        body = bodies.get(line, m["body"])
+        if line not in bodies:      # not made now: as it was, its hash too (a hand edit stays caught)
+            return m.group(0)
+        body = bodies[line]
         return f"<!-- make docs\n{m['head']}-->\n{body}<!-- end make docs: sha256 {digest(body)} -->"
 
     new = BLOCK.sub(sub, text)

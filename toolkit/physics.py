@@ -414,14 +414,23 @@ class SleepRule:
     """When a reference grain sleeps: slower than ``speed`` (its spin times its radius too) with its net
     acceleration below ``accel`` for ``steps`` steps in a row. It then leaves the step (not moved, its
     contacts with other sleepers and with the walls not computed) until a grain moving against it faster
-    than ``speed`` wakes it, a gate is removed or the friction drops.
+    than ``speed`` wakes it, a gate is removed or the friction drops. A support that creeps away slower
+    than ``speed`` wakes nothing: the sleeper stays where it was (tests/test_sleep.py holds that case as
+    a known failure).
 
     ``speed`` is a tenth of the at-rest rule's (:class:`RestRule`): a sleeper is ten times slower than a
     grain the run already calls at rest. ``accel`` is 5 % of g: gravity balanced by the contacts to within
     that. ``steps`` is the time a grain at ``accel`` takes to gain ``speed``, ``speed / (accel dt)`` (and at
-    least SLEEP_STEPS_MIN): a grain that is merely at the turning point of a slow rock is not quiet that
-    long. A contact's force changes by about k v dt a step, so the wake speed is the same bound on the
-    force change a step, k ``speed`` dt."""
+    least SLEEP_STEPS_MIN): a grain merely at the turning point of a slow rock is not quiet that long. A
+    contact's force changes by about k v dt a step, so the wake speed is the same bound on the force
+    change a step, k ``speed`` dt.
+
+    Not a wake (tried): a sleeper's net force at a full step. At ``speed`` a contact's dashpot (c v) can carry a
+    load of the order of the grain's weight, so stopping a grain moves its force balance by up to that
+    much (measured on a settled small column: with a wake at 0.5-0.95 g of net acceleration, a tenth of
+    the grains stayed asleep and the rest woke and slept in turn); a sleep speed the dashpot cannot feel
+    (3e-5 m/s there) is never reached by a pile under the constant rolling torque, whose grains creep at
+    about 1e-4 m/s for good."""
     speed: float      # m/s
     accel: float      # m/s^2
     steps: int
@@ -429,7 +438,7 @@ class SleepRule:
     def words(self) -> str:
         return (f"a grain slower than {self.speed:.3g} m/s (spin x radius too) with its net acceleration below "
                 f"{self.accel:.3g} m/s^2 for {self.steps} steps sleeps until a grain moving against it faster "
-                "wakes it (or the gate goes, or the friction drops); the reference only")
+                "wakes it, the gate goes or the friction drops; the reference only")
 
 
 def sleep_rule(scene, rmin: float, dt: float) -> SleepRule:

@@ -50,7 +50,8 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
     for k, (mu, alpha) in enumerate(phases):
         check = k == len(phases) - 1 and len(phases) > 1   # starts from a packing at rest: must stay
         start = _centre(scene, p)
-        sim = Simulation(scene, p, local_damping=alpha)
+        # never asleep: the packing cache keys no run.sleep, and its rest test reads every grain's speed
+        sim = Simulation(scene, p, local_damping=alpha, sleep=False)
         if mu is not None:
             sim.set_friction(mu, mu)
         vstop = SPEED_AT_REST * math.sqrt(g * 2.0 * float(np.mean(p.r)))

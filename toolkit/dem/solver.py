@@ -285,7 +285,8 @@ class Simulation:
         if self.sleep_rule is None:
             return None
         rule = self.sleep_rule
-        return {"speed": rule.speed, "accel": rule.accel, "steps": rule.steps, "full_steps": int(self.diag[L.D_FULLSTEPS]),
+        return {"speed": rule.speed, "accel": rule.accel, "steps": rule.steps,
+                "full_steps": int(self.diag[L.D_FULLSTEPS]),
                 "of_steps": int(self.steps), "asleep_at_end": self.asleep()}
 
     def release(self):
@@ -394,10 +395,13 @@ class Simulation:
             self.build_lists()
         self._use_threads()
         K.clear_forces(self.state, self.iw)
+        full = self.prm[L.P_FULL]
+        self.prm[L.P_FULL] = 1.0        # every contact, sleepers' too: the forces at this state, whole
         st = K.forces(False, self.state, self.alive, self.iw, self.strip_start, self.pp_start, self.pp_j, self.pp_s, self.pp_m,
                       self.pp_c, self.pw_start, self.pw_f, self.pw_s, self.pw_m, self.pw_side, self.geometry.seg,
                       self.geometry.seg_vert, self.seg_mu, self.seg_active, self.geometry.vert, self.vert_mu, self.vs_ptr,
                       self.vs_idx, self.prm, self.iprm, self.sacc, self.diag)
+        self.prm[L.P_FULL] = full
         self.iw[L.CONTACTS] = self.iw[L.NC_ACC]
         if st != L.OK:
             raise Unstable(self._describe(st), self.steps)
