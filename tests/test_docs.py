@@ -90,3 +90,9 @@ def test_a_block_not_made_keeps_its_hash_so_a_hand_edit_stays_caught(tmp_path):
     docs.rewrite(p, {a.line: "runout 2\n"})
     a2, b2 = docs.parse(p)
     assert a2.sha == docs.digest("runout 2\n") and b2.sha == docs.digest("x") != docs.digest(b2.body)
+
+
+def test_an_empty_block_is_never_taken_for_made(tmp_path):
+    # a block whose command gave nothing says nothing to a reader, whatever its hash
+    (b,) = docs.parse(_page(tmp_path, "run: runout --version\n", body=""))
+    assert any("empty" in m for m in docs.check(b))

@@ -122,7 +122,9 @@ def check(block: Block, out: Path = Path("/OUT")) -> list:
     from .cli import parser
 
     problems = []
-    if block.sha != digest(block.body):
+    if not block.body.strip():
+        problems.append(f"{block.where}: its body is empty (never made, or its command gave nothing): run `make docs`")
+    elif block.sha != digest(block.body):
         problems.append(f"{block.where}: its body is not what make docs wrote (edited by hand, or never made): "
                         "run `make docs`")
     for cmd in block.runs:
