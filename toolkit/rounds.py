@@ -60,7 +60,7 @@ def earlier_designs(out: Path) -> list:
     return [{"looks": d["looks"], "alpha": float(d["alpha"])} for d in data["designs"] if d["looks"]]
 
 
-def _with_history(out: Path, design):
+def with_history(out: Path, design):
     """The design, with a note when OUT was judged under another one before (its maximum raised after a
     look was seen, say); OUT/rounds.json updated to list it."""
     from dataclasses import replace
@@ -81,6 +81,11 @@ def _with_history(out: Path, design):
     return design
 
 
+def open_headline(rows) -> list:
+    """The headline metrics a pair's verdict rows leave inconclusive (what another look might settle)."""
+    return [r["metric"] for r in rows if r.get("family") == "headline" and r["verdict"] == "inconclusive"]
+
+
 def open_pairs(data) -> dict:
     """{engine: [headline metrics still inconclusive]} of a comparison's metrics.json data, by the engine
     each compared group ran (its label may carry a model: ``yade native``)."""
@@ -88,7 +93,7 @@ def open_pairs(data) -> dict:
     for v in data["verdicts"]:
         runs = data["groups"][v["group"]]["runs"]
         for e in {data["runs"][r]["engine"] for r in runs}:
-            out[e] = [r["metric"] for r in v["rows"] if r.get("family") == "headline" and r["verdict"] == "inconclusive"]
+            out[e] = open_headline(v["rows"])
     return out
 
 
@@ -105,7 +110,7 @@ def run_rounds(scene, out, engines, first_seed: int, design, jobs: int = 1, opti
     stream = sys.stdout if stream is None else stream
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    design = _with_history(out, design)
+    design = with_history(out, design)
     if design.note:
         print(f"note: {design.note}", file=stream, flush=True)
     ref, others = engines[0], list(engines[1:])

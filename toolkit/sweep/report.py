@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import fileio
+from ..analysis import sequential
 from .grid import SPECIAL_KEYS, format_value
 from .manifest import RUN_FIELDS
 
@@ -358,13 +359,6 @@ def _md_cell(s: dict) -> str:
     return cell + " **clusters**" if s.get("clusters") else cell
 
 
-def _design_words(d) -> str:
-    """The sequential design a plan's meta holds (read by manifest.plan_design before this), in a sentence."""
-    from ..analysis import sequential
-
-    return sequential.summary(d["looks"], d["alpha"])
-
-
 def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
     seeds = meta["seeds"]
     lines = [f"# {meta['title'] or 'Parameter sweep'}", ""]
@@ -372,7 +366,7 @@ def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
         lines += [f"`{meta['command']}`", ""]
     d = meta.get("design")
     per = (f"up to {len(seeds)} packings per grid point, in rounds until its headline verdicts settle: "
-           f"{_design_words(d)}" if d else f"{len(seeds)} packings per grid point")
+           f"{sequential.summary(d['looks'], d['alpha'])}" if d else f"{len(seeds)} packings per grid point")
     lines += [f"- base scene: {meta['base']}", f"- engine: {meta['engine']}; seeds {', '.join(map(str, seeds))}"
               f" ({per}); {meta['executor']}"]
     if d and d.get("note"):

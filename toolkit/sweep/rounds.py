@@ -50,9 +50,11 @@ def open_points(verdicts) -> dict:
     """{(table, label): [headline metrics still inconclusive]} of the pairs a round leaves open, each
     entry for the compared point; a pair with nothing to judge (no run of a side ended ok) is not open:
     more packings of it would not give it a verdict."""
+    from ..rounds import open_headline
+
     out = {}
     for v in verdicts:
-        still = [r["metric"] for r in v["rows"] if r.get("family") == "headline" and r["verdict"] == "inconclusive"]
+        still = open_headline(v["rows"])
         if v["rows"] and still:
             out[(v["table"], v["group"])] = still
     return out
@@ -69,6 +71,7 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
     import os
 
     from .. import rounds as run_rounds
+    from ..analysis import sequential
     from .workflow import collect, plan, rows_of
 
     stream = sys.stdout if stream is None else stream
@@ -77,7 +80,7 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
              options=options, groups=groups, title=title, own_cache=executor != "local", allow_large=allow_large,
              tolerances=tolerances, use_nonempty=use_nonempty, design=design)
     # a design changed after its looks were seen no longer holds its error rates: say so, as `run` does
-    design = run_rounds._with_history(p.root, design)
+    design = run_rounds.with_history(p.root, design)
     if design.note:
         print(f"note: {design.note}", file=stream, flush=True)
         p.meta["design"]["note"] = design.note
@@ -85,7 +88,7 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     how = f"{jobs} processes" if executor == "local" else f"Dask at {scheduler or scheduler_file}"
     print(f"sweep in rounds: {p.meta['n_points']} grid points, engine {engine}, {how} -> {p.root}; "
-          f"{_summary(design)}", file=stream, flush=True)
+          f"{sequential.summary(design.looks, design.alpha)}", file=stream, flush=True)
     todo, still, done_before = list(p.tasks), {}, 0
     for k, n in enumerate(design.looks):
         if k:
@@ -120,8 +123,3 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
         {"design": design, "data": {"verdicts": [v for v in res["verdicts"] if v["rows"]]}, "open": {}}))
     return res
 
-
-def _summary(design) -> str:
-    from ..analysis import sequential
-
-    return sequential.summary(design.looks, design.alpha)
