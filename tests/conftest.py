@@ -6,6 +6,7 @@ import fcntl
 import os
 import re
 import shutil
+import tempfile
 import textwrap
 from pathlib import Path
 from types import MappingProxyType
@@ -21,6 +22,8 @@ TEMPLATES = Path(__file__).resolve().parents[1] / "toolkit" / "templates"
 # every name runout writes into a folder must be on that folder's list (toolkit.runfolder): here a name
 # that is not fails the test that writes it (a user gets a note), so the lists stay whole
 os.environ["RUNOUT_CHECK_WRITES"] = "1"
+# the checkpoints' key (toolkit.checkpoint) of this test run, not the user's
+os.environ["XDG_CONFIG_HOME"] = tempfile.mkdtemp(prefix="runout-test-config-")
 
 
 def write_scene(folder: Path, toml: str, particles=None, name="scene.toml"):

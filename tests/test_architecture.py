@@ -82,7 +82,7 @@ LAYERS = (
                     "plot", "physics", "stats", "metrics", "engines.codegen", "geometry.crossing")),
     ("scene", ("scene", "scene_values", "particles")),
     ("geometry and packing", ("geometry", "dem", "packing", "budget")),
-    ("results", ("results", "guards")),
+    ("results", ("results", "guards", "checkpoint")),
     ("engines", ("engines", "inputs")),
     ("analysis", ("analysis", "report", "compare")),
     ("studies", ("sweep", "validate", "incline", "calibrate", "rounds")),

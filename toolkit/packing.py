@@ -155,12 +155,12 @@ def packing_key(scene, seed: int) -> str:
     raw = {k: v for k, v in scene.raw.items() if k not in ("run", "release")}
     raw["packing"] = {k: v for k, v in raw.get("packing", {}).items() if k != "seed"}
     h = hashlib.sha256()
-    for part in (CACHE_VERSION, _settling_code(), json.dumps(raw, sort_keys=True), str(seed)):
+    for part in (CACHE_VERSION, settling_code(), json.dumps(raw, sort_keys=True), str(seed)):
         h.update(part.encode())
     return h.hexdigest()[:20]
 
 
-def _settling_code() -> str:
+def settling_code() -> str:
     """Hash of the code a settled packing comes from: a change to the model invalidates the cache."""
     here = Path(__file__).parent
     h = hashlib.sha256()

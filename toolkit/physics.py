@@ -485,6 +485,36 @@ class RestWatch:
         self.held_by = "window"
         return False
 
+    HELD = ("kinetic", "speed", "window")
+
+    def state(self) -> dict:
+        """What :meth:`restore` continues from (JSON numbers or null; an infinite ratio as null)."""
+        step, ratio, speed = self.last if self.last is not None else (None, None, None)
+        held = None if self.held_by is None else self.HELD.index(self.held_by)
+        return {"peak": self.peak, "quiet_since": self.quiet_since, "held_by": held, "last_step": step,
+                "last_ratio": ratio if ratio is None or math.isfinite(ratio) else None,
+                "last_speed": speed if speed is None or math.isfinite(speed) else None}
+
+    def restore(self, state: dict):
+        """Continue from :meth:`state`; ValueError when it is not one."""
+        def whole(v):
+            return v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 0)
+
+        held, peak = state.get("held_by"), state.get("peak")
+        if (not isinstance(peak, (int, float)) or isinstance(peak, bool) or not math.isfinite(peak) or peak < 0
+                or not whole(state.get("quiet_since")) or not whole(state.get("last_step"))
+                or not (held is None or (whole(held) and held < len(self.HELD)))):
+            raise ValueError("its rest watch is not runout's")
+        self.peak = float(peak)
+        self.quiet_since = state["quiet_since"]
+        self.held_by = None if held is None else self.HELD[held]
+        if state["last_step"] is None:
+            self.last = None
+        else:
+            ratio, speed = state.get("last_ratio"), state.get("last_speed")
+            self.last = (state["last_step"], math.inf if ratio is None else float(ratio),
+                         math.inf if speed is None else float(speed))
+
     def record(self, dt: float, stop: str) -> dict:
         """result.json's ``rest``: the rule, and which part of it ended the run (at_rest) or held it."""
         rec = self.rule.as_dict()

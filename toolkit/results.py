@@ -46,6 +46,14 @@ class FrameWriter:
         name = f"frames/frame_{len(self.entries):05d}.vtu"
         write_particles_vtu(self.out / name, p, {"id": np.asarray(ids, dtype=np.int64), **(extra or {})})
         self.entries.append((float(t), name))
+        self._write_pvd()
+
+    def resume(self, entries: list[tuple[float, str]]):
+        """Go on from the frames a resumed run had written (the later ones are written again)."""
+        self.entries = list(entries)
+        self._write_pvd()
+
+    def _write_pvd(self):
         lines = ['<?xml version="1.0"?>',
                  '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
         lines += [f'    <DataSet timestep="{tt!r}" group="" part="0" file="{f}"/>' for tt, f in self.entries]

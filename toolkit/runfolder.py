@@ -56,8 +56,11 @@ _guard = threading.Lock()
 class RunFolder:
     """Ownership, cleanup and the lock of one output folder (see the module docstring)."""
 
-    def __init__(self, path, writes: tuple[str, ...], *, allow_foreign: bool = False, what: str = "output folder"):
+    def __init__(self, path, writes: tuple[str, ...], *, allow_foreign: bool = False, what: str = "output folder",
+                 keep: bool = False):
+        """``keep``: the previous run's files stay (a resumed run goes on writing them; see :meth:`discard`)."""
         self.path = Path(path)
+        self.keep = keep
         self.writes = tuple(writes)         # the names this kind of folder holds (see the module docstring)
         self.allow_foreign = allow_foreign
         self.what = what
@@ -103,8 +106,11 @@ class RunFolder:
             self.previous = set(manifest["files"])
             for rel in manifest["dirs"]:     # an earlier run's engine folder: what it holds is that run's
                 self.previous |= self._engine_files(rel)
-            self._clear_previous()
-            self._clear_sealed(manifest["sealed"])
+            if self.keep:
+                self.sealed = dict(manifest["sealed"])
+            else:
+                self._clear_previous()
+                self._clear_sealed(manifest["sealed"])
             self._save()
         except BaseException:
             self._unlock()
@@ -150,6 +156,21 @@ class RunFolder:
         if (target.exists() or target.is_symlink()) and rel not in self.files and rel not in self.previous:
             raise _not_ours(target)
         self.files.add(rel)
+        self._save()
+
+    def discard(self, rel: str):
+        """Remove the file ``rel`` an earlier run wrote here (a kept folder's result that a resumed run
+        must not leave standing while it runs); a file runout did not write is never touched."""
+        if rel not in self.previous and rel not in self.files:
+            return
+        target = self.path / rel
+        if ".." in Path(rel).parts or self._link_above(rel) is not None:
+            return
+        with contextlib.suppress(FileNotFoundError, IsADirectoryError, NotADirectoryError):
+            if target.is_symlink() or target.is_file():
+                target.unlink()
+        self.previous.discard(rel)
+        self.files.discard(rel)
         self._save()
 
     def engine_dir(self, rel: str) -> Path:

@@ -45,5 +45,8 @@ def main(argv=None) -> int:
         return 2
     except (KeyboardInterrupt, Interrupted) as exc:
         why = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
-        print(f"runout {args.command}: interrupted ({why}); the engine was stopped", file=sys.stderr)
+        # a note the run left (where its checkpoint is, and how to go on from it)
+        note = getattr(exc, "note", None)
+        print(f"runout {args.command}: interrupted ({why}); the engine was stopped" + (f"; {note}" if note else ""),
+              file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -132,6 +132,11 @@ def main(args):
         print("sleep: off (run.sleep = true lets quiet grains sleep in the reference)")
     for line in s["estimate"].lines():
         print(line)
+    from ..engines.ref import CHECKPOINT_EVERY
+
+    size = s["estimate"].memory.get("particles and contacts", 0) / 2**20
+    print(f"checkpoints (reference): every {CHECKPOINT_EVERY:g} s of wall time (--checkpoint) and when runout is "
+          f"stopped, at most {size:.3g} MiB each, in the run folder; `runout run --resume` continues from one")
     for w in s["warnings"][len(sc.warnings):] + overshoots:
         print(f"warning: {w}")
     for r in s["refusals"]:

@@ -33,7 +33,8 @@ EXIT_CODES = (
                   "imported did not end; its log is named"),
     (EXIT_UNREACHABLE, "`calibrate`: a target lies beyond what the --vary range reaches (the range it did "
                        "reach is printed)"),
-    (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept"),
+    (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept; a reference run "
+                       "left a checkpoint that `--resume` continues"),
 )
 
 
@@ -116,6 +117,17 @@ def timeout(text: str) -> float:
     if not math.isfinite(v) or not 0 < v <= MAX_TIMEOUT:
         raise argparse.ArgumentTypeError(f"{shown(text)}: must be a number of seconds above 0 and at most "
                                          f"{MAX_TIMEOUT} (leave --timeout out for no limit)")
+    return v
+
+
+def interval(text: str) -> float:
+    """Seconds between two events, finite and >= 0 (0: never)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{shown(text)!r} is not a number of seconds") from None
+    if not math.isfinite(v) or not 0 <= v <= MAX_TIMEOUT:
+        raise argparse.ArgumentTypeError(f"{shown(text)}: must be a number of seconds from 0 (never) to {MAX_TIMEOUT}")
     return v
 
 

@@ -37,6 +37,10 @@ def add(sub):
     p.add_argument("--allow-large", action="store_true",
                    help="run past the resource limits (memory, particle-steps, steps, frames, disk) that are "
                         "otherwise refused before starting (docs/safety.md)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with what an earlier run of this command left: a run that ended (ok or unstable) is "
+                        "kept, an interrupted reference run continues from its checkpoint bit for bit (--checkpoint), "
+                        "any other runs from the start")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--no-progress", action="store_true")
@@ -47,7 +51,8 @@ def add_engine_options(p, keys=None, inputs_only: bool = False):
     """The engines' run options as flags, built from what each engine declares
     (:func:`toolkit.engines.run_options`), each help naming the engines that take it. ``keys``: only
     these options; ``inputs_only``: only those that change the inputs written (emit)."""
-    kinds = {"count": common.processes, "launcher": common.launcher, "seconds": common.timeout}
+    kinds = {"count": common.processes, "launcher": common.launcher, "seconds": common.timeout,
+             "interval": common.interval}
     for spec, takers in engines.run_options():
         if (keys is not None and spec.key not in keys) or (inputs_only and not spec.for_inputs):
             continue
@@ -126,7 +131,7 @@ def main(args):
         for name, seed, folder in todo:
             print(f"[{name}] seed {seed} -> {folder}")
             done.append((name, folder, *_one(name, sc, seed, folder, options, progress_flag(args),
-                                             args.use_nonempty)))
+                                             args.use_nonempty, args.resume)))
     worst = 0
     runs = []
     said: set = set()
@@ -200,11 +205,11 @@ def _note_oversubscription(options: dict, jobs: int):
                   "cores: the runs oversubscribe them and each runs slower", file=sys.stderr)
 
 
-def _one(name, scene, seed, folder, options, progress, use_nonempty):
+def _one(name, scene, seed, folder, options, progress, use_nonempty, resume=False):
     """(result.json's dict, None) of one run, or (None, the error's words)."""
     try:
         return engines.simulate(name, scene, folder, seed=seed, progress=progress, use_nonempty=use_nonempty,
-                                **options), None
+                                resume=resume, **options), None
     except EngineError as exc:
         return None, str(exc)
 
@@ -215,6 +220,8 @@ def _show(name, folder, info, print_folder=False, said: set | None = None):
     ro = info.get("runout") or {}
     dep = ro.get("front_x_deposit")
     where = f" {folder}" if print_folder else ""
+    if info.get("kept"):
+        print(f"[{name}]{where} kept ({info['status']}, {info['stop']}): it ended before this --resume")
     print(f"[{name}]{where} {info['status']} ({info['stop']}): {info['message']}")
     print(f"[{name}] {info['n_particles']} particles, {info['steps']} steps, "
           f"{info['simulated_time']:.4g} s simulated in {info['wall_seconds']:.3g} s "
@@ -283,7 +290,7 @@ def _parallel(sc, todo, options, args):
             for f in as_completed(settling):    # a log that is not a terminal hears of each one
                 f.result()
                 print(f"packing {settling[f]} ready ({time.perf_counter() - t0:.0f} s)", flush=True)
-            futures = {pool.submit(_one, name, sc, seed, folder, options, False, args.use_nonempty):
+            futures = {pool.submit(_one, name, sc, seed, folder, options, False, args.use_nonempty, args.resume):
                        (name, seed, folder) for name, seed, folder in todo}
             for f in as_completed(futures):
                 name, seed, folder = futures[f]

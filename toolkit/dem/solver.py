@@ -460,6 +460,64 @@ class Simulation:
         g = self.geometry
         return total + sum(a.nbytes for a in (g.seg, g.seg_vert, g.seg_friction, g.seg_owner, g.vert, g.vert_friction))
 
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    # what a step reads that an earlier step wrote: the whole state between two calls of step(). The
+    # lists' scratch (old_*, wold_*, pp_c) is written before it is read within each list build and
+    # contact pass; the wall grid and the vertex table come from the scene.
+    SNAPSHOT = ("state", "alive", "iw", "prm", "iprm", "diag", "line_start", "strip_start", "sacc", "cacc",
+                "pp_start", "pp_j", "pp_s", "pp_m", "pw_start", "pw_f", "pw_s", "pw_m", "pw_side",
+                "seg_mu", "vert_mu", "seg_active")
+    _PAIRS = ("pp_j", "pp_s")               # as long as the pair list's capacity (pp_m too under epsd)
+    _WALLS = ("pw_f", "pw_s", "pw_m", "pw_side")
+
+    def snapshot(self, copy: bool = True) -> dict:
+        """The arrays and the step count from which :meth:`restore` continues this run bit for bit:
+        ``{name: array}`` with ``steps`` as a 0-d int64 array. ``copy=False``: the arrays themselves, to
+        write out before the next step (no second copy of the state in memory)."""
+        out = {name: getattr(self, name).copy() if copy else getattr(self, name) for name in self.SNAPSHOT}
+        out["steps"] = np.asarray(self.steps, dtype=np.int64)
+        return out
+
+    def restore(self, snap: dict):
+        """Continue from a :meth:`snapshot` of a Simulation of the same scene and particles (its arrays
+        replace these). Raises ValueError naming an array of another kind or shape than this run's."""
+        def problem(name, want_dtype, want_shape):
+            a = snap.get(name)
+            if not isinstance(a, np.ndarray):
+                return f"'{name}' is missing"
+            if a.dtype != want_dtype or a.shape != want_shape:
+                return (f"'{name}' is {a.dtype}{list(a.shape)}, where this run holds "
+                        f"{np.dtype(want_dtype)}{list(want_shape)}")
+            return None
+
+        missing = [k for k in self.SNAPSHOT + ("steps",) if k not in snap]
+        if missing:
+            raise ValueError(f"'{missing[0]}' is missing")
+        cap = snap["pp_j"].shape[0] if snap["pp_j"].ndim == 1 else -1
+        wcap = snap["pw_f"].shape[0] if snap["pw_f"].ndim == 1 else -1
+        if cap < 1 or wcap < 1:
+            raise ValueError("the pair or wall list has no capacity")
+        epsd = self.prm[L.P_EPSD] > 0.0
+        want = {name: (getattr(self, name).dtype, getattr(self, name).shape) for name in self.SNAPSHOT}
+        want.update({k: (getattr(self, k).dtype, (cap,)) for k in self._PAIRS})
+        want["pp_m"] = (self.pp_m.dtype, (cap if epsd else 1,))
+        want.update({k: (getattr(self, k).dtype, (wcap,)) for k in self._WALLS})
+        want["steps"] = (np.dtype(np.int64), ())
+        for name, (dtype, shape) in want.items():
+            why = problem(name, dtype, shape)
+            if why:
+                raise ValueError(why)
+        if cap != self.pp_j.shape[0]:
+            self._alloc_pairs(cap)
+        if wcap != self.pw_f.shape[0]:
+            self._alloc_walls(wcap)
+        for name in self.SNAPSHOT:
+            getattr(self, name)[...] = snap[name]
+        self.ncontact = self.iw[L.CONTACTS]
+        self.steps = int(snap["steps"])
+        self.t = self.steps * self.dt
+
     # -- observables --------------------------------------------------------------------------
 
     def kinetic_energy(self) -> float:

@@ -101,6 +101,12 @@ def check_options(name: str, options: dict) -> dict:
         t = out["timeout"]
         if not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
             raise RunoutError(f"--timeout {t!r}: must be a finite number of seconds > 0")
+    if "checkpoint" in out:
+        import math
+
+        t = out["checkpoint"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+            raise RunoutError(f"--checkpoint {t!r}: must be a finite number of seconds >= 0 (0: no checkpoints)")
     if out.get("mpirun") is not None:
         _check_mpirun(out["mpirun"])
     return out
@@ -121,11 +127,15 @@ def _check_mpirun(template: str):
 
 
 def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool = True,
-             use_nonempty: bool = False, **options) -> dict:
+             use_nonempty: bool = False, resume: bool = False, **options) -> dict:
     """Run ``scene`` in engine ``name`` from its shared initial packing; returns result.json's dict.
 
     ``out_dir`` becomes a run folder (:class:`toolkit.runfolder.RunFolder`): locked while the run
-    writes, cleared of what the previous run wrote (and of nothing else)."""
+    writes, cleared of what the previous run wrote (and of nothing else).
+
+    ``resume``: a run of this scene, seed and engine that ended there (ok or unstable) is kept as it is
+    (its result returned, with ``kept`` true); an interrupted one that left a checkpoint
+    (:mod:`toolkit.checkpoint`, the reference only) goes on from it; anything else runs from the start."""
     from .. import packing, physics
     from ..fileio import atomic_write_text
     from ..geometry import build, start
@@ -141,7 +151,16 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     if refused:
         raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
-    with RunFolder(out_dir, run_files(), allow_foreign=use_nonempty, what="run folder") as folder:
+    how = _resumable(engine, scene, seed, Path(out_dir), options) if resume else "start"
+    if how == "kept":
+        from .. import results
+
+        return {**results.read(out_dir).info, "kept": True}
+    with RunFolder(out_dir, run_files(), allow_foreign=use_nonempty, what="run folder",
+                   keep=how == "checkpoint") as folder:
+        if how == "checkpoint":
+            for rel in ("result.json", "final.csv"):     # never standing beside a run going on
+                folder.discard(rel)
         particles = packing.initial(scene, seed, progress=progress)
         out = Path(out_dir)
         geometry = build(scene)
@@ -161,7 +180,29 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
                                    differences=engine.differences(scene, particles, **engine.input_options(options)),
                                    **engine.run_fields(options))
                 return writer.finish("unstable", "unstable", f"unstable at step 0 (t = 0 s): {problem} (not started)")
-        return engine.run(scene, particles, out, seed, progress=progress, folder=folder, **options)
+        more = {"resume": True} if how == "checkpoint" else {}
+        return engine.run(scene, particles, out, seed, progress=progress, folder=folder, **more, **options)
+
+
+def _resumable(engine, scene, seed: int, out: Path, options: dict) -> str:
+    """How ``runout run --resume`` takes the run folder ``out``: "kept" (a run of this scene, seed,
+    engine and model ended there, ok or unstable), "checkpoint" (one was interrupted and left a
+    checkpoint this engine continues from) or "start"."""
+    from .. import checkpoint, results
+    from ..errors import RunoutError
+
+    try:
+        info = results.read(out).info
+    except RunoutError:
+        info = None
+    ours = (info is not None and info.get("engine") == engine.name and info.get("seed") == seed
+            and info.get("scene_sha256") == scene.sha256
+            and all(info.get(k) == v for k, v in (engine.run_fields(options) if hasattr(engine, "run_fields") else {}).items()))
+    if ours and info is not None and info.get("status") in ("ok", "unstable"):
+        return "kept"
+    if engine.resumes and (out / checkpoint.NAME).is_file() and not (out / checkpoint.NAME).is_symlink():
+        return "checkpoint"
+    return "start"
 
 
 def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = True,

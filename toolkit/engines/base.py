@@ -62,6 +62,15 @@ class RunWriter:
             self._frames = FrameWriter(self.out)
         self._frames.write(t, particles, ids, extra)
 
+    def frame_entries(self) -> list[tuple[float, str]]:
+        """(time, relative path) of the frames written so far."""
+        return list(self._frames.entries) if self._frames else []
+
+    def resume_frames(self, entries: list[tuple[float, str]]):
+        """A resumed run's frames so far (its checkpoint's list): frames.pvd lists exactly those again."""
+        self._frames = FrameWriter(self.out)
+        self._frames.resume(entries)
+
     @property
     def last_frame_time(self):
         return self._frames.entries[-1][0] if self._frames and self._frames.entries else None
@@ -127,7 +136,9 @@ class RunOption:
 
     key: str                   # the option's name in the options dict an engine is run with
     flag: str                  # its command-line flag
-    kind: str                  # count (a whole number >= 1) | launcher ({np} template) | seconds | choice | off
+    # count (a whole number >= 1) | launcher ({np} template) | seconds | interval (seconds, 0: never) |
+    # choice | off
+    kind: str
     help: str
     choices: tuple = ()        # kind choice: the values allowed
     for_inputs: bool = False   # it changes the inputs written (emit takes it too)
@@ -178,6 +189,7 @@ class Engine:
     inputs_notes = ""
     options: tuple[str, ...] = ()
     option_specs: tuple[RunOption, ...] = ()
+    resumes = False          # continues an interrupted run from its checkpoint (runout run --resume)
     write_options: tuple[str, ...] = ()
     program: Program | None = None
     case_files: tuple[str, ...] = ()

@@ -6,23 +6,37 @@ when a guard trips, so its frames need no checking afterwards.
 """
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from .. import __version__, physics
+from .. import __version__, checkpoint, physics
 from ..errors import EngineError
 from ..fileio import atomic_write_text
 from ..particles import write_csv
-from .base import Engine, RunWriter, stop_message
-from .launch import Interrupted, _Signals
+from ..schema import BOOL, INT, NUMBER, Map, Opt
+from .base import Engine, RunOption, RunWriter, stop_message
+from .launch import Interrupted
+
+
+CHECKPOINT_EVERY = 900.0   # wall seconds between a run's checkpoints unless --checkpoint says otherwise
 
 
 class Reference(Engine):
     name = "ref"
-    options = ("threads",)  # the kernels' threads; the result does not depend on them, bit for bit
+    # the kernels' threads (the result does not depend on them, bit for bit); how often to checkpoint
+    options = ("threads", "checkpoint")
+    option_specs = (RunOption("checkpoint", "--checkpoint", "interval",
+                              f"wall seconds between the reference's checkpoints (OUT/checkpoint.npz; default "
+                              f"{CHECKPOINT_EVERY:g}, 0: none), from which `runout run --resume` continues an interrupted "
+                              "run bit for bit; one is also written when runout is stopped (Ctrl-C, SIGTERM, SIGHUP)"),)
     rough_base = True
+    resumes = True
     # the scene as the run read it (its packing file beside it, under its own name too: sealed, see _inputs)
-    run_files = ("inputs/scene.toml", "inputs/initial.csv", "inputs/README.md")
+    run_files = ("inputs/scene.toml", "inputs/initial.csv", "inputs/README.md", checkpoint.NAME)
 
     def version(self) -> str:
         return f"runout-ref {__version__}"
@@ -31,7 +45,9 @@ class Reference(Engine):
         raise EngineError("the reference DEM runs in-process and has no input files; "
                           "use `runout run SCENE --engine ref`")
 
-    def run(self, scene, particles, out_dir, seed, progress=True, folder=None, **options) -> dict:
+    def run(self, scene, particles, out_dir, seed, progress=True, folder=None, resume: bool = False,
+            **options) -> dict:
+        """``resume``: continue from OUT/checkpoint.npz (refused by name unless this run wrote it)."""
         out = Path(out_dir)
         _inputs(scene, particles, out, seed, folder)
         from ..dem.solver import Simulation
@@ -39,7 +55,72 @@ class Reference(Engine):
         sim = Simulation(scene, particles, threads=options.get("threads"))
         writer = RunWriter(out, scene, self.name, self.version(), seed)
         writer.watch_enclosure(particles, sim.geometry)
-        return run_simulation(scene, particles, writer, progress, sim=sim)
+        every = options.get("checkpoint")
+        keeper = Checkpoints(out / checkpoint.NAME, scene, particles, seed,
+                             CHECKPOINT_EVERY if every is None else float(every))
+        return run_simulation(scene, particles, writer, progress, sim=sim, checkpoints=keeper, resume=resume)
+
+
+class Checkpoints:
+    """When and where a run writes its checkpoint (toolkit.checkpoint), and what it must match to be
+    resumed: the scene, the initial grains, the seed and the code."""
+
+    def __init__(self, path: Path, scene, particles, seed: int, every: float):
+        self.path = Path(path)
+        self.every = every              # wall seconds; 0: only when stopped by a signal
+        self.identity = {"engine": "ref", "scene_sha256": scene.sha256,
+                         "initial_sha256": checkpoint.initial_sha256(particles), "seed": int(seed),
+                         "code": checkpoint.code_hash()}
+        self.last = time.perf_counter()
+        self.at_step: int | None = None       # the step of the last checkpoint this process wrote
+
+    def due(self) -> bool:
+        return self.every > 0 and time.perf_counter() - self.last >= self.every
+
+    def write(self, sim, loop: "LoopState", writer: RunWriter, wall: float):
+        meta = {"format": checkpoint.FORMAT, **self.identity, "step": sim.steps, "t": sim.t, **loop.record(wall),
+                "frames": [[t, name] for t, name in writer.frame_entries()]}
+        checkpoint.write(self.path, sim.snapshot(copy=False), meta)
+        self.last = time.perf_counter()
+        self.at_step = sim.steps
+
+    def read(self):
+        return checkpoint.read(self.path, self.identity)
+
+    def discard(self):
+        """A finished run needs no checkpoint: removed (it is this run's file)."""
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+
+@dataclass
+class LoopState:
+    """What the run loop carries from one window of steps to the next, beside the Simulation's arrays:
+    all a checkpoint holds besides them."""
+
+    next_out: int                        # the step of the next frame
+    dropped: bool                        # the friction drop done (or none due)
+    series_t: list = field(default_factory=list)    # the kinetic-energy series (s, J)
+    series_ke: list = field(default_factory=list)
+    wall_before: float = 0.0             # wall seconds of the run before this process resumed it
+    resumed: list = field(default_factory=list)     # [{"step", "t"}] where it was resumed
+    watch: dict = field(default_factory=dict)       # RestWatch's state
+
+    def record(self, wall: float) -> dict:
+        """The checkpoint's record of the loop, ``wall`` the run's wall seconds so far."""
+        return {"next_out": self.next_out, "dropped": self.dropped, "series_t": self.series_t,
+                "series_ke": self.series_ke, "wall_seconds": wall, "resumed": self.resumed, "watch": self.watch}
+
+    @classmethod
+    def from_record(cls, meta: dict, where) -> "LoopState":
+        from ..schema import problem
+
+        why = problem(meta, _LOOP_SHAPE)
+        if why or len(meta["series_t"]) != len(meta["series_ke"]):
+            raise checkpoint.CheckpointError(f"{where}: its record is not runout's ({why or 'energy series of two lengths'})")
+        return cls(next_out=meta["next_out"], dropped=meta["dropped"], series_t=list(meta["series_t"]),
+                   series_ke=list(meta["series_ke"]), wall_before=float(meta["wall_seconds"]),
+                   resumed=list(meta["resumed"]), watch=dict(meta["watch"]))
 
 
 def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
@@ -68,10 +149,12 @@ def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
                       f"`initial.csv` holds the grains it started from (the shared, settled packing).\n")
 
 
-def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None) -> dict:
+def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None, checkpoints=None,
+                   resume: bool = False) -> dict:
     """Release, step to rest or to run.duration with the frames, guards and stop rule every engine uses;
     write the result through ``writer``; return result.json's dict. ``sim``: a Simulation of these
-    particles to use (to look at its state afterwards)."""
+    particles to use (to look at its state afterwards). ``checkpoints``: where and how often to write a
+    checkpoint (:class:`Checkpoints`; None: never); ``resume``: continue from the one there."""
     from ..dem import layout as L
     from ..dem.solver import Simulation, Unstable
     from ..progress import Progress
@@ -79,8 +162,8 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
     sim = Simulation(scene, particles) if sim is None else sim
     writer.info.update(n_particles=sim.n, dt=sim.dt, dt_crit=sim.dt_crit, differences=[], threads=sim.threads)
     plan = physics.schedule(scene, float(particles.r.min()))
-    series_t: list[float] = []
-    series_ke: list[float] = []
+    watch = physics.RestWatch(physics.rest_rule(scene, sim.r_min, sim.r_max, plan))
+    loop = _resumed(sim, watch, writer, checkpoints) if resume else None
     bar = Progress(plan.total * sim.dt, "ref", enabled=progress)
     t0 = time.perf_counter()
 
@@ -88,55 +171,110 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None)
         p, ids = sim.particles()
         writer.frame(sim.t, p, ids, {"contacts": sim.contacts()})
 
-    sim.release()
+    if loop is None:
+        sim.release()
+    clock = _Clock(t0, sim.steps, 0.0 if loop is None else loop.wall_before)
     try:
-        with _Signals():
-            status, stop, message = _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke)
+        with _Deferred() as signals:
+            status, stop, message, loop = _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock,
+                                                checkpoints, signals)
     except Unstable as exc:
         status, stop, message = "unstable", "unstable", str(exc)
     except (KeyboardInterrupt, Interrupted) as exc:
         why = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
+        kept = ""
+        if checkpoints is not None and checkpoints.at_step is not None:
+            kept = (f"; its state at step {checkpoints.at_step} is in {checkpoints.path.name}: the same `runout run` "
+                    "with --resume continues it")
+            setattr(exc, "note", f"the reference's state at step {checkpoints.at_step} is in {checkpoints.path}: the "
+                    "same command with --resume continues it")
+        series = clock.loop or LoopState(0, False)
         writer.finish("failed", "interrupted", f"stopped at step {sim.steps} (t = {sim.t:.6g} s): runout received "
-                      f"{why}", steps=sim.steps, simulated_time=sim.t, lost=sim.lost,
-                      energy={"t": series_t, "kinetic": series_ke})
+                      f"{why}{kept}", steps=sim.steps, simulated_time=sim.t, lost=sim.lost,
+                      energy={"t": series.series_t, "kinetic": series.series_ke},
+                      **({"resumed": series.resumed} if series.resumed else {}))
         raise
     finally:
         bar.close()
-    wall = time.perf_counter() - t0
+    loop = loop if loop is not None else (clock.loop or LoopState(0, False))
+    wall = clock.wall()
     final = sim.particles()
-    return writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
+    info = writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
                          wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
-                         lost=sim.lost, energy={"t": series_t, "kinetic": series_ke},
+                         lost=sim.lost, energy={"t": loop.series_t, "kinetic": loop.series_ke},
                          rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
+                         **({"resumed": loop.resumed} if loop.resumed else {}),
                          **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
+    if checkpoints is not None:
+        checkpoints.discard()
+    return info
 
 
-def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
-    """Step to rest, to run.duration or until every grain has left; (status, stop, message)."""
+@dataclass
+class _Clock:
+    """The run's wall time across the processes that ran it, and the loop state the handlers see."""
+
+    t0: float
+    steps0: int
+    before: float
+    loop: "LoopState | None" = None
+
+    def wall(self) -> float:
+        return self.before + time.perf_counter() - self.t0
+
+
+def _resumed(sim, watch, writer, checkpoints) -> "LoopState":
+    """The loop's state from the run's checkpoint, the Simulation and the rest watch restored from it."""
+    if checkpoints is None:
+        raise ValueError("resume without a checkpoint")
+    arrays, meta = checkpoints.read()
+    where = checkpoints.path
+    loop = LoopState.from_record(meta, where)
+    frames = meta.get("frames")
+    if not isinstance(frames, list) or not all(
+            isinstance(f, list) and len(f) == 2 and isinstance(f[0], (int, float)) and not isinstance(f[0], bool)
+            and f[1] == f"frames/frame_{k:05d}.vtu" for k, f in enumerate(frames)):
+        raise checkpoint.CheckpointError(f"{where}: its frame list is not runout's")
+    try:
+        sim.restore(arrays)
+        watch.restore(loop.watch)
+    except ValueError as exc:
+        raise checkpoint.CheckpointError(f"{where}: not a state of this run ({exc})") from None
+    if sim.steps != meta.get("step"):
+        raise checkpoint.CheckpointError(f"{where}: its step count and its state disagree")
+    writer.resume_frames([(float(t), name) for t, name in frames])
+    checkpoints.at_step = sim.steps
+    loop.resumed.append({"step": sim.steps, "t": sim.t})
+    return loop
+
+
+def _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints, signals):
+    """Step to rest, to run.duration or until every grain has left; (status, stop, message, loop state).
+    ``loop``: the state a resumed run continues from (None: from the start)."""
     from ..dem.solver import Unstable
 
     total, out_every, sample, drop_step = plan.total, plan.out_every, plan.sample, plan.drop_step
-    watch = physics.RestWatch(physics.rest_rule(scene, sim.r_min, sim.r_max, plan))
     stop = "duration"
     problem = physics.step_problem(scene, sim.r_min)
     if problem:
         raise Unstable(f"unstable at step 0 (t = 0 s): {problem}", 0)
-    dropped = drop_step < 0
 
     def drop_when_due():
-        nonlocal dropped
-        if not dropped and sim.steps >= drop_step:  # at t = 0 it acts from the first step
+        if not loop.dropped and sim.steps >= drop_step:  # at t = 0 it acts from the first step
             sim.set_friction(scene.release.friction, scene.release.wall_friction)
-            dropped = True
+            loop.dropped = True
 
-    drop_when_due()
-    sim.step(1)
-    drop_when_due()
-    sim.arm_energy_guard()
-    frame()
-    next_out = out_every
+    if loop is None:
+        loop = LoopState(next_out=out_every, dropped=drop_step < 0)
+        clock.loop = loop
+        drop_when_due()
+        sim.step(1)
+        drop_when_due()
+        sim.arm_energy_guard()
+        frame()
+    clock.loop = loop
     while sim.steps < total:
-        target = min(total, next_out, (sim.steps // sample + 1) * sample)
+        target = min(total, loop.next_out, (sim.steps // sample + 1) * sample)
         if sim.steps < drop_step < target:
             target = drop_step
         sim.step(target - sim.steps)
@@ -145,12 +283,12 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
         if problem:
             raise Unstable(f"unstable at step {sim.steps} (t = {sim.t:.6g} s): {problem}", sim.steps)
         ke = sim.kinetic_energy()
-        series_t.append(sim.t)
-        series_ke.append(ke)
-        if sim.steps >= next_out:
+        loop.series_t.append(sim.t)
+        loop.series_ke.append(ke)
+        if sim.steps >= loop.next_out:
             frame()
-            next_out += out_every
-        rate = sim.steps / max(time.perf_counter() - t0, 1e-9)
+            loop.next_out += out_every
+        rate = (sim.steps - clock.steps0) / max(time.perf_counter() - clock.t0, 1e-9)
         bar.update(sim.t, rate, unit=f"steps/s ({rate * sim.n:.3g} particle-steps/s)")
         if sim.steps > watch.rule.after_step and sim.lost >= sim.n:
             stop = "all_lost"
@@ -158,10 +296,61 @@ def _loop(scene, sim, writer, plan, bar, t0, frame, series_t, series_ke):
         if watch.check(sim.steps, ke, sim.max_speed()):
             stop = "at_rest"
             break
+        # a state from which the next window starts: the place to keep it, and to stop when asked to
+        if checkpoints is not None and (signals.pending or checkpoints.due()):
+            loop.watch = watch.state()
+            with signals.held():
+                checkpoints.write(sim, loop, writer, clock.wall())
+        if signals.pending:
+            raise Interrupted(signals.pending)
     if writer.last_frame_time != sim.t:
         frame()
     writer.info["rest"] = watch.record(sim.dt, stop)
-    return "ok", stop, stop_message(scene, stop, watch.rule)
+    return "ok", stop, stop_message(scene, stop, watch.rule), loop
+
+
+class _Deferred:
+    """SIGINT, SIGTERM and SIGHUP, in the main thread, noted rather than raised: the loop stops at the
+    end of its window, where the state is whole and a checkpoint can hold it. A second signal raises at
+    once (the user insists), except while a checkpoint is being written (:meth:`held`)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.pending: str | None = None
+        self.saved: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self.saved[s] = signal.signal(s, self._note)
+        return self
+
+    def _note(self, signum, frame):
+        name = signal.Signals(signum).name
+        if self.pending is not None:
+            raise Interrupted(name)
+        self.pending = name
+
+    @contextlib.contextmanager
+    def held(self):
+        if not self.saved:
+            yield
+            return
+        signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, self.SIGNALS)
+
+    def __exit__(self, *exc):
+        for s, h in self.saved.items():
+            signal.signal(s, h)
+        return False
+
+
+_LOOP_SHAPE = {"next_out": INT, "dropped": BOOL, "series_t": [NUMBER], "series_ke": [NUMBER],
+               "wall_seconds": NUMBER, "resumed": [{"step": INT, "t": NUMBER}], "watch": Map(Opt(NUMBER))}
 
 
 ENGINE = Reference()
