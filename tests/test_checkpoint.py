@@ -5,7 +5,6 @@ by name (its integers index the kernels' memory unchecked); a run that ended is 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
