@@ -5,6 +5,7 @@ by name (its integers index the kernels' memory unchecked); a run that ended is 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -44,6 +45,17 @@ def _interrupt_once_checkpointed(tmp_path, sig) -> Path:
     assert proc.returncode != 0, text
     assert "--resume continues it" in text, text
     return out
+
+
+def _group_gone(pgid: int, within: float) -> bool:
+    t0 = time.time()
+    while time.time() - t0 < within:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)
+    return False
 
 
 def _same_run(a: Path, b: Path):
@@ -195,3 +207,30 @@ def test_checkpoint_takes_seconds_from_zero(tmp_path, capsys):
     assert "from 0 (never)" in capsys.readouterr().err
     with pytest.raises(Exception, match="--checkpoint"):
         engines.check_options("ref", {"checkpoint": float("nan")})
+
+
+def test_ctrl_c_of_runs_in_parallel_leaves_each_a_checkpoint_and_no_process(tmp_path):
+    # the terminal's Ctrl-C reaches every process of the group, and the parent then stops its workers
+    # (SIGTERM): each worker still ends its window, keeps its state and records the stop, then ends
+    sc = small_column(tmp_path / "col", 1)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "toolkit", "run", str(sc.path), "-o", str(out), "--seeds", "2",
+                             "--jobs", "2", "--checkpoint", "0.05"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    marks = [out / f"seed-{s}" / checkpoint.NAME for s in (1, 2)]
+    t0 = time.time()
+    while not all(m.is_file() for m in marks) and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.005)
+    assert proc.poll() is None, f"the runs ended before they could be stopped:\n{proc.communicate()[0]}"
+    os.killpg(proc.pid, signal.SIGINT)
+    text = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, text
+    assert "--resume continues them" in text, text
+    for s in (1, 2):
+        info = json.loads((out / f"seed-{s}" / "result.json").read_text())
+        assert info["stop"] == "interrupted" and (out / f"seed-{s}" / checkpoint.NAME).is_file()
+    assert _group_gone(proc.pid, 10.0), "a process of the stopped run is still alive"
+    assert cli_main(["run", str(sc.path), "-o", str(out), "--seeds", "2", "--no-progress", "--resume"]) == 0
+    for s in (1, 2):
+        _, never_stopped = small_column_run("ref", s)
+        _same_run(never_stopped, out / f"seed-{s}")

@@ -297,10 +297,17 @@ def _parallel(sc, todo, options, args):
                 info, error = f.result()
                 print(f"[{name}] seed {seed} done -> {folder} ({time.perf_counter() - t0:.0f} s)", flush=True)
                 done.append((name, folder, info, error))
-        except (KeyboardInterrupt, Interrupted):
+        except (KeyboardInterrupt, Interrupted) as exc:
             for proc in list(getattr(pool, "_processes", {}).values()):
                 proc.terminate()     # each worker stops its engine and records the interruption
             pool.shutdown(wait=True, cancel_futures=True)
+            from ..checkpoint import NAME
+
+            left = [folder for _, _, folder in todo if (folder / NAME).is_file()]
+            if left:
+                setattr(exc, "note", f"{len(left)} reference run{'s' if len(left) > 1 else ''} left a checkpoint in "
+                        f"{'their folders' if len(left) > 1 else left[0]}: the same command with --resume continues "
+                        f"{'them' if len(left) > 1 else 'it'}")
             raise
     order = {folder: k for k, (_, _, folder) in enumerate(todo)}
     return sorted(done, key=lambda d: order[d[1]])

@@ -156,7 +156,7 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None,
     particles to use (to look at its state afterwards). ``checkpoints``: where and how often to write a
     checkpoint (:class:`Checkpoints`; None: never); ``resume``: continue from the one there."""
     from ..dem import layout as L
-    from ..dem.solver import Simulation, Unstable
+    from ..dem.solver import Simulation
     from ..progress import Progress
 
     sim = Simulation(scene, particles) if sim is None else sim
@@ -174,12 +174,33 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None,
     if loop is None:
         sim.release()
     clock = _Clock(t0, sim.steps, 0.0 if loop is None else loop.wall_before)
+    signals = _Deferred()
+    with signals:           # around the handlers too: a signal noted is acted on once result.json is written
+        status, stop, message, loop = _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
+                                               signals)
+    loop = loop if loop is not None else (clock.loop or LoopState(0, False))
+    wall = clock.wall()
+    final = sim.particles()
+    info = writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
+                         wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
+                         lost=sim.lost, energy={"t": loop.series_t, "kinetic": loop.series_ke},
+                         rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
+                         **({"resumed": loop.resumed} if loop.resumed else {}),
+                         **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
+    if checkpoints is not None:
+        checkpoints.discard()
+    return info
+
+
+def _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints, signals):
+    """_loop, with an unstable run turned into its outcome and an interrupted one recorded (and raised
+    on): (status, stop, message, loop state)."""
+    from ..dem.solver import Unstable
+
     try:
-        with _Deferred() as signals:
-            status, stop, message, loop = _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock,
-                                                checkpoints, signals)
+        return _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints, signals)
     except Unstable as exc:
-        status, stop, message = "unstable", "unstable", str(exc)
+        return "unstable", "unstable", str(exc), None
     except (KeyboardInterrupt, Interrupted) as exc:
         why = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
         kept = ""
@@ -196,18 +217,6 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None,
         raise
     finally:
         bar.close()
-    loop = loop if loop is not None else (clock.loop or LoopState(0, False))
-    wall = clock.wall()
-    final = sim.particles()
-    info = writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
-                         wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
-                         lost=sim.lost, energy={"t": loop.series_t, "kinetic": loop.series_ke},
-                         rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
-                         **({"resumed": loop.resumed} if loop.resumed else {}),
-                         **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
-    if checkpoints is not None:
-        checkpoints.discard()
-    return info
 
 
 @dataclass
@@ -311,14 +320,19 @@ def _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
 
 class _Deferred:
     """SIGINT, SIGTERM and SIGHUP, in the main thread, noted rather than raised: the loop stops at the
-    end of its window, where the state is whole and a checkpoint can hold it. A second signal raises at
-    once (the user insists), except while a checkpoint is being written (:meth:`held`)."""
+    end of its window, where the state is whole and a checkpoint can hold it. A second Ctrl-C raises at
+    once (the user insists), except while a checkpoint is being written (:meth:`held`). A SIGTERM or
+    SIGHUP after the first signal is kept for later: programs send those (a parent stopping its workers
+    after the terminal's Ctrl-C reached them all, a watchdog, a batch system at its time limit), so once
+    the run is recorded it is raised again under the handler in force before (a worker then ends as
+    its parent asked)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self) -> None:
         self.pending: str | None = None
         self.saved: dict = {}
+        self.later: list = []
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -329,7 +343,10 @@ class _Deferred:
     def _note(self, signum, frame):
         name = signal.Signals(signum).name
         if self.pending is not None:
-            raise Interrupted(name)
+            if signum == signal.SIGINT:
+                raise Interrupted(name)
+            self.later.append(signum)
+            return
         self.pending = name
 
     @contextlib.contextmanager
@@ -346,6 +363,8 @@ class _Deferred:
     def __exit__(self, *exc):
         for s, h in self.saved.items():
             signal.signal(s, h)
+        for s in dict.fromkeys(self.later):
+            signal.raise_signal(s)
         return False
 
 
