@@ -117,6 +117,31 @@ def test_one_and_two_threads_give_the_same_sleeping_run(tmp_path):
     assert np.array_equal(p1, p2) and e1 == e2 and (s1, a1, f1) == (s2, a2, f2)
 
 
+def test_passing_over_dormant_ranks_changes_no_bit(tmp_path):
+    # a sleeper whose listed partners all sleep has no pair that counts or changes until a full step,
+    # a list build or a wake: passing over its rank whole (the pile asleep under the rolling spring)
+    # gives the same run as visiting every listed pair each step (marking afresh every step)
+    sc, parts = pile(tmp_path)
+    raw = {k: dict(v) if isinstance(v, dict) else v for k, v in sc.raw.items()}
+    raw["material"]["rolling_model"] = "epsd"
+    sc = scene_mod.from_dict(raw, sc.path)
+    skipped, visited = (Simulation(sc, parts, threads=1, sleep=True) for _ in range(2))
+    for sim in (skipped, visited):
+        sim.step(8000)
+    assert skipped.asleep() > 0.9 * skipped.n
+    dormant = int(np.count_nonzero(skipped.iw[L.CNT_W][:int(skipped.iprm[L.I_NRANK])] == 1))
+    assert skipped.prm[L.P_MARKED] == 1.0 and dormant > 0.5 * skipped.n
+    for _ in range(3):
+        for sim in (skipped, visited):
+            sim.diag[L.D_NEED] = 1.0           # a list build (reordering the ranks) amid the sleepers
+        skipped.step(500)
+        for _ in range(500):
+            visited.prm[L.P_MARKED] = 0.0
+            visited.step(1)
+    assert np.array_equal(skipped.state, visited.state) and skipped.total_energy() == visited.total_energy()
+    assert np.array_equal(skipped.pp_s, visited.pp_s) and np.array_equal(skipped.pp_m, visited.pp_m)
+
+
 @pytest.mark.xfail(strict=True, reason="known: a sleeper whose support goes without moving against it faster than the "
                    "sleep speed is not woken (a wake on the net force at full steps made a settled pile flap "
                    "between asleep and awake: physics.SleepRule)")
@@ -160,6 +185,7 @@ def test_the_sleep_kernels_run_as_plain_python(tmp_path):
     frozen = sim.diag[L.D_FROZEN]
     sim.step(5)                                  # no full step: nothing moves, the energy held aside kept
     assert np.array_equal(positions(sim), before) and sim.diag[L.D_FROZEN] == frozen
+    assert np.all(sim.iw[L.CNT_W][:int(sim.iprm[L.I_NRANK])] == 1)     # every rank dormant, passed over
     sim.set_friction(0.3)
     assert not sleeping_ids(sim)
     sim.step(2)

@@ -13,9 +13,9 @@ import numpy as np
 from numba import prange
 
 from .jit import inline_kernel, kernel, parallel_kernel
-from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, D_ELASTIC, D_FROZEN, D_MAXOV, D_WAKE, D_WHAT, D_WHO, FX, FY, ID,
+from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, CNT_W, D_ELASTIC, D_FROZEN, D_MAXOV, D_WAKE, D_WHAT, D_WHO, FX, FY, ID,
                      INVI, INVM, I_NSEG, I_NSTRIP, I_THREADS, NC_ACC, NSACC_CLEAR, OK, ORDER, P_C0, P_DT, P_EPSD,
-                     P_ETAR, P_FULL, P_KN, P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, P_SLEEP,
+                     P_ETAR, P_FULL, P_KN, P_MARKED, P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, P_SLEEP,
                      P_VSLEEP2, R, SLEEP, SLEEPING, S_ELASTIC, S_FROZEN, S_MAXOV, S_STATUS, S_TOUCH, S_WAKE, S_WHAT,
                      S_WHO, S_WORST, TQ, U, VX, VY, W, WAKING, X, Y)
 from .law import contact_law, fail, rocking_inverse_inertia, rolling_dashpot, rolling_spring, rolling_torque
@@ -23,7 +23,7 @@ from .integration import integrate_strips
 
 
 @kernel
-def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full):
+def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full, mark, skip):
     """Which listed pairs owned by the ranks q0..q1-1 touch: their (owner << 32 | pair index)
     written in list order into pp_c from pp_start[q0] on; returns how many. A pair that no longer
     touches gets its tangential and rolling springs reset (the contact starts afresh next time);
@@ -31,21 +31,29 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full):
     step is ``full``, a touching pair of two sleeping grains is not counted either (dem/sleep.py): its
     springs are kept as they are, nothing of it moves.
 
+    With run.sleep, ``mark`` records in iw[CNT_W] which ranks are dormant: a sleeper whose listed
+    partners all sleep. Until the sleepers or the lists change (``skip``), a dormant rank is passed
+    over whole: none of its pairs would count and none of their springs can change, since neither
+    grain moves. Sleepers lie together in cell order, so that branch follows the data's runs.
+
     Branch-free on the data: about 40 % of listed pairs do not touch, in no order a branch predictor
     can learn. Written with `and`/`or` and an `if` per pair, this pass took 381 us at N = 1.1e4 (a
     settled column, one thread, this 2-core machine), written so 203 us; the forces of the touching
     pairs then follow without a mispredicted branch (benchmarks/contact_cost.py)."""
-    order, sl = iw[ORDER], iw[SLEEP]
+    order, sl, dormant = iw[ORDER], iw[SLEEP], iw[CNT_W]
     x, y, r, invm = state[X], state[Y], state[R], state[INVM]
     rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
     base = U(pp_start[q0])
     n = 0
     for q in range(U(q0), U(q1)):
+        if skip and dormant[q] != 0:
+            continue
         i = U(order[q])
         xi, yi, ri = x[i], y[i], r[i]
         live_i = alive[i] != 0
         moves_i = invm[i] != 0.0
         awake_i = full | (sl[i] >= 0)
+        asleep_all = sl[i] < 0
         for k in range(U(pp_start[q]), U(pp_start[q + 1])):
             j = U(pp_j[k])
             dx = x[j] - xi
@@ -60,6 +68,9 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full):
                 pp_m[k] *= keep
             pp_c[base + U(n)] = (np.int64(i) << 32) | np.int64(k)
             n += np.int64(live & near & (awake_i | (sl[j] >= 0)))
+            asleep_all &= sl[j] < 0
+        if mark:
+            dormant[q] = np.int32(asleep_all)
     return n
 
 
@@ -81,6 +92,9 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
     ncontact = iw[NC_ACC]
     sl = iw[SLEEP]
     sleep_on, full, v2s = prm[P_SLEEP] > 0.0, prm[P_FULL] > 0.0, prm[P_VSLEEP2]
+    # the dormant ranks are marked afresh at a full step and after the lists or the sleepers changed
+    mark = sleep_on and (full or prm[P_MARKED] == 0.0)
+    skip = sleep_on and not mark
     x, y, vx, vy, w, r = state[X], state[Y], state[VX], state[VY], state[W], state[R]
     invm, invi = state[INVM], state[INVI]
     fx, fy, tq = state[FX], state[FY], state[TQ]
@@ -101,7 +115,7 @@ def strip_pairs(t0, t1, colour, strip_start, state, alive, iw, pp_start, pp_j, p
         worst = 0.0
         base = U(pp_start[strip_start[sn]])
         touch = touching(strip_start[sn], strip_start[sn + 1], alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c,
-                         full)
+                         full, mark, skip)
         for c in range(U(touch)):
             code = pp_c[base + c]
             i = U(code >> 32)
@@ -456,6 +470,8 @@ def forces(stepping, state, alive, iw, strip_start, pp_start, pp_j, pp_s, pp_m, 
             diag[D_WHAT] = sacc[s, S_WHAT]
             if status == BAD_OVERLAP:
                 worst = max(worst, sacc[s, S_MAXOV])
+    if prm[P_SLEEP] > 0.0:
+        prm[P_MARKED] = 1.0         # every strip marked its dormant ranks, or they stood
     if prm[P_FULL] > 0.0:
         diag[D_FROZEN] = frozen     # what the steps until the next full one leave out (0 with sleep off)
         diag[D_ELASTIC] = elastic

@@ -17,7 +17,7 @@ NROWS = 13
  PREV,       # by particle: its index before the last build (they differ after a reordering)
  CROSS,      # by rank: the cell along its line
  CNT_P,      # by rank: listed pairs it owns
- CNT_W,      # by rank: listed wall features
+ CNT_W,      # by rank: listed wall features (during a list build); dormant or not between builds
  ID,         # by particle: its index in the input (outputs are given back in that order)
  CONTACTS,   # by particle: contacts at the last step
  NC_ACC,     # by particle: contacts being counted in the present step
@@ -35,11 +35,13 @@ SLEEPING, WAKING = -1, -2
 # sleeping grains (run.sleep, physics.sleep_rule): P_SLEEP 1 when on; P_VSLEEP2 and P_ASLEEP2 the squared
 # speed (m/s) and acceleration (m/s^2) a grain stays below to count a quiet step; P_SLEEPK the quiet
 # steps in a row before it sleeps, also the period of the full steps; P_FULL 1 when the present step
-# computes every contact (always, with sleep off); P_SINCE the steps since the last full step
+# computes every contact (always, with sleep off); P_SINCE the steps since the last full step;
+# P_MARKED 1 while iw[CNT_W] marks, by rank, the dormant ranks: a sleeper whose listed partners all sleep
+# (contacts.touching; stale after a list build, which counts wall features in that row, or a wake)
 (P_DT, P_KN, P_KT, P_C0, P_MU, P_MUR, P_ALPHA, P_GX, P_GY, P_SKIN, P_CELL, P_XMIN, P_YMIN, P_XMAX,
  P_YMAX, P_MAXOV, P_NOTENSION, P_ROTATION, P_EREF, P_ETOL, P_WCELL, P_WXMIN, P_WYMIN, P_EPSD, P_KRF,
- P_ETAR, P_MUB, P_SLEEP, P_VSLEEP2, P_ASLEEP2, P_SLEEPK, P_FULL, P_SINCE) = range(33)
-NPRM = 33
+ P_ETAR, P_MUB, P_SLEEP, P_VSLEEP2, P_ASLEEP2, P_SLEEPK, P_FULL, P_SINCE, P_MARKED) = range(34)
+NPRM = 34
 
 # slots of iprm (int64); I_NRANK .. I_AXIS are written by every list build; I_THREADS: how many
 # runs of strips a contact pass is cut into (the threads; the result does not depend on it)

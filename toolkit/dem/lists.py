@@ -14,7 +14,7 @@ from .jit import inline_kernel, kernel, parallel_kernel
 from .layout import (CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, INVM, D_NEED, D_NPAIRS, D_NWALL, D_REBUILDS, D_SORTS,
                      GROW_PAIRS, GROW_WALLS, ID, I_AXIS, I_NCX, I_NCY, I_NLINE, I_NRANK, I_NSEG, I_NSTRIP,
                      I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK, ORDER, PREV, SLEEP,
-                     P_CELL, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMIN, P_YMIN, R, RANK, X, X0, Y, Y0)
+                     P_CELL, P_MARKED, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMIN, P_YMIN, R, RANK, X, X0, Y, Y0)
 from .contacts import cut
 
 
@@ -423,6 +423,7 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
     copy_into(state[X], state[X0])
     copy_into(state[Y], state[Y0])
     diag[D_NEED] = 0.0
+    prm[P_MARKED] = 0.0      # iw[CNT_W] holds counts now, by new ranks: the dormant ranks are marked again
     diag[D_REBUILDS] += 1
     diag[D_NPAIRS] = npairs
     diag[D_NWALL] = nwall

@@ -273,6 +273,7 @@ class Simulation:
         self.diag[L.D_ASLEEP] = 0.0
         self.prm[L.P_FULL] = 1.0
         self.prm[L.P_SINCE] = 0.0
+        self.prm[L.P_MARKED] = 0.0     # no rank is dormant now
 
     def asleep(self) -> int:
         """Grains asleep now (0 without run.sleep)."""

@@ -1,0 +1,118 @@
+"""What sleeping grains buy on a whole run to rest: the reference with run.sleep off and on, from the
+same state, side by side.
+
+    python benchmarks/sleep_speedup.py [--sizes 6,18] [--rolling constant,epsd] [--threads 1] [--duration 4]
+
+The scene is throughput.py's and contact_cost.py's: a settled small column tiled k x k (N ~ 1.1e4 at
+k = 6, 9.7e4 at k = 18; a block of aspect ratio about 3), its tiles come down onto each other under the
+closed gate. From that one state both variants release the gate and run to rest (the rest rule every
+run uses, at most --duration s) through the reference's own run loop (frames every 0.05 s, the energy
+series, every guard). The two variants run **at the same time**, each in its own process on --threads
+threads, so what else the machine does slows both alike; on a 2-core machine, one thread each.
+
+Printed per size: each variant's wall time of the run loop, steps, steps to rest, the speed-up, the
+grains asleep at the end, the share of full steps (every contact computed), and for scale the run's
+front: the x below which 95 % of the mass lies (one packing, for scale, not a verdict; the verdicts over
+8 packings are docs/reference-dem.md's sleep sweep). The machine and its load are printed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT))
+
+OUT_EVERY = 0.05   # s between frames, as the templates write them
+
+
+def child(folder: str, sleep: str, threads: str, duration: str, rolling: str) -> None:
+    """One variant's whole run from the state in ``folder``; prints its record as JSON."""
+    import os
+
+    os.environ["RUNOUT_THREADS"] = threads
+    from toolkit import metrics, physics, results
+    from toolkit import scene as scene_mod
+    from toolkit.dem.solver import Simulation
+    from toolkit.engines.base import RunWriter
+    from toolkit.engines.ref import run_simulation
+    from toolkit.particles import Particles
+
+    folder = Path(folder)
+    sc = scene_mod.load(folder / f"scene-{rolling}.toml")
+    raw = {k: dict(v) if isinstance(v, dict) else v for k, v in sc.raw.items()}
+    raw["run"] = {**raw.get("run", {}), "duration": float(duration), "output_interval": OUT_EVERY,
+                  "sleep": sleep == "on"}
+    sc = scene_mod.from_dict(raw, folder / f"scene-{rolling}.toml")
+    a = np.load(folder / "grains.npz")
+    parts = Particles(a["x"], a["y"], a["r"], a["vx"], a["vy"], a["w"])
+    out = folder / f"run-{rolling}-{sleep}"
+    sim = Simulation(sc, parts, threads=int(threads))
+    t0 = time.perf_counter()
+    info = run_simulation(sc, parts, RunWriter(out, sc, "ref", "bench", 1), progress=False, sim=sim)
+    wall = time.perf_counter() - t0
+    p = results.read(out).final
+    q95 = float(metrics.mass_quantile(p.x, physics.mass(sc, p.r), 0.95))
+    print(json.dumps({"sleep": sleep, "n": sim.n, "wall": wall, "loop": info["wall_seconds"], "steps": info["steps"],
+                      "stop": info["stop"], "t": info["simulated_time"], "sleep_record": info.get("sleep"),
+                      "front_q95": q95}))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="6,18", help="tiles across, k (N ~ 300 k^2; default 6,18)")
+    ap.add_argument("--threads", default="1", help="threads of each variant (default 1: two variants, two cores)")
+    ap.add_argument("--duration", default="4", help="run.duration (s): the runs stop at rest before it")
+    ap.add_argument("--rolling", default="constant,epsd",
+                    help="rolling laws (default both: the constant torque has no static regime, the spring has)")
+    ap.add_argument("--child", nargs=5, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        return child(*args.child)
+    from contact_cost import scene_folder
+    from throughput import load, machine
+
+    print(f"machine: {machine()}")
+    print(f"at start: {load()}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in (int(s) for s in args.sizes.split(",")):
+            folder = Path(tmp) / f"k{k}"
+            folder.mkdir()
+            n = scene_folder(folder, k)
+            for rolling in args.rolling.split(","):
+                one(folder, n, rolling, args, tmp)
+    print(f"at end: {load()}")
+
+
+def one(folder, n, rolling, args, tmp):
+    """Sleep off and on, at the same time, from the state in ``folder``; their lines printed."""
+    procs = {v: subprocess.Popen([sys.executable, __file__, "--child", str(folder), v, args.threads,
+                                  args.duration, rolling], stdout=subprocess.PIPE, text=True, cwd=tmp)
+             for v in ("off", "on")}
+    rec = {}
+    for v, proc in procs.items():
+        out, _ = proc.communicate()
+        if proc.returncode:
+            raise SystemExit(f"the sleep-{v} run failed (exit {proc.returncode})")
+        rec[v] = json.loads(out.strip().splitlines()[-1])
+    off, on = rec["off"], rec["on"]
+    sl = on["sleep_record"] or {}
+    print(f"N = {n}, rolling {rolling}: sleep off {off['loop']:.1f} s ({off['steps']} steps, {off['stop']} at {off['t']:.3g} s), "
+          f"on {on['loop']:.1f} s ({on['steps']} steps, {on['stop']} at {on['t']:.3g} s): "
+          f"speed-up {off['loop'] / on['loop']:.2f}x (target >= 3 at 10^5)", flush=True)
+    print(f"  sleep on: {sl.get('full_steps')} full steps of {sl.get('of_steps')}, "
+          f"{sl.get('asleep_at_end')} of {n} grains asleep at the end; front_q95 {off['front_q95']:.4g} m off, "
+          f"{on['front_q95']:.4g} m on (one packing: scale, not a verdict)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
