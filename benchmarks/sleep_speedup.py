@@ -10,6 +10,9 @@ run uses, at most --duration s) through the reference's own run loop (frames eve
 series, every guard). The two variants run **at the same time**, each in its own process on --threads
 threads, so what else the machine does slows both alike; on a 2-core machine, one thread each.
 
+Then, from that state, the pile brought to rest with sleep on: the cost of one step asleep and, all
+grains woken, awake (one after the other, in one process).
+
 Printed per size: each variant's wall time of the run loop, steps, steps to rest, the speed-up, the
 grains asleep at the end, the share of full steps (every contact computed), and for scale the run's
 front: the x below which 95 % of the mass lies (one packing, for scale, not a verdict; the verdicts over
@@ -33,6 +36,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
 OUT_EVERY = 0.05   # s between frames, as the templates write them
+REST_STEPS = 3000  # steps timed on the pile at rest
 
 
 def child(folder: str, sleep: str, threads: str, duration: str, rolling: str) -> None:
@@ -67,6 +71,50 @@ def child(folder: str, sleep: str, threads: str, duration: str, rolling: str) ->
                       "front_q95": q95}))
 
 
+def resting(folder: str, threads: str, rolling: str) -> None:
+    """The cost of a step once the pile has come to rest: sleep on from the released state until no more
+    grains fall asleep (or 3e5 steps), then REST_STEPS steps timed with sleep on and, from the same state
+    with every grain woken, with sleep off; prints the record as JSON."""
+    import os
+
+    os.environ["RUNOUT_THREADS"] = threads
+    from toolkit import scene as scene_mod
+    from toolkit.dem import layout as L
+    from toolkit.dem.solver import Simulation
+    from toolkit.particles import Particles
+
+    folder = Path(folder)
+    sc = scene_mod.load(folder / f"scene-{rolling}.toml")
+    a = np.load(folder / "grains.npz")
+    parts = Particles(a["x"], a["y"], a["r"], a["vx"], a["vy"], a["w"])
+    sim = Simulation(sc, parts, threads=int(threads), sleep=True)
+    sim.release()
+    sim.step(1)
+    before = -1
+    while sim.steps < 300_000:
+        sim.step(10_000)
+        if sim.asleep() == before and sim.asleep() > 0:
+            break
+        before = sim.asleep()
+    snap = sim.snapshot()
+    out = {"n": sim.n, "steps": sim.steps, "asleep": sim.asleep()}
+    for sleep in (True, False):
+        b = Simulation(sc, parts, threads=int(threads), sleep=sleep)
+        b.restore(snap)
+        if not sleep:
+            b.prm[L.P_SLEEP] = 0.0
+            b.prm[L.P_FULL] = 1.0
+            b.iw[L.SLEEP][:b.n] = 0
+        b.step(100)
+        t0 = time.perf_counter()
+        b.step(REST_STEPS)
+        out["us_" + ("on" if sleep else "off")] = (time.perf_counter() - t0) / REST_STEPS * 1e6
+        if sleep:
+            nrank = int(b.iprm[L.I_NRANK])
+            out["dormant"] = int(np.count_nonzero(b.iw[L.CNT_W][:nrank] == 1)) if b.prm[L.P_MARKED] else None
+    print(json.dumps(out))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="6,18", help="tiles across, k (N ~ 300 k^2; default 6,18)")
@@ -77,7 +125,7 @@ def main(argv=None):
     ap.add_argument("--child", nargs=5, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        return child(*args.child)
+        return resting(args.child[0], args.child[2], args.child[4]) if args.child[1] == "rest" else child(*args.child)
     from contact_cost import scene_folder
     from throughput import load, machine
 
@@ -112,6 +160,13 @@ def one(folder, n, rolling, args, tmp):
     print(f"  sleep on: {sl.get('full_steps')} full steps of {sl.get('of_steps')}, "
           f"{sl.get('asleep_at_end')} of {n} grains asleep at the end; front_q95 {off['front_q95']:.4g} m off, "
           f"{on['front_q95']:.4g} m on (one packing: scale, not a verdict)", flush=True)
+    rest = subprocess.run([sys.executable, __file__, "--child", str(folder), "rest", args.threads, args.duration,
+                           rolling], capture_output=True, text=True, cwd=tmp, check=True).stdout
+    r = json.loads(rest.strip().splitlines()[-1])
+    dormant = "" if r["dormant"] is None else f", {r['dormant']} ranks passed over whole"
+    print(f"  at rest ({r['steps']} steps in, {r['asleep']} of {r['n']} asleep{dormant}): {r['us_on']:.0f} us a step "
+          f"asleep against {r['us_off']:.0f} us awake ({r['us_off'] / r['us_on']:.2f}x), {args.threads} thread(s), "
+          "one after the other", flush=True)
 
 
 if __name__ == "__main__":
