@@ -72,8 +72,8 @@ def child(folder: str, sleep: str, threads: str, duration: str, rolling: str) ->
 
 
 def resting(folder: str, threads: str, rolling: str) -> None:
-    """The cost of a step once the pile has come to rest: sleep on from the released state until no more
-    grains fall asleep (or 3e5 steps), then REST_STEPS steps timed with sleep on and, from the same state
+    """The cost of a step once the pile has come to rest: sleep on from the released state until its
+    kinetic energy is a 1e-5th of its peak and no more grains fall asleep (or 4e5 steps), then REST_STEPS steps timed with sleep on and, from the same state
     with every grain woken, with sleep off; prints the record as JSON."""
     import os
 
@@ -90,10 +90,12 @@ def resting(folder: str, threads: str, rolling: str) -> None:
     sim = Simulation(sc, parts, threads=int(threads), sleep=True)
     sim.release()
     sim.step(1)
-    before = -1
-    while sim.steps < 300_000:
+    before, peak = -1, 0.0
+    while sim.steps < 400_000:
         sim.step(10_000)
-        if sim.asleep() == before and sim.asleep() > 0:
+        peak = max(peak, sim.kinetic_energy())
+        # come down (its kinetic energy a 1e-5th of its peak), and no grain fell asleep in the last window
+        if sim.kinetic_energy() < 1e-5 * peak and sim.asleep() == before:
             break
         before = sim.asleep()
     snap = sim.snapshot()
