@@ -73,8 +73,9 @@ def child(folder: str, sleep: str, threads: str, duration: str, rolling: str) ->
 
 def resting(folder: str, threads: str, rolling: str) -> None:
     """The cost of a step once the pile has come to rest: sleep on from the released state until its
-    kinetic energy is a 1e-5th of its peak and no more grains fall asleep (or 4e5 steps), then REST_STEPS steps timed with sleep on and, from the same state
-    with every grain woken, with sleep off; prints the record as JSON."""
+    kinetic energy is a 1e-5th of its peak and no more grains fall asleep (or 4e5 steps), then
+    REST_STEPS steps timed with sleep on and, from the same state with every grain woken, with sleep
+    off; prints the record as JSON."""
     import os
 
     os.environ["RUNOUT_THREADS"] = threads
