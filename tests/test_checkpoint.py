@@ -4,6 +4,7 @@ a checkpoint runout did not write under this account, or of another scene, packi
 by name (its integers index the kernels' memory unchecked); a run that ended is kept, not rerun."""
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -127,6 +128,9 @@ def test_a_state_of_another_shape_is_refused_by_name(tmp_path):
         Simulation(sc, parts, threads=1).restore(snap)
 
 
+NAMES = Simulation.SNAPSHOT + ("steps",)
+
+
 def _written(tmp_path):
     """A checkpoint of the small column's state and the Checkpoints that wrote it."""
     sc = small_column(tmp_path / "col", 1)
@@ -138,41 +142,79 @@ def _written(tmp_path):
     return sc, parts, keeper
 
 
+def _rewritten(path: Path, change=None, compression=zipfile.ZIP_STORED):
+    """The archive at ``path`` written again member by member (``change``: {member: new bytes}), its MAC
+    member kept as it was."""
+    with zipfile.ZipFile(path) as zf:
+        members = [(i.filename, zf.read(i)) for i in zf.infolist()]
+    with zipfile.ZipFile(path, "w", compression=compression) as zf:
+        for name, data in members:
+            zf.writestr(name, (change or {}).get(name, data))
+
+
 def test_a_checkpoint_written_under_another_account_is_refused(tmp_path, monkeypatch):
     # the kernels trust its integers as indices: only a checkpoint whose MAC verifies under this
     # user's key is read
     sc, parts, keeper = _written(tmp_path)
-    assert keeper.read()[1]["step"] == 0
+    assert keeper.read(NAMES)[1]["step"] == 0
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "someone-else"))
     with pytest.raises(checkpoint.CheckpointError, match="MAC does not verify"):
-        keeper.read()
+        keeper.read(NAMES)
 
 
-def test_an_edited_checkpoint_is_refused(tmp_path):
+def test_an_edited_checkpoint_is_refused_before_numpy_reads_it(tmp_path):
+    # an index far outside the arrays, or a header claiming an array of 2^60 items: the MAC is checked
+    # on the stored bytes before any member is parsed
     sc, parts, keeper = _written(tmp_path)
-    with np.load(keeper.path) as z:
-        body = {k: z[k] for k in z.files}
-    body["pp_j"] = body["pp_j"].copy()
-    body["pp_j"][0] = 2**30               # an index far outside the arrays
-    with open(keeper.path, "wb") as fh:
-        np.savez(fh, **body)
+    with zipfile.ZipFile(keeper.path) as zf:
+        raw = bytearray(zf.read("pp_j.npy"))
+    raw[-4:] = (2**30).to_bytes(4, "little")
+    _rewritten(keeper.path, {"pp_j.npy": bytes(raw)})
     with pytest.raises(checkpoint.CheckpointError, match="MAC does not verify"):
-        keeper.read()
+        keeper.read(NAMES)
+    header = np.lib.format.header_data_from_array_1_0(np.zeros(3))
+    header["shape"] = (2**60,)
+    fake = io.BytesIO()
+    np.lib.format.write_array_header_1_0(fake, header)
+    _rewritten(keeper.path, {"state.npy": fake.getvalue()})
+    with pytest.raises(checkpoint.CheckpointError, match="MAC does not verify"):
+        keeper.read(NAMES)
 
 
-def test_a_compressed_checkpoint_is_refused_before_it_is_inflated(tmp_path):
+def test_a_compressed_or_foreign_archive_is_refused_before_it_is_inflated(tmp_path):
     # a stored archive's members are no larger than the file; a deflated one could be
     sc, parts, keeper = _written(tmp_path)
-    with np.load(keeper.path) as z:
-        body = {k: z[k] for k in z.files}
-    with open(keeper.path, "wb") as fh:
-        np.savez_compressed(fh, **body)
+    _rewritten(keeper.path, compression=zipfile.ZIP_DEFLATED)
     with pytest.raises(checkpoint.CheckpointError, match="compressed"):
-        keeper.read()
+        keeper.read(NAMES)
+    _written(tmp_path)
+    with zipfile.ZipFile(keeper.path, "a") as zf:
+        zf.writestr("extra.npy", b"x")
+    with pytest.raises(checkpoint.CheckpointError, match="members are not"):
+        keeper.read(NAMES)
     keeper.path.write_bytes(b"not a zip")
     with pytest.raises(checkpoint.CheckpointError, match="not a checkpoint runout wrote"):
-        keeper.read()
-    assert zipfile.is_zipfile(keeper.path) is False
+        keeper.read(NAMES)
+    keeper.path.unlink()
+    os.mkfifo(keeper.path)                  # read without blocking: refused, not waited on
+    with pytest.raises(checkpoint.CheckpointError, match="not a regular file"):
+        keeper.read(NAMES)
+
+
+def test_a_key_that_others_may_read_or_cut_short_is_refused_by_name(tmp_path):
+    _written(tmp_path)
+    key = checkpoint.key_path()
+    key.chmod(0o644)
+    with pytest.raises(checkpoint.CheckpointError, match="chmod 600"):
+        checkpoint.verify(tmp_path / checkpoint.NAME, {}, NAMES)
+    key.chmod(0o600)
+    data = key.read_bytes()
+    key.write_bytes(data[:5])
+    try:
+        with pytest.raises(checkpoint.CheckpointError, match="cut short"):
+            checkpoint.verify(tmp_path / checkpoint.NAME, {}, NAMES)
+    finally:
+        key.write_bytes(data)
 
 
 @pytest.mark.parametrize("change, words", [
@@ -183,7 +225,7 @@ def test_a_checkpoint_of_another_scene_packing_seed_or_code_is_refused(tmp_path,
     sc, parts, keeper = _written(tmp_path)
     keeper.identity = {**keeper.identity, **change}
     with pytest.raises(checkpoint.CheckpointError, match=words):
-        keeper.read()
+        keeper.read(NAMES)
 
 
 def test_the_rest_watch_goes_on_from_its_state(tmp_path):
@@ -234,3 +276,50 @@ def test_ctrl_c_of_runs_in_parallel_leaves_each_a_checkpoint_and_no_process(tmp_
     for s in (1, 2):
         _, never_stopped = small_column_run("ref", s)
         _same_run(never_stopped, out / f"seed-{s}")
+
+
+def test_a_checkpoint_of_other_code_is_not_resumed_and_the_run_starts_over_saying_so(tmp_path, capsys, monkeypatch):
+    # --resume goes on with what it can: a checkpoint it cannot continue is said, and the run starts
+    # from t = 0 (the run's files stand until then)
+    sc = small_column(tmp_path / "col", 1)
+    out = tmp_path / "run"
+    real = checkpoint.code_hash
+    monkeypatch.setattr(checkpoint, "code_hash", lambda: "0" * 64)
+    _, parts, _ = _written(tmp_path)
+    out.mkdir()
+    assert cli_main(["run", str(sc.path), "-o", str(out), "--no-progress"]) == 0
+    (out / "result.json").unlink()                                   # as if a run of other code was killed
+    (tmp_path / checkpoint.NAME).rename(out / checkpoint.NAME)        # and left its checkpoint
+    monkeypatch.setattr(checkpoint, "code_hash", real)
+    assert cli_main(["run", str(sc.path), "-o", str(out), "--no-progress", "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "another version of runout" in err and "the run starts from t = 0" in err
+    _, never_stopped = small_column_run("ref", 1)
+    assert (out / "final.csv").read_bytes() == (never_stopped / "final.csv").read_bytes()
+
+
+def test_a_checkpoint_that_cannot_be_written_is_said_and_the_run_goes_on(tmp_path, capsys, monkeypatch):
+    # a full disk at a timed checkpoint costs the checkpoint, not the run
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(checkpoint, "write", full)
+    sc = small_column(tmp_path / "col", 1)
+    info = engines.simulate("ref", sc, tmp_path / "run", progress=False, checkpoint=1e-6)
+    assert info["status"] == "ok"
+    err = capsys.readouterr().err
+    assert err.count("could not be written") == 1 and "the run goes on" in err
+
+
+def test_a_killed_writers_temporary_checkpoint_is_removed_by_the_next_run(tmp_path):
+    sc = small_column(tmp_path / "col", 1)
+    out = tmp_path / "run"
+    engines.simulate("ref", sc, out, progress=False)
+    part = out / ".checkpoint.npz.k1ll3d_x.part"
+    part.write_bytes(b"half")
+    mine = out / "notes.checkpoint.npz.txt"
+    mine.write_text("a user's file")
+    engines.simulate("ref", sc, out, progress=False, use_nonempty=True)
+    assert not part.exists() and mine.exists()

@@ -48,6 +48,9 @@ MAX_MANIFEST_BYTES = 64 << 20
 MAX_SEALED_BYTES = 1 << 30       # a sealed file larger than this is never hashed, so never removed
 # the manifest's temporary name while _save writes it: left behind by a run killed in that instant
 _MANIFEST_PART = re.compile(re.escape(MANIFEST) + r"\.\d+\.\d+\.part")
+# toolkit.fileio's temporary name of a file it writes (mkstemp: a dot, the name, 8 characters, .part):
+# left behind by a run killed while writing it (a checkpoint of a large run takes seconds)
+_ATOMIC_PART = re.compile(r"\.(?P<name>[^/]+)\.[a-z0-9_]{8}\.part(\.[A-Za-z0-9]+)?")
 
 _active: list["RunFolder"] = []      # open folders, innermost last (a sweep's runs sit inside the sweep)
 _guard = threading.Lock()
@@ -93,8 +96,10 @@ class RunFolder:
             raise FolderError(f"{p}: the {self.what} is not writable")
         self._lock()
         try:
-            for c in p.iterdir():        # the lock is ours: a manifest's temporary file here is a killed run's
-                if _MANIFEST_PART.fullmatch(c.name) and c.is_file() and not c.is_symlink():
+            for c in p.iterdir():        # the lock is ours: a temporary file here is a killed run's
+                part = _ATOMIC_PART.fullmatch(c.name)
+                killed = _MANIFEST_PART.fullmatch(c.name) or (part is not None and matches(part["name"], self.writes))
+                if killed and c.is_file() and not c.is_symlink():
                     with contextlib.suppress(OSError):
                         c.unlink()
             manifest = self._read_manifest()

@@ -4,12 +4,14 @@ Every pool of runout (sweeps, multi-packing runs, calibrations, settling) is mad
 server (this process may have started OpenMP's threads, and GNU OpenMP does not survive a fork), and
 each worker watches the runout that started it. A worker whose runout is gone (SIGKILL, a crashed node
 daemon, a closed terminal) is sent SIGTERM at once, stopping its run the way a user's Ctrl-C does (its
-engine's watchdog stops the engine), and exits 2 s later whatever it was doing, so it never takes a new
-run from the pool's queue; nor does a worker whose run a signal stopped. On Linux the kernel also sends
-SIGTERM when the worker's own parent (the fork server) dies (PR_SET_PDEATHSIG).
+engine's watchdog stops the engine), and exits 2 s later whatever it was doing (later only to finish
+a checkpoint it is writing), so it never takes a new run from the pool's queue; nor does a worker
+whose run a signal stopped. On Linux the kernel also sends SIGTERM when the worker's own parent (the
+fork server) dies (PR_SET_PDEATHSIG).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import threading
@@ -17,9 +19,10 @@ import time
 
 WATCH_PERIOD = 0.25   # s between two looks at the parent
 GRACE = 2.0           # s a worker has to record its interrupted run before it exits
+HOLD_MAX = 600.0      # s more it may take to finish writing a checkpoint it has begun
 
 
-_PARENT = {"pid": None, "gone": False}
+_PARENT: dict = {"pid": None, "gone": False, "holding": 0}
 
 
 def pool(max_workers: int, initializer=None, initargs=()):
@@ -71,7 +74,21 @@ def _watch(parent: int):
     _PARENT["gone"] = True
     os.kill(os.getpid(), signal.SIGTERM)
     time.sleep(GRACE)
+    t0 = time.monotonic()
+    while _PARENT.get("holding", 0) > 0 and time.monotonic() - t0 < HOLD_MAX:
+        time.sleep(WATCH_PERIOD)     # a checkpoint being written is finished first (toolkit.checkpoint)
     os._exit(1)
+
+
+@contextlib.contextmanager
+def holding():
+    """While a worker writes what its run continues from (a checkpoint), its exit after its parent has gone
+    waits for it (at most HOLD_MAX s beyond GRACE)."""
+    _PARENT["holding"] = _PARENT.get("holding", 0) + 1
+    try:
+        yield
+    finally:
+        _PARENT["holding"] -= 1
 
 
 def alive(pid: object) -> bool:

@@ -136,7 +136,7 @@ def main(args):
 
     size = s["estimate"].memory.get("particles and contacts", 0) / 2**20
     print(f"checkpoints (reference): every {CHECKPOINT_EVERY:g} s of wall time (--checkpoint) and when runout is "
-          f"stopped, at most {size:.3g} MiB each, in the run folder; `runout run --resume` continues from one")
+          f"stopped, about {size:.3g} MiB each, in the run folder; `runout run --resume` continues from one")
     for w in s["warnings"][len(sc.warnings):] + overshoots:
         print(f"warning: {w}")
     for r in s["refusals"]:

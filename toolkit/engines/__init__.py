@@ -95,15 +95,14 @@ def check_options(name: str, options: dict) -> dict:
     for key in ("np", "threads"):
         if key in out and (not isinstance(out[key], int) or out[key] < 1):
             raise RunoutError(f"--{key} {out[key]!r}: must be a whole number >= 1")
+    import math
+
     if "timeout" in out:
-        import math
 
         t = out["timeout"]
         if not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
             raise RunoutError(f"--timeout {t!r}: must be a finite number of seconds > 0")
     if "checkpoint" in out:
-        import math
-
         t = out["checkpoint"]
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
             raise RunoutError(f"--checkpoint {t!r}: must be a finite number of seconds >= 0 (0: no checkpoints)")
@@ -151,16 +150,13 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
     if refused:
         raise EngineError(f"{scene.label}: {refused}")
     seed = scene.packing.seed if seed is None else seed
-    how = _resumable(engine, scene, seed, Path(out_dir), options) if resume else "start"
+    how = _resumable(engine, scene, seed, Path(out_dir), options, resume) if resume else "start"
     if how == "kept":
         from .. import results
 
         return {**results.read(out_dir).info, "kept": True}
     with RunFolder(out_dir, run_files(), allow_foreign=use_nonempty, what="run folder",
                    keep=how == "checkpoint") as folder:
-        if how == "checkpoint":
-            for rel in ("result.json", "final.csv"):     # never standing beside a run going on
-                folder.discard(rel)
         particles = packing.initial(scene, seed, progress=progress)
         out = Path(out_dir)
         geometry = build(scene)
@@ -184,12 +180,17 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
         return engine.run(scene, particles, out, seed, progress=progress, folder=folder, **more, **options)
 
 
-def _resumable(engine, scene, seed: int, out: Path, options: dict) -> str:
-    """How ``runout run --resume`` takes the run folder ``out``: "kept" (a run of this scene, seed,
-    engine and model ended there, ok or unstable), "checkpoint" (one was interrupted and left a
-    checkpoint this engine continues from) or "start"."""
-    from .. import checkpoint, results
+def _resumable(engine, scene, seed: int, out: Path, options: dict, resume) -> str:
+    """How ``runout run --resume`` (``resume`` True) takes the run folder ``out``: "kept" (a run of this
+    scene, seed, engine and model ended there, ok or unstable), "checkpoint" (one was interrupted and
+    left a checkpoint this engine continues from) or "start". ``resume = "checkpoint"`` (a sweep's task,
+    whose own record says whether it ended): only the checkpoint is looked for. A checkpoint that cannot
+    be resumed (another scene, code or account) is said, and the run starts over."""
+    from .. import results
     from ..errors import RunoutError
+
+    if resume == "checkpoint":
+        return "checkpoint" if engine.resumes and _checkpoint_ok(engine, scene, seed, out) else "start"
 
     try:
         info = results.read(out).info
@@ -200,9 +201,25 @@ def _resumable(engine, scene, seed: int, out: Path, options: dict) -> str:
             and all(info.get(k) == v for k, v in (engine.run_fields(options) if hasattr(engine, "run_fields") else {}).items()))
     if ours and info is not None and info.get("status") in ("ok", "unstable"):
         return "kept"
-    if engine.resumes and (out / checkpoint.NAME).is_file() and not (out / checkpoint.NAME).is_symlink():
+    if engine.resumes and _checkpoint_ok(engine, scene, seed, out):
         return "checkpoint"
     return "start"
+
+
+def _checkpoint_ok(engine, scene, seed: int, out: Path) -> bool:
+    """Whether ``out`` holds a checkpoint ``engine`` continues (its MAC, scene, seed and code checked);
+    why not said on stderr when there is one."""
+    import sys
+
+    from .. import checkpoint
+
+    path = out / checkpoint.NAME
+    if not (path.exists() or path.is_symlink()):
+        return False
+    why = engine.resume_problem(scene, seed, path)
+    if why:
+        print(f"note: {why}: not resumed, the run starts from t = 0", file=sys.stderr, flush=True)
+    return why is None
 
 
 def emit(name: str, scene, case_dir, seed: int | None = None, progress: bool = True,

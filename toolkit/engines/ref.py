@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .. import __version__, checkpoint, physics
+from .. import __version__, checkpoint, physics, workers
 from ..errors import EngineError
 from ..fileio import atomic_write_text
 from ..particles import write_csv
@@ -31,8 +32,9 @@ class Reference(Engine):
     options = ("threads", "checkpoint")
     option_specs = (RunOption("checkpoint", "--checkpoint", "interval",
                               f"wall seconds between the reference's checkpoints (OUT/checkpoint.npz; default "
-                              f"{CHECKPOINT_EVERY:g}, 0: none), from which `runout run --resume` continues an interrupted "
-                              "run bit for bit; one is also written when runout is stopped (Ctrl-C, SIGTERM, SIGHUP)"),)
+                              f"{CHECKPOINT_EVERY:g}; 0: only when stopped), from which `runout run --resume` continues an "
+                              "interrupted run bit for bit; one is also written when runout is stopped (Ctrl-C, SIGTERM, "
+                              "SIGHUP)"),)
     rough_base = True
     resumes = True
     # the scene as the run read it (its packing file beside it, under its own name too: sealed, see _inputs)
@@ -45,20 +47,36 @@ class Reference(Engine):
         raise EngineError("the reference DEM runs in-process and has no input files; "
                           "use `runout run SCENE --engine ref`")
 
+    def resume_problem(self, scene, seed: int, path: Path) -> str | None:
+        """Why the checkpoint at ``path`` cannot continue this scene's run of ``seed`` (its MAC, members,
+        scene, seed, code), or None; its initial packing is checked when it is read."""
+        from ..dem.solver import Simulation
+
+        try:
+            checkpoint.verify(path, Checkpoints.expected(scene, seed), Simulation.SNAPSHOT + ("steps",))
+        except checkpoint.CheckpointError as exc:
+            return str(exc)
+        return None
+
     def run(self, scene, particles, out_dir, seed, progress=True, folder=None, resume: bool = False,
             **options) -> dict:
         """``resume``: continue from OUT/checkpoint.npz (refused by name unless this run wrote it)."""
-        out = Path(out_dir)
-        _inputs(scene, particles, out, seed, folder)
         from ..dem.solver import Simulation
 
-        sim = Simulation(scene, particles, threads=options.get("threads"))
-        writer = RunWriter(out, scene, self.name, self.version(), seed)
-        writer.watch_enclosure(particles, sim.geometry)
+        out = Path(out_dir)
         every = options.get("checkpoint")
         keeper = Checkpoints(out / checkpoint.NAME, scene, particles, seed,
                              CHECKPOINT_EVERY if every is None else float(every))
-        return run_simulation(scene, particles, writer, progress, sim=sim, checkpoints=keeper, resume=resume)
+        # read (and refused by name) before anything of the folder changes
+        saved = keeper.read(Simulation.SNAPSHOT + ("steps",)) if resume else None
+        if saved is not None and folder is not None:
+            for rel in ("result.json", "final.csv"):     # never standing beside a run going on
+                folder.discard(rel)
+        _inputs(scene, particles, out, seed, folder)
+        sim = Simulation(scene, particles, threads=options.get("threads"))
+        writer = RunWriter(out, scene, self.name, self.version(), seed)
+        writer.watch_enclosure(particles, sim.geometry)
+        return run_simulation(scene, particles, writer, progress, sim=sim, checkpoints=keeper, resume=saved)
 
 
 class Checkpoints:
@@ -68,11 +86,15 @@ class Checkpoints:
     def __init__(self, path: Path, scene, particles, seed: int, every: float):
         self.path = Path(path)
         self.every = every              # wall seconds; 0: only when stopped by a signal
-        self.identity = {"engine": "ref", "scene_sha256": scene.sha256,
-                         "initial_sha256": checkpoint.initial_sha256(particles), "seed": int(seed),
-                         "code": checkpoint.code_hash()}
+        self.identity = {**self.expected(scene, seed), "initial_sha256": checkpoint.initial_sha256(particles)}
         self.last = time.perf_counter()
-        self.at_step: int | None = None       # the step of the last checkpoint this process wrote
+        self.at_step: int | None = None       # the step of the checkpoint on disk now (written or resumed from)
+        self.failed: str | None = None        # why the last timed checkpoint could not be written
+
+    @staticmethod
+    def expected(scene, seed: int) -> dict:
+        """What a checkpoint of this scene's run of ``seed`` must say of itself, but its initial packing."""
+        return {"engine": "ref", "scene_sha256": scene.sha256, "seed": int(seed), "code": checkpoint.code_hash()}
 
     def due(self) -> bool:
         return self.every > 0 and time.perf_counter() - self.last >= self.every
@@ -80,12 +102,26 @@ class Checkpoints:
     def write(self, sim, loop: "LoopState", writer: RunWriter, wall: float):
         meta = {"format": checkpoint.FORMAT, **self.identity, "step": sim.steps, "t": sim.t, **loop.record(wall),
                 "frames": [[t, name] for t, name in writer.frame_entries()]}
-        checkpoint.write(self.path, sim.snapshot(copy=False), meta)
+        with workers.holding():         # a worker whose parent has gone finishes this first
+            checkpoint.write(self.path, sim.snapshot(copy=False), meta)
         self.last = time.perf_counter()
         self.at_step = sim.steps
 
-    def read(self):
-        return checkpoint.read(self.path, self.identity)
+    def timed(self, sim, loop: "LoopState", writer: RunWriter, wall: float):
+        """A checkpoint on the clock: one that cannot be written (a full disk) is said once, and the run goes
+        on (the one before stays, whole)."""
+        try:
+            self.write(sim, loop, writer, wall)
+            self.failed = None
+        except OSError as exc:
+            if self.failed is None:
+                print(f"note: {self.path}: the checkpoint at step {sim.steps} could not be written "
+                      f"({exc.strerror or exc}); the run goes on", file=sys.stderr, flush=True)
+            self.failed = str(exc.strerror or exc)
+            self.last = time.perf_counter()
+
+    def read(self, names: tuple):
+        return checkpoint.read(self.path, self.identity, names)
 
     def discard(self):
         """A finished run needs no checkpoint: removed (it is this run's file)."""
@@ -150,11 +186,12 @@ def _inputs(scene, particles, out_dir: Path, seed: int, folder=None):
 
 
 def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None, checkpoints=None,
-                   resume: bool = False) -> dict:
+                   resume=None) -> dict:
     """Release, step to rest or to run.duration with the frames, guards and stop rule every engine uses;
     write the result through ``writer``; return result.json's dict. ``sim``: a Simulation of these
     particles to use (to look at its state afterwards). ``checkpoints``: where and how often to write a
-    checkpoint (:class:`Checkpoints`; None: never); ``resume``: continue from the one there."""
+    checkpoint (:class:`Checkpoints`; None: never); ``resume``: the (arrays, meta) of the checkpoint read
+    there to continue from (None: from the start)."""
     from ..dem import layout as L
     from ..dem.solver import Simulation
     from ..progress import Progress
@@ -163,7 +200,7 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None,
     writer.info.update(n_particles=sim.n, dt=sim.dt, dt_crit=sim.dt_crit, differences=[], threads=sim.threads)
     plan = physics.schedule(scene, float(particles.r.min()))
     watch = physics.RestWatch(physics.rest_rule(scene, sim.r_min, sim.r_max, plan))
-    loop = _resumed(sim, watch, writer, checkpoints) if resume else None
+    loop = _resumed(sim, watch, writer, checkpoints, resume) if resume is not None else None
     bar = Progress(plan.total * sim.dt, "ref", enabled=progress)
     t0 = time.perf_counter()
 
@@ -174,25 +211,27 @@ def run_simulation(scene, particles, writer: RunWriter, progress=None, sim=None,
     if loop is None:
         sim.release()
     clock = _Clock(t0, sim.steps, 0.0 if loop is None else loop.wall_before)
-    signals = _Deferred()
-    with signals:           # around the handlers too: a signal noted is acted on once result.json is written
-        status, stop, message, loop = _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
+    # around the result too: a signal noted is acted on once result.json is written
+    with _Deferred() as signals:
+        status, stop, message, loop = _outcome(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
                                                signals)
-    loop = loop if loop is not None else (clock.loop or LoopState(0, False))
-    wall = clock.wall()
-    final = sim.particles()
-    info = writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
-                         wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
-                         lost=sim.lost, energy={"t": loop.series_t, "kinetic": loop.series_ke},
-                         rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
-                         **({"resumed": loop.resumed} if loop.resumed else {}),
-                         **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
-    if checkpoints is not None:
-        checkpoints.discard()
+        loop = loop if loop is not None else (clock.loop or LoopState(0, False))
+        wall = clock.wall()
+        final = sim.particles()
+        info = writer.finish(status, stop, message, final=final, steps=sim.steps, simulated_time=sim.t,
+                             wall_seconds=wall, particle_steps_per_second=sim.steps * sim.n / max(wall, 1e-12),
+                             lost=sim.lost, energy={"t": loop.series_t, "kinetic": loop.series_ke},
+                             rebuilds=int(sim.diag[L.D_REBUILDS]), thread_choice=sim.thread_choice(),
+                             **({"resumed": loop.resumed} if loop.resumed else {}),
+                             **({"sleep": sim.sleep_summary()} if sim.sleep_rule is not None else {}))
+        if checkpoints is not None:
+            checkpoints.discard()
+        if signals.pending:      # it came as the run ended: the run is whole, and the command stops
+            raise Interrupted(signals.pending)
     return info
 
 
-def _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints, signals):
+def _outcome(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints, signals):
     """_loop, with an unstable run turned into its outcome and an interrupted one recorded (and raised
     on): (status, stop, message, loop state)."""
     from ..dem.solver import Unstable
@@ -203,15 +242,15 @@ def _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoin
         return "unstable", "unstable", str(exc), None
     except (KeyboardInterrupt, Interrupted) as exc:
         why = str(exc) if isinstance(exc, Interrupted) else "SIGINT"
-        kept = ""
+        where = ""
         if checkpoints is not None and checkpoints.at_step is not None:
-            kept = (f"; its state at step {checkpoints.at_step} is in {checkpoints.path.name}: the same `runout run` "
-                    "with --resume continues it")
+            where = (f"; its state at step {checkpoints.at_step} is in {checkpoints.path.name}: the same `runout run` "
+                     "with --resume continues it")
             setattr(exc, "note", f"the reference's state at step {checkpoints.at_step} is in {checkpoints.path}: the "
                     "same command with --resume continues it")
         series = clock.loop or LoopState(0, False)
         writer.finish("failed", "interrupted", f"stopped at step {sim.steps} (t = {sim.t:.6g} s): runout received "
-                      f"{why}{kept}", steps=sim.steps, simulated_time=sim.t, lost=sim.lost,
+                      f"{why}{where}", steps=sim.steps, simulated_time=sim.t, lost=sim.lost,
                       energy={"t": series.series_t, "kinetic": series.series_ke},
                       **({"resumed": series.resumed} if series.resumed else {}))
         raise
@@ -221,7 +260,8 @@ def _guarded(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoin
 
 @dataclass
 class _Clock:
-    """The run's wall time across the processes that ran it, and the loop state the handlers see."""
+    """The run's wall time across the processes that ran it; ``loop``: the loop's state as it stands,
+    for the record of a run stopped in the middle."""
 
     t0: float
     steps0: int
@@ -232,11 +272,12 @@ class _Clock:
         return self.before + time.perf_counter() - self.t0
 
 
-def _resumed(sim, watch, writer, checkpoints) -> "LoopState":
-    """The loop's state from the run's checkpoint, the Simulation and the rest watch restored from it."""
+def _resumed(sim, watch, writer, checkpoints, saved) -> "LoopState":
+    """The loop's state from the run's checkpoint (``saved``: its arrays and meta), the Simulation and the
+    rest watch restored from it."""
     if checkpoints is None:
         raise ValueError("resume without a checkpoint")
-    arrays, meta = checkpoints.read()
+    arrays, meta = saved
     where = checkpoints.path
     loop = LoopState.from_record(meta, where)
     frames = meta.get("frames")
@@ -309,7 +350,10 @@ def _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
         if checkpoints is not None and (signals.pending or checkpoints.due()):
             loop.watch = watch.state()
             with signals.held():
-                checkpoints.write(sim, loop, writer, clock.wall())
+                if signals.pending:
+                    checkpoints.write(sim, loop, writer, clock.wall())
+                else:
+                    checkpoints.timed(sim, loop, writer, clock.wall())
         if signals.pending:
             raise Interrupted(signals.pending)
     if writer.last_frame_time != sim.t:
@@ -321,7 +365,8 @@ def _loop(scene, sim, writer, plan, bar, frame, watch, loop, clock, checkpoints,
 class _Deferred:
     """SIGINT, SIGTERM and SIGHUP, in the main thread, noted rather than raised: the loop stops at the
     end of its window, where the state is whole and a checkpoint can hold it. A second Ctrl-C raises at
-    once (the user insists), except while a checkpoint is being written (:meth:`held`). A SIGTERM or
+    once (the user insists) when the kernels next return, except while a checkpoint is being written
+    (:meth:`held`). A SIGTERM or
     SIGHUP after the first signal is kept for later: programs send those (a parent stopping its workers
     after the terminal's Ctrl-C reached them all, a watchdog, a batch system at its time limit), so once
     the run is recorded it is raised again under the handler in force before (a worker then ends as
@@ -333,6 +378,7 @@ class _Deferred:
         self.pending: str | None = None
         self.saved: dict = {}
         self.later: list = []
+        self.writing = False
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -343,22 +389,29 @@ class _Deferred:
     def _note(self, signum, frame):
         name = signal.Signals(signum).name
         if self.pending is not None:
-            if signum == signal.SIGINT:
+            # the handler runs in the main thread whichever thread took the signal: while a checkpoint is
+            # written it only notes it, so the checkpoint of this stop is whole
+            if signum == signal.SIGINT and not self.writing:
                 raise Interrupted(name)
-            self.later.append(signum)
+            if signum != signal.SIGINT:
+                self.later.append(signum)
             return
         self.pending = name
 
     @contextlib.contextmanager
     def held(self):
+        """While a checkpoint is written: the signals wait (this thread's mask), and a second Ctrl-C that
+        reaches another thread is only noted."""
         if not self.saved:
             yield
             return
-        signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
+        self.writing = True
+        before = signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
         try:
             yield
         finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, self.SIGNALS)
+            signal.pthread_sigmask(signal.SIG_SETMASK, before)
+            self.writing = False
 
     def __exit__(self, *exc):
         for s, h in self.saved.items():

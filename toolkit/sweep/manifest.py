@@ -203,8 +203,8 @@ def run_task(task: Task) -> dict:
             sc = _scene_of(task)
             # an interrupted reference run goes on from its checkpoint (the same task: the same scene, seed,
             # packing and code, which the checkpoint checks)
-            info = engines.simulate(task.engine, sc, run_dir, seed=task.seed, progress=False, resume=not task.force,
-                                    **task.options)
+            info = engines.simulate(task.engine, sc, run_dir, seed=task.seed, progress=False,
+                                    resume=False if task.force else "checkpoint", **task.options)
         _from_result(row, run_dir, info)
     except RunoutError as exc:
         row["message"] = str(exc)

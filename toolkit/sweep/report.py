@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from .. import fileio
-from ..analysis import sequential
 from .grid import SPECIAL_KEYS, format_value
 from .manifest import RUN_FIELDS
 
@@ -364,6 +363,8 @@ def write_markdown(path, groups, table, meta, plots, out, verdicts_=()) -> Path:
     lines = [f"# {meta['title'] or 'Parameter sweep'}", ""]
     if meta["command"]:
         lines += [f"`{meta['command']}`", ""]
+    from ..analysis import sequential
+
     d = meta.get("design")
     per = (f"up to {len(seeds)} packings per grid point, in rounds until its headline verdicts settle: "
            f"{sequential.summary(d['looks'], d['alpha'])}" if d else f"{len(seeds)} packings per grid point")
