@@ -128,7 +128,7 @@ def test_a_state_of_another_shape_is_refused_by_name(tmp_path):
         Simulation(sc, parts, threads=1).restore(snap)
 
 
-NAMES = Simulation.SNAPSHOT + ("steps",)
+NAMES = Simulation.SNAPSHOT_NAMES
 
 
 def _written(tmp_path):
@@ -249,6 +249,19 @@ def test_checkpoint_takes_seconds_from_zero(tmp_path, capsys):
     assert "from 0 (never)" in capsys.readouterr().err
     with pytest.raises(Exception, match="--checkpoint"):
         engines.check_options("ref", {"checkpoint": float("nan")})
+
+
+@pytest.mark.parametrize("key, value, ok", [("checkpoint", 0, True), ("timeout", 0, False), ("timeout", 0.5, True),
+                                            ("timeout", True, False), ("checkpoint", True, False),
+                                            ("timeout", float("inf"), False), ("checkpoint", -1e-9, False)])
+def test_a_checkpoint_interval_may_be_zero_and_a_timeout_may_not(key, value, ok):
+    # 0 s between checkpoints means "only when stopped"; a 0 s timeout would stop every run at once
+    name = "ref" if key == "checkpoint" else "lammps"
+    if ok:
+        assert engines.check_options(name, {key: value})[key] == value
+    else:
+        with pytest.raises(Exception, match=f"--{key} .*finite number of seconds"):
+            engines.check_options(name, {key: value})
 
 
 def test_ctrl_c_of_runs_in_parallel_leaves_each_a_checkpoint_and_no_process(tmp_path):

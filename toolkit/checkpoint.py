@@ -17,6 +17,7 @@ run it claims to.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import json
@@ -91,9 +92,11 @@ def _key(create: bool) -> bytes | None:
     return _key(create=False)
 
 
+@functools.lru_cache(maxsize=1)
 def code_hash() -> str:
     """The code a checkpoint's state continues under: every module of runout (the kernels, the physics,
-    the geometry and packing, the run loop) and the numba and numpy that compile and run it."""
+    the geometry and packing, the run loop) and the numba and numpy that compile and run it. Taken once a
+    process (7 ms here), when a run first needs it."""
     import numba
 
     root = Path(__file__).parent

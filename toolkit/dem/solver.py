@@ -469,6 +469,7 @@ class Simulation:
     SNAPSHOT = ("state", "alive", "iw", "prm", "iprm", "diag", "line_start", "strip_start", "sacc", "cacc",
                 "pp_start", "pp_j", "pp_s", "pp_m", "pw_start", "pw_f", "pw_s", "pw_m", "pw_side",
                 "seg_mu", "vert_mu", "seg_active")
+    SNAPSHOT_NAMES = SNAPSHOT + ("steps",)       # a snapshot's keys: the arrays and the step count
     _PAIRS = ("pp_j", "pp_s")               # as long as the pair list's capacity (pp_m too under epsd)
     _WALLS = ("pw_f", "pw_s", "pw_m", "pw_side")
 
@@ -492,7 +493,7 @@ class Simulation:
                         f"{np.dtype(want_dtype)}{list(want_shape)}")
             return None
 
-        missing = [k for k in self.SNAPSHOT + ("steps",) if k not in snap]
+        missing = [k for k in self.SNAPSHOT_NAMES if k not in snap]
         if missing:
             raise ValueError(f"'{missing[0]}' is missing")
         cap = snap["pp_j"].shape[0] if snap["pp_j"].ndim == 1 else -1

@@ -88,6 +88,17 @@ def with_inputs() -> list[str]:
     return [n for n in REGISTRY if get(n).inputs_folder is not None]
 
 
+def _seconds(out: dict, key: str, zero: bool, more: str = ""):
+    """Option ``key`` of ``out``, if given, must be a finite number of seconds, > 0 (>= 0 when ``zero``)."""
+    import math
+
+    t = out.get(key)
+    if t is None:
+        return
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0 or (t == 0 and not zero):
+        raise RunoutError(f"--{key} {t!r}: must be a finite number of seconds {'>=' if zero else '>'} 0{more}")
+
+
 def check_options(name: str, options: dict) -> dict:
     """The run options engine ``name`` accepts, validated; an option it does not take is dropped."""
     engine = get(name)
@@ -95,17 +106,8 @@ def check_options(name: str, options: dict) -> dict:
     for key in ("np", "threads"):
         if key in out and (not isinstance(out[key], int) or out[key] < 1):
             raise RunoutError(f"--{key} {out[key]!r}: must be a whole number >= 1")
-    import math
-
-    if "timeout" in out:
-
-        t = out["timeout"]
-        if not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
-            raise RunoutError(f"--timeout {t!r}: must be a finite number of seconds > 0")
-    if "checkpoint" in out:
-        t = out["checkpoint"]
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
-            raise RunoutError(f"--checkpoint {t!r}: must be a finite number of seconds >= 0 (0: no checkpoints)")
+    _seconds(out, "timeout", zero=False)
+    _seconds(out, "checkpoint", zero=True, more=" (0: no checkpoints)")
     if out.get("mpirun") is not None:
         _check_mpirun(out["mpirun"])
     return out

@@ -53,7 +53,7 @@ class Reference(Engine):
         from ..dem.solver import Simulation
 
         try:
-            checkpoint.verify(path, Checkpoints.expected(scene, seed), Simulation.SNAPSHOT + ("steps",))
+            checkpoint.verify(path, Checkpoints.expected(scene, seed), Simulation.SNAPSHOT_NAMES)
         except checkpoint.CheckpointError as exc:
             return str(exc)
         return None
@@ -68,7 +68,7 @@ class Reference(Engine):
         keeper = Checkpoints(out / checkpoint.NAME, scene, particles, seed,
                              CHECKPOINT_EVERY if every is None else float(every))
         # read (and refused by name) before anything of the folder changes
-        saved = keeper.read(Simulation.SNAPSHOT + ("steps",)) if resume else None
+        saved = keeper.read(Simulation.SNAPSHOT_NAMES) if resume else None
         if saved is not None and folder is not None:
             for rel in ("result.json", "final.csv"):     # never standing beside a run going on
                 folder.discard(rel)
