@@ -212,20 +212,20 @@ def contended(repeats: int, seconds: float) -> None:
                 other.kill()
                 other.wait()
     print(f"\n{'machine':>8} {'N':>7} " + " ".join(f"{'threads ' + v:>13}" for v in VARIANTS)
-          + f" {'auto/1':>7} {'auto/2':>7} {'2/1':>6} {'2/2-active':>10}   (median p-steps/s; spread = max/min of "
-          f"{repeats})")
+          + f" {'auto/1':>7} {'auto/2':>7} {'2/1':>6} {'2-active/1':>10}   (median p-steps/s; spread = max/min of "
+          f"the {repeats} repeats of each variant, in the order of the columns)")
     for mode in MODES:
         for n in sorted({key[1] for key in rates}):
             med = {v: float(np.median(rates[(mode, n, v)])) for v in VARIANTS}
             spread = " ".join(f"{max(rates[(mode, n, v)]) / min(rates[(mode, n, v)]):.2f}" for v in VARIANTS)
             print(f"{mode:>8} {n:>7} " + " ".join(f"{med[v]:>13.3e}" for v in VARIANTS)
                   + f" {med['auto'] / med['1']:>7.2f} {med['auto'] / med['2']:>7.2f} {med['2'] / med['1']:>6.2f}"
-                  f" {med['2'] / med['2-active']:>10.2f}   spread {spread}")
+                  f" {med['2-active'] / med['1']:>10.2f}   spread {spread}")
     print("idle: no other work; busy: one other busy process started before the run; late: started after the run's "
           "thread pool (which chose its wait policy on idle cores)")
     print("targets: busy and late auto/1 >= 0.95 (the default never loses to one thread); idle auto/2 >= 0.95 (it "
-          f"keeps the two-thread speed); idle 2/1 >= {TARGETS['threads']}; 2/2-active: the bounded spin against the "
-          "unbounded one runout used on idle cores before")
+          f"keeps the two-thread speed); idle 2/1 >= {TARGETS['threads']}; 2-active/1: the default runout had before (2 "
+          "threads, the unbounded spin) against one thread")
     print(f"at end: {load()}")
 
 

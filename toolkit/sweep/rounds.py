@@ -106,8 +106,9 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
         else:
             executors.local(todo, jobs, stream)
         done_before = n
-        row_of, _ = rows_of(p)
-        still = open_points(report.verdicts(p, row_of))
+        finished = rows_of(p)
+        verdicts = report.verdicts(p, finished[0])
+        still = open_points(verdicts)
         refs = {g.name: g.reference for g in p.groups}
         for (table, label), metrics in sorted(still.items()):
             where = f" ({table})" if len(p.groups) > 1 else ""
@@ -118,7 +119,8 @@ def sweep_in_rounds(base, design, axes=(), out_dir="sweep", engine: str = "ref",
             break
         if n == design.max:
             break
-    res = collect(p, how, stream=stream)
+    # judged at the last look, with nothing run since
+    res = collect(p, how, stream=stream, judged=(finished, verdicts))
     res.update(design=design, open=still, summary=run_rounds.summary_lines(
         {"design": design, "data": {"verdicts": [v for v in res["verdicts"] if v["rows"]]}, "open": {}}))
     return res

@@ -186,16 +186,18 @@ def settle(p: Plan, jobs: int | None = None, stream=None) -> int:
     return len(todo)
 
 
-def collect(p, how: str = "", stream=None) -> dict:
+def collect(p, how: str = "", stream=None, judged=None) -> dict:
     """The tables and plots of every finished run of a plan (a Plan or its folder); the runs not
     finished are listed as missing. With them the verdicts of every point against its table's
     reference point (toolkit.analysis.verdicts.judge_pair on the runs that finished; OUT/verdicts.json, sweep.md).
+    ``judged``: (rows_of(p), report.verdicts(p, its rows)) taken by the caller since the last run ended,
+    so the runs are not read and judged twice.
     Returns {"rows", "points", "csv", "md", "plots", "out", "missing", "verdicts", "verdicts_json"}."""
     stream = sys.stdout if stream is None else stream
     if not isinstance(p, Plan):
         p = manifest.load(p)
     out = p.root
-    row_of, missing = rows_of(p)
+    (row_of, missing), verdicts = judged if judged is not None else (rows_of(p), None)
     rows = [row_of[t.id] for t in p.tasks]
     table = []
     for g in p.groups:
@@ -203,7 +205,8 @@ def collect(p, how: str = "", stream=None) -> dict:
             rs = [row_of[i] for i in p.point_tasks[(g.name, label)]]
             table.append({"group": g.name, "point": point, "label": label, **report.aggregate(rs)})
     meta = dict(p.meta, executor=how or "collected from the run folders", missing=missing, n_runs=len(rows))
-    verdicts = report.verdicts(p, row_of)
+    if verdicts is None:
+        verdicts = report.verdicts(p, row_of)
     csv_path = report.write_csv(out / "sweep.csv", p.groups, table)
     report.write_runs_csv(out / "runs.csv", p.tasks, rows, out)
     verdicts_path = report.write_verdicts(out / "verdicts.json", verdicts, meta)
