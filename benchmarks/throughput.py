@@ -205,8 +205,11 @@ def contended(repeats: int, seconds: float) -> None:
                         got = json.loads(out.strip().splitlines()[-1])
                         rates.setdefault((mode, got["n"], v), []).append(got["rate"])
                         if v == "auto":
+                            looks = " ".join(f"{x['chose']}({'/'.join(f'{u:.0f}' for u in x['us_per_step'].values())})"
+                                             for x in got["choice"].get("last_looks", []))
                             print(f"  {mode} N = {got['n']}: auto ran {got['choice'].get('steps_on')} steps on "
-                                  f"(threads), {got['rate']:.3e} p-steps/s, wait policy {got['policy']}", flush=True)
+                                  f"(threads), {got['rate']:.3e} p-steps/s, wait policy {got['policy']}; its looks chose "
+                                  f"{looks} (us a step on {got['choice'].get('candidates')} threads)", flush=True)
         finally:
             if other is not None:
                 other.kill()

@@ -3,6 +3,8 @@ reordering does to the arrays the outputs stay in input order, and no parallel l
 serially."""
 from __future__ import annotations
 
+import json
+
 import inspect
 import os
 import re
@@ -331,6 +333,22 @@ def test_the_chooser_looks_again_when_the_machine_changes():
     assert chooser.choice == 2
     feed(chooser, clock, {1: 1e-4, 2: 3e-4}, steps=10000)
     assert chooser.choice == 1
+
+
+@pytest.mark.nojit
+def test_the_chooser_reports_its_last_looks_with_the_step_costs_it_compared():
+    # a choice that looks wrong afterwards is judged by what it saw: each look's step cost per count
+    from toolkit.dem.chooser import KEPT_LOOKS
+
+    clock = Clock()
+    chooser = ThreadChooser(2, clock=clock, probe_s=0.01, hold_s=0.05)
+    feed(chooser, clock, {1: 2e-4, 2: 1e-4}, steps=40000)
+    got = chooser.summary()
+    assert got["looks"] > KEPT_LOOKS and len(got["last_looks"]) == KEPT_LOOKS
+    last = got["last_looks"][-1]
+    assert last["us_per_step"] == {"2": 100.0, "1": 200.0} and last["chose"] == 2
+    assert [x["at_s"] for x in got["last_looks"]] == sorted(x["at_s"] for x in got["last_looks"])
+    json.dumps(got, allow_nan=False)
 
 
 @pytest.mark.nojit

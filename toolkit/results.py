@@ -10,7 +10,7 @@ A run folder holds:
   particle_steps_per_second, runout {front_x, front_x_p99, front_x_deposit}, lost, energy {t,
   kinetic, max_speed} (at each check), rest {kinetic_fraction, speed, window, window_steps, quiet_since,
   last_check, ended_by | held_by} (the at-rest rule, toolkit.physics.RestRule), differences [...];
-  the reference adds threads and thread_choice {auto, candidates, steps_on, looks} (dem/chooser.py) and,
+  the reference adds threads and thread_choice {auto, candidates, steps_on, looks, last_looks} (dem/chooser.py) and,
   with run.sleep, sleep {speed, accel, steps, full_steps, of_steps, asleep_at_end} (dem/sleep.py);
 * ``final.csv`` -- ``id,x,y,r,vx,vy,omega`` of the particles still in the domain, in input order;
 * ``frames/frame_NNNNN.vtu`` + ``frames.pvd`` -- one frame per output interval, for ParaView.

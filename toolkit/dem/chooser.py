@@ -10,11 +10,13 @@ shared out), so switching between windows changes only the speed.
 """
 from __future__ import annotations
 
+import math
 import time
 
 PROBE_S = 0.04   # wall seconds of stepping per timed window
 PROBES = 2       # windows per count in each look, interleaved (many, 1, many, 1): the faster of each
 HOLD_S = 4.0     # wall seconds on the choice between looks: about 4 % of the time is spent looking
+KEPT_LOOKS = 20  # the last looks result.json shows, each with the step costs it compared
 
 
 class ThreadChooser:
@@ -31,6 +33,8 @@ class ThreadChooser:
         self.choice = self.many
         self.steps_on = {self.many: 0, 1: 0}   # steps run on each count (what the run reports)
         self.looks = 0                         # completed looks
+        self.recent = []                       # the last KEPT_LOOKS looks: (s since the first, {count: s a step}, choice)
+        self._t0 = None
         self._warm = False
         self._seconds_per_step = None
         self._look()
@@ -64,6 +68,7 @@ class ThreadChooser:
         self.steps_on[self.threads()] += steps
         if not self._warm:
             self._warm = True
+            self._t0 = self.clock()
             return
         self._seconds_per_step = seconds / steps
         if not self._queue:
@@ -80,9 +85,15 @@ class ThreadChooser:
         if not self._queue:
             self.choice = 1 if self._best[1] < self._best[self.many] else self.many
             self.looks += 1
+            self.recent = (self.recent + [(self.clock() - self._t0, dict(self._best), self.choice)])[-KEPT_LOOKS:]
             self._hold_end = self.clock() + self.hold_s
 
     def summary(self) -> dict:
-        """What the run reports: the counts it chose between and the steps it ran on each."""
+        """What the run reports: the counts it chose between, the steps it ran on each, and its last looks
+        (``at_s``: wall seconds after the first step; ``us_per_step`` of each count, the faster of its windows;
+        the count it chose). The step costs of one count differ from look to look as much as the machine's
+        other work does: they are what the choice rests on."""
+        looks = [{"at_s": round(t, 3), "us_per_step": {str(k): round(v * 1e6, 1) for k, v in best.items() if math.isfinite(v)},
+                  "chose": c} for t, best, c in self.recent]
         return {"auto": True, "candidates": [self.many, 1], "steps_on": {str(k): v for k, v in self.steps_on.items()},
-                "looks": self.looks}
+                "looks": self.looks, "last_looks": looks}

@@ -18,7 +18,8 @@ from .layout import (BAD_OVERLAP, BAD_TUNNEL, CHUNK, CNT_W, D_ELASTIC, D_FROZEN,
                      P_ETAR, P_FULL, P_KN, P_MARKED, P_KRF, P_KT, P_MAXOV, P_MU, P_MUB, P_MUR, P_NOTENSION, P_ROTATION, P_SLEEP,
                      P_VSLEEP2, R, SLEEP, SLEEPING, S_ELASTIC, S_FROZEN, S_MAXOV, S_STATUS, S_TOUCH, S_WAKE, S_WHAT,
                      S_WHO, S_WORST, TQ, U, VX, VY, W, WAKING, X, Y)
-from .law import contact_law, fail, rocking_inverse_inertia, rolling_dashpot, rolling_spring, rolling_torque
+from .law import (contact_law, fail, rocking_inverse_inertia, rolling_dashpot, rolling_spring, rolling_springs_kept,
+                  rolling_torque)
 from .integration import integrate_strips
 
 
@@ -42,7 +43,7 @@ def touching(q0, q1, alive, iw, state, pp_start, pp_j, pp_s, pp_m, pp_c, full, m
     pairs then follow without a mispredicted branch (benchmarks/contact_cost.py)."""
     order, sl, dormant = iw[ORDER], iw[SLEEP], iw[CNT_W]
     x, y, r, invm = state[X], state[Y], state[R], state[INVM]
-    rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
+    rolling = rolling_springs_kept(pp_m, pp_s)
     base = U(pp_start[q0])
     n = 0
     for q in range(U(q0), U(q1)):

@@ -9,8 +9,15 @@ from __future__ import annotations
 
 import math
 
-from .jit import kernel
+from .jit import inline_kernel, kernel
 from .layout import OK, S_MAXOV, S_STATUS, S_WHAT, S_WHO
+
+
+@inline_kernel
+def rolling_springs_kept(pp_m, pp_s):
+    """Whether the pair list keeps a rolling spring per pair (the epsd law); under the constant torque
+    pp_m is one slot, never read (a grain saves its 24 B)."""
+    return pp_m.shape[0] == pp_s.shape[0]
 
 
 @kernel

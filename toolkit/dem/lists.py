@@ -16,6 +16,7 @@ from .layout import (CHUNK, CNT_P, CNT_W, CONTACTS, CROSS, INVM, D_NEED, D_NPAIR
                      I_SORT_EVERY, I_THREADS, I_WNCX, I_WNCY, MAX_STRIPS, NC_ACC, NROWS, OK, OLD_RANK, ORDER, PREV, SLEEP,
                      P_CELL, P_MARKED, P_SKIN, P_WCELL, P_WXMIN, P_WYMIN, P_XMIN, P_YMIN, R, RANK, X, X0, Y, Y0)
 from .contacts import cut
+from .law import rolling_springs_kept
 
 
 @kernel
@@ -264,7 +265,7 @@ def fill_contacts(state, iw, prm, iprm, wg_start, wg_feat, seg, vert, pp_start, 
     nrank = iprm[I_NRANK]
     x, y, r = state[X], state[Y], state[R]
     order, prev, old_rank = iw[ORDER], iw[PREV], iw[OLD_RANK]
-    rolling = pp_m.shape[0] == pp_s.shape[0]   # rolling springs kept (the epsd law), else one slot
+    rolling = rolling_springs_kept(pp_m, pp_s)
     for c in prange((nrank + CHUNK - 1) // CHUNK):
         for q in range(c * CHUNK, min(nrank, (c + 1) * CHUNK)):
             i = order[q]
@@ -390,7 +391,7 @@ def build_lists(state, alive, iw, prm, iprm, diag, line_start, strip_start, pp_s
     copy_into(pp_start, old_start)
     copy_into(pp_j[:npp], old_j[:npp])
     copy_into(pp_s[:npp], old_s[:npp])
-    if pp_m.shape[0] == pp_s.shape[0]:  # rolling springs kept (the epsd law)
+    if rolling_springs_kept(pp_m, pp_s):
         copy_into(pp_m[:npp], old_m[:npp])
     nw = pw_start[n]
     copy_into(pw_start, wold_start)
