@@ -17,7 +17,9 @@ interleaved, medians), and at the largest size also on --threads threads without
 (the arrays left in input order, then in a shuffled input order, as a packing from elsewhere may
 come). Every ratio is measured side by side in this one run; the machine and its load average at
 the start and the end are printed: on a machine shared with other work the thread speed-up is
-depressed, and that is reported, not hidden.
+depressed, and that is reported, not hidden. So is what two threads get from the cores themselves at
+the start and at the end (benchmarks/cores.py): a virtual machine's two cores may be one core's two
+hardware threads, and which they are can change while it runs.
 
 ``--contended``: the reference's default (it chooses its threads as it runs, dem/chooser.py) against
 told 1 and told 2 threads, and told 2 under the unbounded spin (``OMP_WAIT_POLICY=active``, the idle-core
@@ -42,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))  # this tree's toolkit, not an installed one
 
+import cores  # noqa: E402  (benchmarks/cores.py)
 from toolkit import packing  # noqa: E402
 from toolkit import scene as scene_mod  # noqa: E402
 from toolkit.dem import jit  # noqa: E402
@@ -189,6 +192,7 @@ def contended(repeats: int, seconds: float) -> None:
     import subprocess
 
     print(f"machine: {machine()}")
+    print(cores.line())
     print(f"at start: {load()}")
     rates = {}
     for mode in MODES:
@@ -230,6 +234,7 @@ def contended(repeats: int, seconds: float) -> None:
           f"keeps the two-thread speed); idle 2/1 >= {TARGETS['threads']}; 2-active/1: the default runout had before (2 "
           "threads, the unbounded spin) against one thread")
     print(f"at end: {load()}")
+    print(cores.line())   # the host may have moved this machine's cores meanwhile
 
 
 def main(argv=None):
@@ -250,6 +255,7 @@ def main(argv=None):
     nthreads = jit.resolve_threads(args.threads)
     ks = [2, 6, 18] if args.quick else [2, 6, 18, 58]
     print(f"machine: {machine()}")
+    print(cores.line())
     print(f"at start: {load()}")
     if nthreads < 2:
         print("note: only one thread can run here, so the parallel columns repeat the serial ones")
@@ -314,6 +320,7 @@ def main(argv=None):
         print(f"ordering at N = {order_rows[0][0]}, shuffled input: {shuffled_never[0] / shuffled_sorted[0]:.2f}x "
               f"(target >= {TARGETS['ordering']} at 10^6)")
     print(f"at end: {load()}")
+    print(cores.line())   # the host may have moved this machine's cores meanwhile
 
 
 if __name__ == "__main__":
