@@ -58,9 +58,13 @@ TARGETS = {"threads": 1.7, "ordering": 1.3, "bytes": 320, "slope": 1.05}
 def machine() -> str:
     import numba
 
+    try:   # the layer that started (numba's config may have been reloaded from the environment since)
+        layer = numba.threading_layer()
+    except ValueError:
+        layer = f"{numba.config.THREADING_LAYER}, not started yet"
     return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores ({jit.free_cores()} free to this "
             f"process), {platform.processor() or platform.platform()}, python {platform.python_version()}, "
-            f"numba {numba.__version__} (threading layer {numba.config.THREADING_LAYER}, OpenMP wait policy "
+            f"numba {numba.__version__} (threading layer {layer}, OpenMP wait policy "
             f"{jit.WAIT_POLICY or 'chosen when the pool starts'})")
 
 
