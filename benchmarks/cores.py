@@ -84,7 +84,10 @@ def speedups(threads: int = 2, repeats: int = 3) -> tuple[float, float]:
 
 def line(threads: int = 2) -> str:
     """One line saying what ``threads`` threads get from the cores, for a benchmark's header."""
-    if numba.config.NUMBA_NUM_THREADS < threads:
+    from toolkit.dem import jit
+
+    # the one place runout reads how many threads numba may start
+    if jit.max_threads() < threads:
         return f"cores: fewer than {threads} threads can start here"
     tp, lat = speedups(threads)
     return (f"cores: {threads} threads over 1 on a throughput-bound loop {tp:.2f}x, on a latency-bound loop {lat:.2f}x "
