@@ -2,6 +2,8 @@
 
     python benchmarks/large_run.py [--scale 10.7] [--steps 400] [--repeats 1] [--engines liggghts,lammps]
                                    [--every-grain] [--out DIR]
+    python benchmarks/large_run.py --engine ref [...]   a million grains to rest in the reference
+                                                        (benchmarks/large_ref.py says how)
 
 The spline-slope template with its whole geometry (its built slope segments, walls, release region,
 domain; segments longer than 0.2 m cut, which LIGGGHTS' mesh needs; the gate open from t = 0) scaled by
@@ -148,6 +150,11 @@ VARIANTS = (  # (label, engine, processes, LAMMPS' fix balance)
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if "--engine" in argv or any(a.startswith("--engine=") for a in argv):
+        import large_ref
+
+        return large_ref.main(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=float, default=10.7)
     ap.add_argument("--steps", type=int, default=400)

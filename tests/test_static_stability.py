@@ -166,6 +166,25 @@ def test_settling_keeps_a_layer_held_by_rolling_friction(tmp_path):
     assert np.all(p.vx == 0.0)
 
 
+def test_settling_with_sleepers_packs_the_grains_as_settling_awake_does(tmp_path):
+    # a sleeper is a grain already at rest: leaving it out of the step changes which grain ends where by
+    # a grain or so (settling a loose packing is chaotic), never the packing's height (here 0.11 d apart;
+    # benchmarks/large_ref.py settles a million-grain block so)
+    from conftest import short_column
+
+    sc = short_column(tmp_path)
+    start = packing.generate(sc)
+    awake, asleep = settle(sc, start), settle(sc, start, sleep=True)
+    d = 2 * float(np.mean(start.r))
+    assert len(asleep) == len(awake) == len(start)
+    assert np.all(asleep.vx == 0.0) and np.all(asleep.omega == 0.0)
+    m = physics.mass(sc, start.r)
+    height = [float(np.dot(m, q.y) / m.sum()) for q in (awake, asleep)]
+    assert abs(height[0] - height[1]) < 0.25 * d
+    assert float(np.abs(asleep.y - awake.y).max()) < 2 * d       # the same packing, not a reshuffled one
+    assert not np.array_equal(asleep.y, awake.y)                 # and the sleepers were left out
+
+
 @pytest.mark.parametrize("name", ["friction-drop", "friction-drop-wedge"])
 def test_friction_drop_templates_hold_by_rolling_and_slide_after_the_drop(name):
     # before the drop: no grain on the flat slope can roll (mu_r > tan) or slide (wall friction > tan);

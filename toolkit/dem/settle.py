@@ -26,11 +26,14 @@ MAX_DRIFT = 3.0           # mean diameters the mass centre may move in the last 
                           # fraction of a diameter; more is a mass flowing away, not a packing settling
 
 
-def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SETTLE_TIME) -> Particles:
+def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SETTLE_TIME,
+           sleep: bool = False) -> Particles:
     """Let the grains fall and pack under gravity until at rest; returns them with zero velocity.
 
     With ``packing.settle_frictionless`` the grains first densify without friction, then settle
-    again with the scene's friction on."""
+    again with the scene's friction on. ``sleep``: grains quiet for long enough leave the step
+    (run.sleep's rule; a sleeper's speed reads 0 in the rest test), for a packing no cache holds --
+    a large block built from settled tiles, whose most grains are at rest from the start."""
     g = math.hypot(*scene.gravity)
     if g == 0.0:
         return particles.copy()
@@ -50,8 +53,8 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
     for k, (mu, alpha) in enumerate(phases):
         check = k == len(phases) - 1 and len(phases) > 1   # starts from a packing at rest: must stay
         start = _centre(scene, p)
-        # never asleep: the packing cache keys no run.sleep, and its rest test reads every grain's speed
-        sim = Simulation(scene, p, local_damping=alpha, sleep=False)
+        # asleep only when asked: the packing cache keys no run.sleep, and a sleeper's speed reads 0
+        sim = Simulation(scene, p, local_damping=alpha, sleep=sleep)
         if mu is not None:
             sim.set_friction(mu, mu)
         vstop = SPEED_AT_REST * math.sqrt(g * 2.0 * float(np.mean(p.r)))
