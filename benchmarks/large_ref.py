@@ -56,6 +56,7 @@ sys.path.insert(0, str(ROOT))
 
 TILE_W = 0.033        # m: the small column's width (its gate is at x = 0.033)
 TILE_GAP = 0.0005     # m between stacked tiles: they come down onto each other while settling
+SECTION = 10          # tiles across a section: settled stacked, then laid side by side
 RUNOUT_H = 3.0        # floor past the gate, in block heights (the front travels ~1.2 H at small a)
 MAX_PIECE = 0.2       # m: LIGGGHTS refuses long thin mesh triangles; walls cut into pieces <= this
 FRAME_EVERY = 0.1     # s between frames (the issue's)
@@ -76,36 +77,62 @@ def pieces(a, b) -> list:
     return [[float(x), float(y)] for x, y in (a + (b - a) * (i / k) for i in range(k + 1))]
 
 
-def block(folder: Path, grains: float, high: int, rolling: str, sleep: bool):
-    """The scene (written as folder/scene.toml with the stacked tiles as folder/stacked.csv) and the
-    stacked tiles; (raw scene dict, Particles, tiles across)."""
-    from conftest import small_column
-
-    from toolkit import packing
+def tiled(p, across: int, high: int, w: float, h: float):
+    """The grains ``p`` repeated ``across`` times w apart in x and ``high`` times h apart in y."""
     from toolkit.particles import Particles
 
-    column = small_column(folder / "tile")
-    tile = packing.initial(column)
-    across = max(1, math.ceil(grains / (len(tile) * high)))
-    h = float((tile.y + tile.r).max()) + TILE_GAP
     a, b = np.meshgrid(np.arange(across), np.arange(high), indexing="ij")
-    x = (tile.x[None, :] + TILE_W * a.reshape(-1, 1)).ravel()
-    y = (tile.y[None, :] + h * b.reshape(-1, 1)).ravel()
-    r = np.tile(tile.r, across * high)
-    W, H = across * TILE_W, high * h
+    x = (p.x[None, :] + w * a.reshape(-1, 1)).ravel()
+    y = (p.y[None, :] + h * b.reshape(-1, 1)).ravel()
+    return Particles.at_rest(x, y, np.tile(p.r, across * high))
+
+
+def block_scene(base: dict, W: float, H: float, n: int, rolling: str, sleep: bool) -> dict:
+    """The small column's scene for a block W wide and H high (m) behind its gate, n grains."""
     end = W + RUNOUT_H * H
-    raw = json.loads(json.dumps(column.raw))
-    raw["scene"]["name"] = f"wide-block-{len(x)}"
+    raw = json.loads(json.dumps(base))
+    raw["scene"]["name"] = f"wide-block-{n}"
     raw["material"]["rolling_model"] = rolling
     # floor and back wall as slope polylines cut short (the same walls for LIGGGHTS' mesh); the gate a wall
     raw["slope"] = [{"id": "floor", "kind": "polyline", "points": pieces([-0.005, 0.0], [end, 0.0])},
                     {"id": "back", "kind": "polyline", "points": pieces([0.0, 1.3 * H], [0.0, 0.0])}]
     raw["wall"] = [{"id": "gate", "points": [[W, 0.0], [W, 1.3 * H]]}]
-    raw["packing"] = {"file": "stacked.csv"}
     raw["domain"] = {"bounds": [[-0.02, -0.02], [end + 0.02, 1.4 * H]]}
     raw["run"] = {**raw["run"], "duration": 20.0, "output_interval": FRAME_EVERY, "sleep": sleep}
-    p = Particles.at_rest(x, y, r)
-    return raw, p, across
+    return raw
+
+
+def settled_block(folder: Path, grains: float, high: int, rolling: str, sleep: bool):
+    """The block, settled in two stages, each timed: a section SECTION tiles across stacked ``high``
+    tiles high settles (its tiles come down onto each other, at a small N), then that section side by
+    side as often as ``grains`` asks settles again (its seams are flat, so this is a check that it is
+    at rest). Returns (raw scene, Particles, tiles across, {stage: wall s})."""
+    from conftest import small_column
+
+    from toolkit import packing
+    from toolkit.dem.settle import settle
+    from toolkit.particles import write_csv
+
+    column = small_column(folder / "tile")
+    tile = packing.initial(column)
+    h = float((tile.y + tile.r).max()) + TILE_GAP
+    H = high * h
+    stages = {}
+    t = time.perf_counter()
+    stack = tiled(tile, SECTION, high, TILE_W, h)
+    sub_raw = block_scene(column.raw, SECTION * TILE_W, H, len(stack), rolling, sleep)
+    write_csv(folder / "section-stacked.csv", stack)
+    sub = settle(write_scene(folder / "section.toml", sub_raw, "section-stacked.csv"), stack, progress=None, sleep=sleep)
+    stages["the stacked section"] = time.perf_counter() - t
+    reps = max(1, math.ceil(grains / len(sub)))
+    W = reps * SECTION * TILE_W
+    whole = tiled(sub, reps, 1, SECTION * TILE_W, 0.0)
+    raw = block_scene(column.raw, W, H, len(whole), rolling, sleep)
+    write_csv(folder / "stacked.csv", whole)
+    t = time.perf_counter()
+    done = settle(write_scene(folder / "scene.toml", raw, "stacked.csv"), whole, progress=None, sleep=sleep)
+    stages["the sections side by side"] = time.perf_counter() - t
+    return raw, done, reps * SECTION, stages
 
 
 def write_scene(path: Path, raw: dict, grains_file: str):
@@ -186,7 +213,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from throughput import load, machine
 
-    from toolkit.dem.settle import settle
     from toolkit.dem.solver import Simulation
     from toolkit.engines.base import RunWriter
     from toolkit.engines.launch import Interrupted
@@ -198,23 +224,17 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     print(f"machine: {machine()}")
     print(f"at start: {load()}")
-    raw, stacked, across = block(out, args.grains, args.tiles_high, args.rolling, args.sleep == "on")
-    write_csv(out / "stacked.csv", stacked)
-    sc = write_scene(out / "scene.toml", raw, "stacked.csv")
-    n, d = len(stacked), 2.0 * float(np.mean(stacked.r))
+    raw, settled, across, stages = settled_block(out, args.grains, args.tiles_high, args.rolling, args.sleep == "on")
+    phases = {"settling": sum(stages.values())}
+    write_csv(out / "grains.csv", settled)
+    sc = write_scene(out / "scene.toml", raw, "grains.csv")
+    n, d = len(settled), 2.0 * float(np.mean(settled.r))
     W = float(raw["wall"][0]["points"][0][0])
     H = float(raw["wall"][0]["points"][1][1]) / 1.3
     print(f"scene: {n} grains, {across} x {args.tiles_high} tiles (block {W:.2f} m wide, {H:.3f} m high, "
-          f"a = {H / W:.3f}), rolling {args.rolling}, sleep {args.sleep}, frames every {FRAME_EVERY} s; "
-          f"folder {out}", flush=True)
-
-    t = time.perf_counter()
-    # asleep as the run will be: the tiles were each at rest, and only their seams have to pack
-    settled = settle(sc, stacked, progress=None, sleep=args.sleep == "on")
-    phases = {"settling": time.perf_counter() - t}
-    write_csv(out / "grains.csv", settled)
-    sc = write_scene(out / "scene.toml", raw, "grains.csv")
-    print(f"settling: {phases['settling'] / 60:.1f} min ({len(settled)} grains at rest)", flush=True)
+          f"a = {H / W:.3f}), rolling {args.rolling}, sleep {args.sleep}, frames every {FRAME_EVERY} s", flush=True)
+    print(f"settling: {phases['settling'] / 60:.1f} min (" + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stages.items())
+          + f"; {n} grains at rest)", flush=True)
 
     sim = Simulation(sc, settled)
     memory = sim.memory_bytes() / sim.n
