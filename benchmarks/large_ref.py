@@ -14,9 +14,13 @@ this benchmark does not claim its figures for one.
 
 Three phases, each timed on the wall clock:
 
-* **settling**: the stacked tiles (0.5 mm apart) come down and pack behind the closed gate, by the
-  settling every packing gets (toolkit/dem/settle.py: damped, then checked under the scene's own
-  physics), with grains asleep as in the run (``--sleep``; a generated packing settles awake);
+* **settling**, behind the closed gate, by the settling every packing gets (toolkit/dem/settle.py:
+  damped, then checked under the scene's own physics), with grains asleep as in the run (``--sleep``;
+  a generated packing settles awake), in two stages: a section of SECTION tiles across, stacked
+  (0.5 mm apart), comes down and packs; then the settled section laid side by side as often as
+  ``--grains`` asks settles again (only its seams move). A million grains never sink tiles into each
+  other's rough tops themselves: tried so, at 10^6 grains that took 16 min to 0.13 s simulated
+  and was nowhere near rest;
 * **flow**: the gate goes (every grain woken) and the front runs out, through the reference's own run
   loop (``runout run``'s: frames every 0.1 s as VTK, the energy series, every guard, the rest rule);
   it ends at the first frame from which on the mass front (the x below which 99 % of the mass lies)
@@ -63,6 +67,7 @@ FRAME_EVERY = 0.1     # s between frames (the issue's)
 FRONT_Q = 0.99        # the mass front
 FRONT_STILL = 0.5     # mean diameters from its end the front may be once the flow is over
 TARGET_MIN = 30.0     # the issue's bar: a million grains to rest in 30 min
+TARGET_GRAINS = 1e6
 TARGET_BYTES = 300    # and at most 300 B a grain
 
 
@@ -266,8 +271,11 @@ def main(argv=None) -> int:
           f"({info.get('stop')}){'; ' + stopped if stopped else ''}")
     for name, s in phases.items():
         print(f"  {name}: {s / 60:.1f} min")
-    print(f"whole benchmark: {total / 60:.1f} min (target <= {TARGET_MIN:g} min: "
-          f"{'met' if total <= TARGET_MIN * 60 and not stopped else 'NOT met'})")
+    if n < TARGET_GRAINS:
+        verdict = f"the bar of {TARGET_MIN:g} min is for {TARGET_GRAINS:.0e} grains: not judged at {n}"
+    else:
+        verdict = f"target <= {TARGET_MIN:g} min: {'met' if total <= TARGET_MIN * 60 and not stopped else 'NOT met'}"
+    print(f"whole benchmark: {total / 60:.1f} min ({verdict})")
     if i is not None:
         print(f"the flow was over at t = {rows[i][0]:.2f} s (front {rows[i][2]:.4f} m, "
               f"{(rows[i][2] - W) / H:.2f} H past the gate)")
