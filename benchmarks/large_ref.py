@@ -72,7 +72,7 @@ TARGET_BYTES = 300    # and at most 300 B a grain
 
 
 class OverBudget(Exception):
-    pass
+    """The benchmark's wall-clock budget (--budget-min) was spent before the run came to rest."""
 
 
 def pieces(a, b) -> list:
@@ -110,8 +110,9 @@ def block_scene(base: dict, W: float, H: float, n: int, rolling: str, sleep: boo
 def settled_block(folder: Path, grains: float, high: int, rolling: str, sleep: bool):
     """The block, settled in two stages, each timed: a section SECTION tiles across stacked ``high``
     tiles high settles (its tiles come down onto each other, at a small N), then that section side by
-    side as often as ``grains`` asks settles again (its seams are flat, so this is a check that it is
-    at rest). Returns (raw scene, Particles, tiles across, {stage: wall s})."""
+    side as often as ``grains`` asks settles again (only its seams, where it leaned on its walls,
+    should move; at 1.1e5 grains this stage took 8 times the first). Returns (raw scene, Particles,
+    tiles across, {stage: wall s})."""
     from conftest import small_column
 
     from toolkit import packing
