@@ -32,8 +32,9 @@ def settle(scene, particles: Particles, progress=None, max_time: float = MAX_SET
 
     With ``packing.settle_frictionless`` the grains first densify without friction, then settle
     again with the scene's friction on. ``sleep``: grains quiet for long enough leave the step
-    (run.sleep's rule; a sleeper's speed reads 0 in the rest test), for a packing no cache holds --
-    a large block built from settled tiles, whose most grains are at rest from the start."""
+    (run.sleep's rule), for a packing no cache holds -- a large block built from settled tiles, whose
+    most grains are at rest from the start. A sleeper's speed reads 0 in the rest test, so a grain
+    creeping slower than the sleep speed (which may be above SPEED_AT_REST) counts as at rest."""
     g = math.hypot(*scene.gravity)
     if g == 0.0:
         return particles.copy()
