@@ -217,6 +217,9 @@ def main(argv=None) -> int:
     ap.add_argument("--liggghts-steps", type=int, default=200, help="LIGGGHTS' window (0: none)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    if args.engine != "ref":
+        ap.error(f"--engine {args.engine}: only the reference runs to rest here; LIGGGHTS and LAMMPS on several "
+                 "processes: --engines liggghts,lammps (without --engine)")
     from throughput import load, machine
 
     from toolkit.dem.solver import Simulation
