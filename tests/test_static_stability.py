@@ -102,7 +102,7 @@ def test_the_rolling_spring_holds_the_grain_the_constant_torque_lets_creep(tmp_p
     assert abs(float(p.x[0]) - float(p0.x[0])) < 2e-9
 
 
-@pytest.mark.slow   # ~30 s: in the suite, not in test-fast
+@pytest.mark.study   # 30-75 s: make test-studies (in .ci/run), so the suite keeps its 12 min
 def test_a_thick_layer_that_creeps_under_the_constant_torque_stands_under_the_spring(tmp_path):
     # a 0.02 m layer of ~240 grains settled on the 20 deg slope, then run 0.5 s under its own physics:
     # under the constant torque the whole layer creeps (half its grains move over 0.01 mean diameters),
