@@ -112,7 +112,7 @@ def settled_block(folder: Path, grains: float, high: int, rolling: str, sleep: b
     tiles high settles (its tiles come down onto each other, at a small N), then that section side by
     side as often as ``grains`` asks settles again (only its seams, where it leaned on its walls,
     should move; at 1.1e5 grains this stage took 8 times the first). Returns (raw scene, Particles,
-    tiles across, {stage: wall s})."""
+    tiles across, {stage: wall s}, (block width, height) in m)."""
     from conftest import small_column
 
     from toolkit import packing
@@ -138,7 +138,7 @@ def settled_block(folder: Path, grains: float, high: int, rolling: str, sleep: b
     t = time.perf_counter()
     done = settle(write_scene(folder / "scene.toml", raw, "stacked.csv"), whole, progress=None, sleep=sleep)
     stages["the sections side by side"] = time.perf_counter() - t
-    return raw, done, reps * SECTION, stages
+    return raw, done, reps * SECTION, stages, (W, H)
 
 
 def write_scene(path: Path, raw: dict, grains_file: str):
@@ -233,13 +233,12 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     print(f"machine: {machine()}")
     print(f"at start: {load()}")
-    raw, settled, across, stages = settled_block(out, args.grains, args.tiles_high, args.rolling, args.sleep == "on")
+    raw, settled, across, stages, (W, H) = settled_block(out, args.grains, args.tiles_high, args.rolling,
+                                                         args.sleep == "on")
     phases = {"settling": sum(stages.values())}
     write_csv(out / "grains.csv", settled)
     sc = write_scene(out / "scene.toml", raw, "grains.csv")
     n, d = len(settled), 2.0 * float(np.mean(settled.r))
-    W = float(raw["wall"][0]["points"][0][0])
-    H = float(raw["wall"][0]["points"][1][1]) / 1.3
     print(f"scene: {n} grains, {across} x {args.tiles_high} tiles (block {W:.2f} m wide, {H:.3f} m high, "
           f"a = {H / W:.3f}), rolling {args.rolling}, sleep {args.sleep}, frames every {FRAME_EVERY} s", flush=True)
     print(f"settling: {phases['settling'] / 60:.1f} min (" + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stages.items())
