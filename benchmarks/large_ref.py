@@ -58,11 +58,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(1, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
+from large_run import _scaled_polyline as pieces  # noqa: E402  (walls cut short for LIGGGHTS' mesh)
+
 TILE_W = 0.033        # m: the small column's width (its gate is at x = 0.033)
 TILE_GAP = 0.0005     # m between stacked tiles: they come down onto each other while settling
 SECTION = 10          # tiles across a section: settled stacked, then laid side by side
 RUNOUT_H = 3.0        # floor past the gate, in block heights (the front travels ~1.2 H at small a)
-MAX_PIECE = 0.2       # m: LIGGGHTS refuses long thin mesh triangles; walls cut into pieces <= this
 FRAME_EVERY = 0.1     # s between frames (the issue's)
 FRONT_Q = 0.99        # the mass front
 FRONT_STILL = 0.5     # mean diameters from its end the front may be once the flow is over
@@ -71,15 +72,15 @@ TARGET_GRAINS = 1e6
 TARGET_BYTES = 300    # and at most 300 B a grain
 
 
-class OverBudget(Exception):
-    """The benchmark's wall-clock budget (--budget-min) was spent before the run came to rest."""
+def _interrupted():
+    from toolkit.engines.launch import Interrupted
+
+    return Interrupted
 
 
-def pieces(a, b) -> list:
-    """The segment a-b as points at most MAX_PIECE apart."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    k = max(1, int(math.ceil(np.linalg.norm(b - a) / MAX_PIECE)))
-    return [[float(x), float(y)] for x, y in (a + (b - a) * (i / k) for i in range(k + 1))]
+class OverBudget(_interrupted()):
+    """The benchmark's wall-clock budget (--budget-min) was spent before the run came to rest: raised
+    in a frame, so the run loop records the run as interrupted, as it does a signal."""
 
 
 def tiled(p, across: int, high: int, w: float, h: float):
@@ -99,8 +100,8 @@ def block_scene(base: dict, W: float, H: float, n: int, rolling: str, sleep: boo
     raw["scene"]["name"] = f"wide-block-{n}"
     raw["material"]["rolling_model"] = rolling
     # floor and back wall as slope polylines cut short (the same walls for LIGGGHTS' mesh); the gate a wall
-    raw["slope"] = [{"id": "floor", "kind": "polyline", "points": pieces([-0.005, 0.0], [end, 0.0])},
-                    {"id": "back", "kind": "polyline", "points": pieces([0.0, 1.3 * H], [0.0, 0.0])}]
+    raw["slope"] = [{"id": "floor", "kind": "polyline", "points": pieces([[-0.005, 0.0], [end, 0.0]], 1.0)},
+                    {"id": "back", "kind": "polyline", "points": pieces([[0.0, 1.3 * H], [0.0, 0.0]], 1.0)}]
     raw["wall"] = [{"id": "gate", "points": [[W, 0.0], [W, 1.3 * H]]}]
     raw["domain"] = {"bounds": [[-0.02, -0.02], [end + 0.02, 1.4 * H]]}
     raw["run"] = {**raw["run"], "duration": 20.0, "output_interval": FRAME_EVERY, "sleep": sleep}
@@ -169,7 +170,7 @@ class Timeline:
         print(f"  t = {t:5.2f} s at {wall / 60:6.1f} min: front (q{FRONT_Q * 100:.0f}) {front:.4f} m, "
               f"{asleep} of {self.sim.n} asleep", flush=True)
         if wall > self.budget_s:
-            raise OverBudget(f"the budget of {self.budget_s / 60:.0f} min was spent at t = {t:.2f} s")
+            raise OverBudget(f"the budget of {self.budget_s / 60:g} min was spent at t = {t:.2f} s")
 
     def flow_end(self) -> int | None:
         """The index of the first frame from which on the front stays within FRONT_STILL mean diameters
@@ -224,7 +225,6 @@ def main(argv=None) -> int:
 
     from toolkit.dem.solver import Simulation
     from toolkit.engines.base import RunWriter
-    from toolkit.engines.launch import Interrupted
     from toolkit.engines.ref import run_simulation
     from toolkit.particles import write_csv
 
@@ -257,7 +257,7 @@ def main(argv=None) -> int:
     stopped = ""
     try:
         info = run_simulation(sc, settled, Writer(out / "run", sc, "ref", "bench", 1), progress=False, sim=sim)
-    except (Interrupted, OverBudget) as exc:
+    except OverBudget as exc:           # a signal (the user's stop) is not the budget: it ends the benchmark
         stopped, info = str(exc), {"steps": sim.steps, "simulated_time": sim.t, "stop": "budget"}
     run_s = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / n
