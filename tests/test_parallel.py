@@ -250,6 +250,23 @@ def test_lists_that_outgrow_their_arrays_are_grown_and_found_whole(tmp_path):
     assert np.array_equal(tight.pp_j[: tight.pp_start[-1]], roomy.pp_j[: roomy.pp_start[-1]])
 
 
+def test_the_wall_list_starts_with_room_for_the_grains_near_walls_and_grows_as_they_land(tmp_path):
+    # memory: a grain far from every wall needs no wall slot (a wide deposit on a floor was 21 B a
+    # grain of unused slots); a list grown as grains land must step exactly as a roomy one
+    rows = [(0.0012 + 0.0024 * a, 0.012 + 0.0024 * b, 0.001, 0.0, 0.0, 0.0) for a in range(16) for b in range(5)]
+    sc = box_scene(tmp_path, rows, g=-9.81)
+    parts = packing.initial(sc)
+    lean = Simulation(sc, parts, threads=1)
+    roomy = Simulation(sc, parts, threads=1)
+    roomy._alloc_walls(roomy.n + 16)
+    start = lean.pw_f.shape[0]
+    assert start < lean.n // 2 + 16          # the cloud hangs in the box: only the left column is near a wall
+    for sim in (lean, roomy):
+        sim.step(int(0.08 / sim.dt))        # the grains fall 10 mm and lie on the floor
+    assert lean.pw_start[-1] > start         # more wall contacts than the start's room: the list grew
+    assert np.array_equal(lean.state, roomy.state) and np.array_equal(lean.iw, roomy.iw)
+
+
 @needs_two_threads
 def test_the_state_a_failed_step_leaves_is_the_same_on_one_and_two_threads(tmp_path):
     # a failure ends its own strip's pass only and the step is still taken, so what a failed step

@@ -39,8 +39,8 @@ PAIR_SLOTS = 4.0             # listed pairs per particle the lists grow to (3 at
 # pass's touching pairs); pp_m float64 (8) only under the epsd law, the one that keeps rolling springs
 PAIR_BYTES = 40
 ROLLING_SPRING_BYTES = 8
-WALL_SLOTS = 0.5             # listed wall contacts per particle (n/2 + 16 at start)
-WALL_BYTES = 26              # pw_f, wold_f int32 (8) + pw_s, wold_s float64 (16) + sides int8 (2)
+WALL_SLOTS = 0.5             # listed wall contacts per particle (n/2 + 16 at start at most; fewer away from walls)
+WALL_BYTES = 42              # pw_f, wold_f int32 (8) + pw_s, wold_s, pw_m, wold_m float64 (32) + sides int8 (2)
 SEGMENT_BYTES = 32 + 8 + 8 + 4 + 8 + 1 + 8   # seg, seg_vert, friction, owner, seg_mu, seg_active, vs_idx
 VERTEX_BYTES = 16 + 8 + 8 + 8                # vert, vert_friction, vert_mu, vs_ptr
 GRID_ENTRY_BYTES = 4 + 32    # wg_feat int32, and the sort's work arrays while it is built

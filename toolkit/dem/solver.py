@@ -150,7 +150,11 @@ class Simulation:
         # a settled 2D packing has ~2.2 listed pairs per particle (half list, with the skin): start
         # at 3 and grow by 30 % when a rebuild finds more
         self._alloc_pairs(3 * nall + 16)
-        self._alloc_walls(n // 2 + 16)
+        # the wall list starts with room for half the grains, or for what the walls near the grains
+        # could list now where that is less (a grain lists only features of its own wall-grid cell):
+        # in a wide deposit on a floor few grains touch a wall, and half the grains' worth of wall
+        # slots was 21 B a grain never used. It grows by 30 % when a build finds more.
+        self._alloc_walls(min(int(1.3 * self._wall_room()), nall // 2) + 16)
         self.line_start = np.zeros(max(iprm[L.I_NCX], iprm[L.I_NCY]) + 2, INDEX)
         self.strip_start = np.zeros(L.MAX_STRIPS + 1, INDEX)
         self.sacc = np.zeros((L.MAX_STRIPS, L.NSACC))
@@ -254,6 +258,19 @@ class Simulation:
             vs[b].append(k)
         self.vs_ptr = np.concatenate([[0], np.cumsum([len(v) for v in vs])]).astype(np.int64)
         self.vs_idx = np.asarray([k for v in vs for k in v], dtype=np.int32)
+
+    def _wall_room(self) -> int:
+        """How many wall features the grains could list at their present places: for each grain in
+        the domain, the features its wall-grid cell holds (a build lists a subset of them)."""
+        st, wcell = self.state, self.prm[L.P_WCELL]
+        wncx, wncy = int(self.iprm[L.I_WNCX]), int(self.iprm[L.I_WNCY])
+        # as lists.scan_walls finds the cell: truncation toward zero, and no cell outside the grid
+        ix = np.trunc((st[L.X] - self.prm[L.P_WXMIN]) / wcell)
+        iy = np.trunc((st[L.Y] - self.prm[L.P_WYMIN]) / wcell)
+        inside = (ix >= 0) & (iy >= 0) & (ix < wncx) & (iy < wncy)
+        c = iy[inside].astype(np.int64) * wncx + ix[inside].astype(np.int64)
+        per_cell = np.diff(self.wg_start.astype(np.int64))
+        return int(per_cell[c].sum())
 
     # -- scene events -------------------------------------------------------------------------
 
