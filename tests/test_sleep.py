@@ -46,6 +46,32 @@ def test_a_pile_at_rest_falls_asleep_where_it_stands_and_keeps_its_energy(tmp_pa
     assert asleep.diag[L.D_FULLSTEPS] < 3000 / asleep.sleep_rule.steps + 2
 
 
+def test_the_potential_energy_of_a_sleeping_run_is_its_grains_m_g_h(tmp_path):
+    # between full steps the sleepers' share is a constant the last full step summed: it must stay
+    # their m g h while they sleep, wake, fall and sleep again (the energy balance is read from it)
+    sc, parts = pile(tmp_path)
+    sim = Simulation(sc, parts, threads=1, sleep=True)
+
+    def m_g_h():
+        # at x(t), as the step takes it: an awake grain has since moved on by dt v(t+dt/2)
+        st, grains = sim.state, (sim.state[L.INVM] > 0.0) & (sim.alive > 0)
+        back = np.where(sim.iw[L.SLEEP] >= 0, sim.prm[L.P_DT], 0.0)
+        x, y = st[L.X] - back * st[L.VX], st[L.Y] - back * st[L.VY]
+        gx, gy = sim.prm[L.P_GX], sim.prm[L.P_GY]
+        return float(np.sum(-(gx * x[grains] + gy * y[grains]) / st[L.INVM][grains]))
+
+    sim.step(3000)
+    assert sim.asleep() > 0.5 * sim.n and sim.prm[L.P_FULL] == 0.0    # read between full steps
+    assert sim.diag[L.D_PE] == pytest.approx(m_g_h(), rel=1e-12)
+    sim.release()
+    slept = []
+    for _ in range(20):
+        sim.step(777)                  # the gate gone: every grain woken, the front falls, grains sleep again
+        assert sim.diag[L.D_PE] == pytest.approx(m_g_h(), rel=1e-12)
+        slept.append(sim.asleep())
+    assert max(slept) > 0
+
+
 def test_nothing_changes_until_a_grain_has_been_quiet_long_enough(tmp_path):
     # a grain sleeps only after sleep_rule.steps quiet steps in a row: until then every contact is
     # computed as without sleeping, bit for bit

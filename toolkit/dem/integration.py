@@ -9,10 +9,10 @@ import math
 import numpy as np
 
 from .jit import kernel
-from .layout import (BAD_NAN, CONTACTS, D_ELOST, D_KE, D_KEROT, D_LOST, D_PE, D_WHAT, D_WHO, FX, FY, INVI, INVM,
+from .layout import (BAD_NAN, CONTACTS, D_ELOST, D_KE, D_KEROT, D_LOST, D_PE, D_PESLEEP, D_WHAT, D_WHO, FX, FY, INVI, INVM,
                      I_NSTRIP, NC_ACC, OK, ORDER, P_ALPHA, P_ASLEEP2, P_DT, P_FULL, P_GX, P_GY, P_ROTATION, P_SKIN,
                      P_SLEEP, P_SLEEPK, P_VSLEEP2, P_XMAX, P_XMIN, P_YMAX, P_YMIN, R, SLEEP, S_BAD, S_ELOST, S_KE,
-                     S_KEROT, S_LOST, S_PE, S_REBUILD, TQ, U, VX, VY, W, X, X0, Y, Y0)
+                     S_KEROT, S_LOST, S_PE, S_PESLEEP, S_REBUILD, TQ, U, VX, VY, W, X, X0, Y, Y0)
 
 
 @kernel
@@ -21,7 +21,12 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     row of sacc), and sets out[S_BAD] to the first particle whose state became NaN/inf, or -1. With
     run.sleep a sleeping grain is not moved (its potential energy still counted), and an awake one
     counts its quiet steps in a row: slower than the sleep speed, spin included, with its net
-    acceleration below the sleep acceleration (dem/sleep.py)."""
+    acceleration below the sleep acceleration (dem/sleep.py).
+
+    Between full steps the sleepers are the same grains, none of them moves, and their potential
+    energy is the constant the last full step summed (out[S_PESLEEP], kept in diag[D_PESLEEP]): a
+    sleeper is then only cleared, and only where a moving grain's contact gave it a force this step
+    (every force added comes with a count in iw[NC_ACC]); benchmarks/step_cost.py times the steps."""
     order = iw[ORDER]
     x, y, vx, vy, w = state[X], state[Y], state[VX], state[VY], state[W]
     invm, invi = state[INVM], state[INVI]
@@ -39,6 +44,7 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     ke = 0.0
     kerot = 0.0
     pe = 0.0
+    pe_sleep = 0.0
     lost = 0.0
     elost = 0.0
     rebuild = 0.0
@@ -46,6 +52,13 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     for q in range(U(lo), U(hi)):
         i = U(order[q])
         asleep = sleep_on and sl[i] < 0
+        if asleep and not full:
+            if nc[i] != 0:      # touched by a moving grain: its forces were added, and go
+                nc[i] = 0
+                fx[i] = 0.0
+                fy[i] = 0.0
+                tq[i] = 0.0
+            continue
         # the counts and forces are used: give them to the observers, clear them for the next step (a
         # sleeper's count is its last full step's: its contacts with sleepers were not counted since)
         if full or not asleep:
@@ -60,8 +73,8 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
         if not alive[i] or invm[i] == 0.0:
             continue            # gone, or a rough base's fixed grain: never moved, no energy of its own
         m = 1.0 / invm[i]
-        if asleep:
-            pe += -m * (gx * x[i] + gy * y[i])
+        if asleep:          # a full step: the sleepers' energy until the next one
+            pe_sleep += -m * (gx * x[i] + gy * y[i])
             continue
         ax = Fx0 * invm[i] + gx
         ay = Fy0 * invm[i] + gy
@@ -122,6 +135,7 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
     out[S_KE] = ke
     out[S_KEROT] = kerot
     out[S_PE] = pe
+    out[S_PESLEEP] = pe_sleep
     out[S_LOST] = lost
     out[S_ELOST] = elost
     out[S_REBUILD] = rebuild
@@ -135,17 +149,19 @@ def integrate_strips(s0, s1, strip_start, state, alive, iw, prm, sacc):
 
 
 @kernel
-def integrate(iprm, sacc, diag):
+def integrate(prm, iprm, sacc, diag):
     """Gather the leapfrog step the contact pass took (gravity, Cundall's local damping, then
     v(t+dt/2) and x(t+dt); forces and contact counts then cleared for the next step, the counts kept
     in iw[CONTACTS]), strip by strip in order; returns (status, need_rebuild).
 
     Kinetic energy is taken at the full step, v(t) = v(t-dt/2) + a*dt/2, so that together with the
     elastic energy at x(t) it is the energy velocity Verlet conserves. Particles that leave the
-    domain are removed (alive = 0) and counted."""
+    domain are removed (alive = 0) and counted. The sleepers' potential energy is summed at a full
+    step and kept until the next (run.sleep; 0 with sleep off)."""
     ke = 0.0
     kerot = 0.0
     pe = 0.0
+    pe_sleep = 0.0
     rebuild = False
     nstrip = iprm[I_NSTRIP]
     for sn in range(nstrip):
@@ -157,11 +173,14 @@ def integrate(iprm, sacc, diag):
         ke += sacc[sn, S_KE]
         kerot += sacc[sn, S_KEROT]
         pe += sacc[sn, S_PE]
+        pe_sleep += sacc[sn, S_PESLEEP]
         diag[D_LOST] += sacc[sn, S_LOST]
         diag[D_ELOST] += sacc[sn, S_ELOST]
         if sacc[sn, S_REBUILD] > 0.0:
             rebuild = True
+    if prm[P_FULL] > 0.0:
+        diag[D_PESLEEP] = pe_sleep
     diag[D_KE] = ke + kerot
     diag[D_KEROT] = kerot
-    diag[D_PE] = pe
+    diag[D_PE] = pe + diag[D_PESLEEP]
     return OK, rebuild

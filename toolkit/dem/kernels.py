@@ -104,7 +104,7 @@ def advance(nsteps, state, alive, iw, prm, iprm, diag, line_start, strip_start, 
         if st != OK:
             diag[D_STEPS] = steps
             return st
-        st, rebuild = integrate(iprm, sacc, diag)
+        st, rebuild = integrate(prm, iprm, sacc, diag)
         if st != OK:
             diag[D_STEPS] = steps
             return st

@@ -51,20 +51,22 @@ NIPRM = 12
 
 # slots of diag (float64), written by the kernels; D_FROZEN: the elastic energy (J) of the contacts
 # between sleeping grains (and walls), taken at the last full step and added to D_ELASTIC between full
-# steps; D_WAKE > 0 asks for a full step next; D_ASLEEP: grains asleep after the last full step;
-# D_FULLSTEPS: full steps taken (all steps with sleep off)
+# steps; D_PESLEEP, likewise, the sleepers' potential energy (J), added to D_PE; D_WAKE > 0 asks for a
+# full step next; D_ASLEEP: grains asleep after the last full step; D_FULLSTEPS: full steps taken (all
+# steps with sleep off)
 (D_KE, D_ELASTIC, D_PE, D_ELOST, D_LOST, D_WHO, D_WHAT, D_STEPS, D_REBUILDS, D_NPAIRS, D_NWALL,
- D_NEED, D_MAXOV, D_KEROT, D_SORTS, D_FROZEN, D_WAKE, D_ASLEEP, D_FULLSTEPS) = range(19)
-NDIAG = 19
+ D_NEED, D_MAXOV, D_KEROT, D_SORTS, D_FROZEN, D_WAKE, D_ASLEEP, D_FULLSTEPS, D_PESLEEP) = range(20)
+NDIAG = 20
 
 # columns of the per-strip results of a step (float64, shape (MAX_STRIPS, NSACC)): the contact pass
 # clears the first NSACC_CLEAR; S_TOUCH (the strip's pairs in contact at its last pass) is kept, to
 # share the next pass out by work; the integration of the strip's particles sets S_KE .. S_BAD.
-# S_FROZEN: the elastic energy of its sleeping contacts (a full step); S_WAKE: the wakes it asked for
+# S_FROZEN: the elastic energy of its sleeping contacts (a full step); S_WAKE: the wakes it asked for;
+# S_PESLEEP: the potential energy of its sleepers (a full step)
 (S_ELASTIC, S_WORST, S_STATUS, S_WHO, S_WHAT, S_MAXOV, S_FROZEN, S_WAKE, S_TOUCH, S_KE, S_KEROT, S_PE, S_LOST,
- S_ELOST, S_REBUILD, S_BAD) = range(16)
+ S_ELOST, S_REBUILD, S_BAD, S_PESLEEP) = range(17)
 NSACC_CLEAR = 8
-NSACC = 16
+NSACC = 17
 
 # columns of the per-chunk results of the path test at a list build (float64, shape (chunks, NCACC)),
 # and of the sleep transitions of a full step (C_ASLEEP: the grains asleep after it)

@@ -286,6 +286,7 @@ class Simulation:
         grains = self.state[L.INVM] > 0.0
         self.iw[L.SLEEP][grains] = 0
         self.diag[L.D_FROZEN] = 0.0
+        self.diag[L.D_PESLEEP] = 0.0
         self.diag[L.D_WAKE] = 0.0
         self.diag[L.D_ASLEEP] = 0.0
         self.prm[L.P_FULL] = 1.0
