@@ -59,6 +59,7 @@ sys.path.insert(1, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
 from large_run import _scaled_polyline as pieces  # noqa: E402  (walls cut short for LIGGGHTS' mesh)
+from toolkit.engines.launch import Interrupted  # noqa: E402
 
 TILE_W = 0.033        # m: the small column's width (its gate is at x = 0.033)
 TILE_GAP = 0.0005     # m between stacked tiles: they come down onto each other while settling
@@ -72,13 +73,7 @@ TARGET_GRAINS = 1e6
 TARGET_BYTES = 300    # and at most 300 B a grain
 
 
-def _interrupted():
-    from toolkit.engines.launch import Interrupted
-
-    return Interrupted
-
-
-class OverBudget(_interrupted()):
+class OverBudget(Interrupted):
     """The benchmark's wall-clock budget (--budget-min) was spent before the run came to rest: raised
     in a frame, so the run loop records the run as interrupted, as it does a signal."""
 

@@ -60,9 +60,8 @@ def integrate_ranks(lo, hi, state, alive, iw, prm, out):
                 tq[i] = 0.0
             continue
         # the counts and forces are used: give them to the observers, clear them for the next step (a
-        # sleeper's count is its last full step's: its contacts with sleepers were not counted since)
-        if full or not asleep:
-            contacts[i] = nc[i]
+        # sleeper gets here only at a full step: its count is kept from there until the next one)
+        contacts[i] = nc[i]
         nc[i] = 0
         Fx0 = fx[i]
         Fy0 = fy[i]
