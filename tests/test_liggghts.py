@@ -135,12 +135,11 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference
     """About 300 grains collapse to rest in LIGGGHTS serially and with np = 2 (read back from the common
     layout); compared with the reference DEM over the same three packings.
 
-    Tolerances, stated honestly: the collapse is chaotic, so two codes (or two MPI decompositions) do
-    not follow the same grain paths; they must agree in distribution. (1) serial vs np = 2 of one
-    packing: deposit fronts within the reference's seed-to-seed range (max - min over the seeds);
-    (2) LIGGGHTS vs reference: the mean deposit fronts over the three packings differ by less than
-    three standard errors of the difference (Welch, from both engines' seed-to-seed spreads), and by
-    less than 15 %."""
+    Tolerances, stated honestly: the collapse is chaotic, so two codes (or two MPI decompositions, or
+    two restart cadences) do not follow the same grain paths; they must agree in distribution, judged
+    by means over the three packings, never by one run against another: (1) serial vs np = 2 and (2)
+    LIGGGHTS vs reference, each: the mean deposit fronts differ by less than three standard errors of
+    the difference (Welch, from both sides' seed-to-seed spreads), and by less than 15 %."""
     seeds = (1, 2, 3)
     ref, lig = {}, {}
     for s in seeds:
@@ -148,30 +147,36 @@ def test_small_column_serial_mpi_and_reference_spread(tmp_path, column_reference
         lig[s] = results.read(small_column_run("liggghts", s)[1]).info    # seed 1's is the rest rule's too
         assert lig[s]["status"] == "ok", lig[s]["message"]
         assert lig[s]["message"].startswith("at rest"), lig[s]["message"]
-    sc1 = small_column(tmp_path / "seed-1", 1)
-    mpi = run("liggghts", sc1, tmp_path / "seed-1" / "lig-np2", np=2)
-    assert mpi.status == "ok", mpi.info["message"]
-    assert mpi.info["message"].startswith("at rest")
-    assert len(mpi.final) + mpi.info["lost"] == mpi.info["n_particles"]
-    assert len(mpi.frames) >= 5
+    np2 = {}
+    for s in seeds:
+        mpi = run("liggghts", small_column(tmp_path / f"seed-{s}", s), tmp_path / f"seed-{s}" / "lig-np2", np=2)
+        assert mpi.status == "ok", mpi.info["message"]
+        assert mpi.info["message"].startswith("at rest")
+        assert len(mpi.final) + mpi.info["lost"] == mpi.info["n_particles"]
+        assert len(mpi.frames) >= 5
+        np2[s] = mpi.info
 
     r = np.array([_deposit(ref[s]) for s in seeds])
     g = np.array([_deposit(lig[s]) for s in seeds])
-    d_np2 = mpi.info["runout"]["front_x_deposit"]
+    m = np.array([_deposit(np2[s]) for s in seeds])
     print("\nseed  ref: deposit  p99    t_rest | liggghts: deposit  p99    t_rest  lost")
     for s in seeds:
         print(f"{s:>4}  {_deposit(ref[s]):.4f}  {ref[s]['runout']['front_x_p99']:.4f}  "
               f"{ref[s]['simulated_time']:.3f} | {_deposit(lig[s]):.4f}  {lig[s]['runout']['front_x_p99']:.4f}  "
               f"{lig[s]['simulated_time']:.3f}  {lig[s]['lost']}")
-    print(f"seed 1 np=2: deposit {d_np2:.4f}, p99 {mpi.info['runout']['front_x_p99']:.4f}, "
-          f"t_rest {mpi.info['simulated_time']:.3f} s")
-    spread = r.max() - r.min()
-    se = math.sqrt(r.var(ddof=1) / len(r) + g.var(ddof=1) / len(g))
-    print(f"ref mean {r.mean():.4f} sd {r.std(ddof=1):.4f} range {spread:.4f}; liggghts mean {g.mean():.4f} "
-          f"sd {g.std(ddof=1):.4f}; difference {g.mean() - r.mean():+.4f} (3 SE = {3 * se:.4f})")
-    assert abs(d_np2 - _deposit(lig[1])) <= spread
-    assert abs(g.mean() - r.mean()) <= 3 * se
-    assert abs(g.mean() - r.mean()) <= 0.15 * r.mean()
+    for s in seeds:
+        print(f"seed {s} np=2: deposit {_deposit(np2[s]):.4f}, p99 {np2[s]['runout']['front_x_p99']:.4f}, "
+              f"t_rest {np2[s]['simulated_time']:.3f} s")
+
+    def welch(a, b, what):
+        se = math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+        print(f"{what}: means {a.mean():.4f} and {b.mean():.4f} (sd {a.std(ddof=1):.4f}, {b.std(ddof=1):.4f}); "
+              f"difference {b.mean() - a.mean():+.4f} (3 SE = {3 * se:.4f})")
+        assert abs(b.mean() - a.mean()) <= 3 * se, what
+        assert abs(b.mean() - a.mean()) <= 0.15 * a.mean(), what
+
+    welch(g, m, "liggghts serial vs np = 2")
+    welch(r, g, "reference vs liggghts")
 
 
 @needs_liggghts

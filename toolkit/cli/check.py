@@ -137,6 +137,12 @@ def main(args):
     size = s["estimate"].memory.get("particles and contacts", 0) / 2**20
     print(f"checkpoints (reference): every {CHECKPOINT_EVERY:g} s of wall time (--checkpoint) and when runout is "
           f"stopped, about {size:.3g} MiB each, in the run folder; `runout run --resume` continues from one")
+    from ..engines import lammps_family
+
+    every = lammps_family.restart_every(physics.schedule(sc, float(parts.r.min())))
+    print(f"restarts (LIGGGHTS): its own restart file every {every} steps ({every * s['dt']:.3g} s simulated), kept "
+          "in the run folder's checkpoint.npz; `runout run --resume` continues from the last (the same physics, "
+          "not bit for bit: the engine rebuilds its neighbour lists there)")
     for w in s["warnings"][len(sc.warnings):] + overshoots:
         print(f"warning: {w}")
     for r in s["refusals"]:

@@ -40,6 +40,7 @@ def add(sub):
     p.add_argument("--resume", action="store_true",
                    help="go on with what an earlier run of this command left: a run that ended (ok or unstable) is "
                         "kept, an interrupted reference run continues from its checkpoint bit for bit (--checkpoint), "
+                        "a LIGGGHTS run from its last restart file (the same physics, not bit for bit), "
                         "any other runs from the start")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
@@ -305,7 +306,7 @@ def _parallel(sc, todo, options, args):
 
             left = [folder for _, _, folder in todo if (folder / NAME).is_file()]
             if left:
-                setattr(exc, "note", f"{len(left)} reference run{'s' if len(left) > 1 else ''} left a checkpoint in "
+                setattr(exc, "note", f"{len(left)} run{'s' if len(left) > 1 else ''} left a checkpoint in "
                         f"{'their folders' if len(left) > 1 else left[0]}: the same command with --resume continues "
                         f"{'them' if len(left) > 1 else 'it'}")
             raise

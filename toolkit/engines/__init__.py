@@ -136,7 +136,8 @@ def simulate(name: str, scene, out_dir, seed: int | None = None, progress: bool 
 
     ``resume``: a run of this scene, seed and engine that ended there (ok or unstable) is kept as it is
     (its result returned, with ``kept`` true); an interrupted one that left a checkpoint
-    (:mod:`toolkit.checkpoint`, the reference only) goes on from it; anything else runs from the start."""
+    (:mod:`toolkit.checkpoint`: the reference's, or a LIGGGHTS restart, :mod:`.restarts`) goes on from it;
+    anything else runs from the start."""
     from .. import packing, physics
     from ..fileio import atomic_write_text
     from ..geometry import build, start

@@ -271,15 +271,42 @@ class ExternalEngine(Engine):
         """Extra result.json fields for these options (e.g. the MPI process count)."""
         return {}
 
-    def run(self, scene, particles, out_dir, seed, progress=True, folder=None, **options) -> dict:
+    def restarts(self, scene, seed: int, out: Path, dt: float):
+        """The keeper of this run's restarts (:class:`toolkit.engines.restarts.Restarts`), None where the
+        engine writes none (``resumes`` False)."""
+        return None
+
+    def resume_problem(self, scene, seed: int, path: Path) -> str | None:
+        """Why the checkpoint at ``path`` cannot continue this scene's run of ``seed``, or None."""
+        from .. import checkpoint
+
+        keeper = self.restarts(scene, seed, path.parent, 0.0)
+        if keeper is None:
+            return f"engine '{self.name}' does not resume a run"
+        try:
+            checkpoint.verify(path, keeper.identity, ("restart",))
+        except checkpoint.CheckpointError as exc:
+            return str(exc)
+        return None
+
+    def run(self, scene, particles, out_dir, seed, progress=True, folder=None, resume: bool = False,
+            **options) -> dict:
+        """``resume``: continue from the engine's restart kept in OUT/checkpoint.npz (refused by name
+        unless this run wrote it)."""
         from ..progress import Progress
 
         out = Path(out_dir)
         options = self.accepts(options)
         rmin = float(min(particles.r)) if len(particles) else 0.0
         inputs = self.input_options(options)
-        writer = RunWriter(out, scene, self.name, self.version(), seed)
         plan = physics.schedule(scene, rmin) if len(particles) else None
+        keeper = self.restarts(scene, seed, out, plan.dt if plan else 0.0)
+        # read (and refused by name) before anything of the folder changes
+        saved = keeper.read() if resume and keeper is not None else None
+        if saved is not None and folder is not None:
+            for rel in ("result.json", "final.csv"):     # never standing beside a run going on
+                folder.discard(rel)
+        writer = RunWriter(out, scene, self.name, self.version(), seed)
         writer.info.update(n_particles=len(particles), dt=plan.dt if plan else None,
                            dt_crit=plan.dt_crit if plan else None,
                            differences=self.differences(scene, particles, **inputs), **self.run_fields(options))
@@ -298,10 +325,14 @@ class ExternalEngine(Engine):
                 folder.engine_dir(f"case/{rel}")
             else:
                 (case / rel).mkdir(parents=True, exist_ok=True)
-        argv = self.command(exe, script, options)
-        writer.info["command"] = shlex.join(argv)
         state = {"t0": time.perf_counter(), "n": len(particles), "dt": plan.dt if plan else 0.0,
                  "rest": physics.rest_rule(scene, rmin, float(max(particles.r)), plan) if plan else None}
+        if keeper is not None:
+            state["restarts"] = keeper
+            if saved is not None:
+                options = {**options, "resume_args": keeper.put_back(*saved, state)}
+        argv = self.command(exe, script, options)
+        writer.info["command"] = shlex.join(argv)
         bar = Progress(scene.run.duration, self.name, enabled=progress)
 
         def on_line(line):
@@ -313,18 +344,33 @@ class ExternalEngine(Engine):
         if folder is not None:
             folder.record(log)
         try:
-            launched = launch(argv, case, log, timeout=options.get("timeout"), on_line=on_line)
+            launched = launch(argv, case, log, timeout=options.get("timeout"), on_line=on_line,
+                              append=saved is not None)
         finally:
             bar.close()
-        writer.info["wall_seconds"] = launched.wall
+        if keeper is not None and keeper.before["resumed"]:       # the segments before this one
+            writer.info["resumed"] = keeper.before["resumed"]
+        writer.info["wall_seconds"] = launched.wall + (float(keeper.before["wall_seconds"]) if keeper is not None else 0.0)
         writer.info["log"] = log.name
+        where = ""
+        if keeper is not None and keeper.at_step is not None:
+            where = (f"; its restart at step {keeper.at_step} is in {keeper.path.name}: the same `runout run` with "
+                     "--resume continues it")
         if launched.interrupted:
-            writer.finish("failed", "interrupted", launched.failure(self.name) or f"{self.name} was interrupted")
-            raise Interrupted(launched.interrupted)
+            writer.finish("failed", "interrupted", (launched.failure(self.name) or f"{self.name} was interrupted") + where)
+            exc = Interrupted(launched.interrupted)
+            if where:
+                setattr(exc, "note", f"{self.name}'s restart at step {keeper.at_step} is in {keeper.path}: the same "
+                        "command with --resume continues it")
+            raise exc
         if launched.timed_out:
             timed = launched.failure(self.name) or f"{self.name} ran past the timeout"
-            return writer.finish("failed", "failed", timed.replace("the timeout", f"the timeout of {options.get('timeout'):g} s"))
-        return self.collect(scene, out, case, state, launched, writer, plan)
+            return writer.finish("failed", "failed", timed.replace("the timeout", f"the timeout of {options.get('timeout'):g} s")
+                                 + where)
+        info = self.collect(scene, out, case, state, launched, writer, plan)
+        if keeper is not None and info.get("status") in ("ok", "unstable"):
+            keeper.discard()
+        return info
 
     def collect(self, scene, out: Path, case: Path, state: dict, launched: Launched, writer: RunWriter,
                 plan) -> dict:

@@ -106,6 +106,10 @@ class FamilyEngine(ExternalEngine):
         if not final.is_file():
             raise RunoutError(f"{shown(case)}: no post/final.txt: the run by hand did not finish, or its dumps "
                               "(post/) were not copied back with the case")
+        if any(ln.startswith(lf.MARKER + lf.RESUMED_MARK) for ln in text.splitlines()):
+            raise RunoutError(f"{shown(log)}: a run resumed by hand from a restart file: its log holds the steps from "
+                              "the restart on, not the whole run; `runout run --resume` resumes a run runout reads "
+                              "whole")
         changed = lf.overridden(text, self.variables(scene), self.var_format)
         if changed:
             raise RunoutError(f"{shown(log)}: the run overrode {', '.join(f'{k} = {shown(v)}' for k, v in changed.items())} "
@@ -116,19 +120,34 @@ class FamilyEngine(ExternalEngine):
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}
 
+    def restarts(self, scene, seed, out, dt):
+        """Its deck's restart files, sealed into OUT/checkpoint.npz as they come (``resumes``)."""
+        if not self.resumes:
+            return None
+        from .. import checkpoint
+        from . import restarts
+
+        out = Path(out)
+        return restarts.Restarts(out / checkpoint.NAME, out / "case",
+                                 restarts.expected(self.name, scene, seed, self.version()), dt)
+
     def extra_args(self, options) -> list[str]:
         """Command-line arguments after ``-in DECK -log LOG`` (e.g. ``-var`` switches)."""
         return []
 
     def command(self, exe, script, options):
-        core = [exe, "-in", script.name, "-log", self.log_name] + self.extra_args(options)
+        core = [exe, "-in", script.name, "-log", self.log_name] + self.extra_args(options) \
+            + list(options.get("resume_args") or [])
         if shutil.which("stdbuf"):    # line-buffered output, so progress and errors arrive as they happen
             core = ["stdbuf", "-oL", "-eL"] + core
         return mpi_command(core, int(options.get("np") or 1), options.get("mpirun"))
 
     def parse_line(self, state, line):
         thermo = state.setdefault("thermo", lf.Thermo())
+        marks = len(thermo.markers)
         step = thermo.feed(line)
+        if len(thermo.markers) > marks and state.get("restarts") is not None:
+            state["restarts"].seen(thermo.markers[-1], thermo, time.perf_counter() - state["t0"])
         if step is None:
             return None
         el = time.perf_counter() - state["t0"]

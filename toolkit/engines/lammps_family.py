@@ -143,6 +143,69 @@ def overridden(log_text: str, variables, fmt) -> dict:
     return out
 
 
+# ---- restarts: the engine's own restart files, and the deck's loop state beside them
+# post/restart.<step> (the engine's binary restart, written by `restart N post/restart.*`); after each, at
+# the check of that step, the deck prints "runout: restart at step STEP peak P quiet0 Q wasfast W dropped
+# D": what its run loop carries that the restart file does not. A resumed run reads the restart and gets
+# the rest back as -var values (RESUME_VARS), so nothing the engine wrote is ever run as input.
+RESTART_MARK = "restart at step"
+RESUMED_MARK = "resumed from"
+RESUME_VARS = ("restartstep", "r_peak", "r_quiet0", "r_wasfast", "r_dropped")
+_RESTART = re.compile(r"restart at step (\d+) peak (\S+) quiet0 (\S+) wasfast (\S+) dropped (\S+)")
+RESTARTS_PER_RUN = 10       # about this many restart files over run.duration (a run to rest writes fewer)
+
+
+def restart_every(sched) -> int:
+    """Steps between restart files: a whole number of frames (chunks end on frames, so a restart step is
+    a check's step), about a tenth of run.duration."""
+    frames = max(sched.total // sched.out_every, 1)
+    return sched.out_every * max(1, round(frames / RESTARTS_PER_RUN))
+
+
+def resume_variable_lines(dropped: int) -> list[str]:
+    """The deck block of a resumed run's values (``-var``), with the defaults of a run from the start."""
+    return ["# A run resumed from its restart file post/restart.STEP (`runout run --resume` does it; by hand, take the",
+            "# values from the log's last 'runout: restart at step' line): -var restartstep STEP -var r_peak P",
+            "# -var r_quiet0 Q -var r_wasfast W -var r_dropped D. The defaults are a run from the start.",
+            "variable         restartstep index -1",
+            "variable         r_peak index 0.0",
+            "variable         r_quiet0 index -1",
+            "variable         r_wasfast index 0",
+            f"variable         r_dropped index {int(dropped)}",
+            f'if "${{restartstep}} >= 0" then "print \'{MARKER}{RESUMED_MARK} post/restart.${{restartstep}}\'"']
+
+
+def restart_marker_line() -> str:
+    """The deck's line after a check whose step has a restart file (``ckhere``: that step is one)."""
+    return (f'if "${{ckhere}} > 0" then "print \'{MARKER}{RESTART_MARK} ${{now}} peak ${{peak}} quiet0 ${{quiet0}} '
+            f'wasfast ${{wasfast}} dropped ${{dropped}}\'"')
+
+
+def restart_marker(text: str) -> dict | None:
+    """The step and loop values of a "restart at step" marker (without "runout: "), or None: numbers
+    only, each checked, as they go back into the deck on resume."""
+    m = _RESTART.fullmatch(text.strip())
+    if m is None:
+        return None
+    try:
+        step, peak, quiet0, wasfast, dropped = int(m.group(1)), float(m.group(2)), float(m.group(3)), \
+            float(m.group(4)), float(m.group(5))
+    except ValueError:
+        return None
+    if not (math.isfinite(peak) and peak >= 0 and quiet0 == int(quiet0) and -1 <= quiet0 <= step
+            and wasfast in (0.0, 1.0) and dropped in (0.0, 1.0)):
+        return None
+    return {"step": step, "peak": peak, "quiet0": int(quiet0), "wasfast": int(wasfast), "dropped": int(dropped)}
+
+
+def resume_args(values: dict) -> list[str]:
+    """``-var`` switches of a run resumed at ``values`` (:func:`restart_marker`'s)."""
+    out = ["-var", "restartstep", str(int(values["step"])), "-var", "r_peak", repr(float(values["peak"]))]
+    for key in ("quiet0", "wasfast", "dropped"):
+        out += ["-var", f"r_{key}", str(int(values[key]))]
+    return out
+
+
 def read_data(path: Path) -> Particles:
     """The particles of a read_data file :func:`data_text` wrote (ids 1..N in order): the initial
     packing of a case, read back when the case is imported. EngineError names what is wrong."""

@@ -183,10 +183,12 @@ class _Signals:
         return False
 
 
-def launch(argv, cwd, log, *, timeout: float | None = None, on_line=None, env: dict | None = None) -> Launched:
+def launch(argv, cwd, log, *, timeout: float | None = None, on_line=None, env: dict | None = None,
+           append: bool = False) -> Launched:
     """Run ``argv`` in ``cwd`` (stdin from /dev/null, stdout and stderr merged), in its own process group.
 
-    Every line goes to ``log`` and to ``on_line(line)``. Past ``timeout`` seconds the group is stopped
+    Every line goes to ``log`` (after what it holds, with ``append``: a resumed run's) and to
+    ``on_line(line)``. Past ``timeout`` seconds the group is stopped
     (TERM, then KILL). Returns a :class:`Launched`; raises :class:`EngineError` if it cannot start."""
     cwd, log = Path(cwd), Path(log)
     out = Launched(argv=list(argv), cwd=cwd, log=log)
@@ -195,7 +197,7 @@ def launch(argv, cwd, log, *, timeout: float | None = None, on_line=None, env: d
     run_env.setdefault("PYTHONUNBUFFERED", "1")
     t0 = time.perf_counter()
     log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "w", errors="replace") as fh, _Signals():
+    with open(log, "a" if append else "w", errors="replace") as fh, _Signals():
         try:
             proc = subprocess.Popen(out.argv, cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, text=True, bufsize=1, errors="replace",

@@ -45,7 +45,7 @@ class Liggghts(FamilyEngine):
     loop_field = "liggghts_loop_seconds"
     # post/frame_<step>.vtu (and LIGGGHTS' own frame_boundingBox_<step>.vtr): the frames again, for ParaView
     case_files = (*FamilyEngine.case_files, "data/properties.in", "data/properties-drop.in", "data/crossings.in",
-                  "meshes/*.stl", "post/frame_*.vtu", "post/frame_boundingBox_*.vtr")
+                  "meshes/*.stl", "post/frame_*.vtu", "post/frame_boundingBox_*.vtr", "post/restart.*")
     inputs_folder = "liggghts_inputs"
     inputs_title = "LIGGGHTS cases"
     rerun = "cd {dir} && liggghts -in {input}    (or mpirun -np 4 liggghts -in {input})"
@@ -54,6 +54,8 @@ class Liggghts(FamilyEngine):
                       "install LIGGGHTS-PUBLIC, e.g. apt-get install liggghts", ("-h",), _parse_version)
 
     rough_base = True       # a type of heavy atoms outside every integrating fix (liggghts/case.py)
+    resumes = True          # from its own restart files (toolkit.engines.restarts)
+    run_files = ("checkpoint.npz",)
 
     def differences(self, scene, particles=None) -> list[str]:
         return _differences.differences(scene, particles)

@@ -406,8 +406,13 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
       f"{pl.total} steps (run.duration = {scene.run.duration:g} s)" +
       (f", stopping at rest: {pl.rest.words()} since release,"
        f" checked every {pl.sample} steps and at the frames." if pl.rest.on else "."))
+    a(f"#     A restart file post/restart.<step> every {lammps_family.restart_every(pl.sched)} steps, the run loop's "
+      "values beside it in the log")
+    a("#     ('runout: restart at step'); the -var values before block 1 resume the run from one.")
     a("")
     deck_lines += lammps_family.variable_lines(variables(scene, pl, geometry), table_number)
+    a("")
+    deck_lines += lammps_family.resume_variable_lines(1 if pl.drop_step < 0 else 0)
     a("")
     a("# ---- 1. domain")
     a("atom_style       sphere")
@@ -421,7 +426,7 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
         a("processors       * * 1")
     a("")
     a("# ---- 2. particles")
-    a("read_data        data/particles.data")
+    a('if "${restartstep} < 0" then "read_data data/particles.data" else "read_restart post/restart.${restartstep}"')
     a(f"neighbor         {num(pl.skin)} bin")
     a("neigh_modify     delay 0")
     if pl.nb:
@@ -497,11 +502,16 @@ def run_block(scene, pl: Plan) -> list[str]:
     a(f"variable         sample equal {pl.sample}")
     a(f"variable         every equal {pl.out_every}")
     a(f"variable         drop equal {drop}")
-    a(f"variable         dropped equal {1 if drop < 0 else 0}")
+    a("variable         dropped equal ${r_dropped}")
     a(f"variable         event equal {drop if drop >= 0 else pl.total}   # a chunk never runs past it")
+    if drop >= 0:   # a run resumed after the drop: the tables after it (an `if` may not include a file)
+        a('if "${dropped} == 0" then "jump SELF tables_now"')
+        a("variable         event equal ${total}")
+        a("include          data/properties-drop.in")
+        a("label            tables_now")
     a(f"variable         restafter equal {pl.rest.after_step}")
     a(f"variable         stop equal {stop!r}")
-    a("variable         peak equal 0.0")
+    a("variable         peak equal ${r_peak}")
     a("variable         thresh equal v_stop*v_peak")
     if stop > 0:
         rest = pl.rest
@@ -509,10 +519,17 @@ def run_block(scene, pl: Plan) -> list[str]:
         a(f"# {rest.speed:.6g} m/s at every check for {rest.window_steps} steps ({rest.window:.6g} s)")
         a(f"variable         vrest2 equal {num(rest.speed ** 2) if math.isfinite(rest.speed) else '1e300'}")
         a(f"variable         window equal {rest.window_steps}")
-        a("variable         quiet0 equal -1   # step of the first check of the present quiet run (-1: none)")
+        a("variable         quiet0 equal ${r_quiet0}   # step of the first check of the present quiet run (-1: none)")
         a("variable         quietfor equal v_now-v_quiet0")
         a("variable         vmax2 equal c_v2max")
-    a("variable         wasfast equal 0")
+    else:
+        a("variable         quiet0 equal -1")
+    a("variable         wasfast equal ${r_wasfast}")
+    every = lammps_family.restart_every(pl.sched)
+    a(f"# a restart file every {every} steps (a check's step), post/restart.<step>, and the run loop's values")
+    a("# beside it in the log (`runout: restart at step`): runout run --resume goes on from the last one")
+    a(f"restart          {every} post/restart.*")
+    a(f"variable         ckhere equal (v_now%{every})==0")
     a("variable         pre string no")
     a("variable         nexts equal (floor(v_now/v_sample)+1)*v_sample")
     a("variable         nextf equal (floor(v_now/v_every)+1)*v_every")
@@ -553,6 +570,7 @@ def run_block(scene, pl: Plan) -> list[str]:
     else:
         a("if \"${regular} > 0 && ${now} > ${restafter} && ${natoms} == 0\" then \"jump SELF rest\"")
     a("label            next")
+    a(lammps_family.restart_marker_line())
     a("if \"${now} >= ${total}\" then \"jump SELF done\"")
     a("jump             SELF chunk")
     a("")
@@ -616,7 +634,11 @@ def readme_text(stem) -> str:
             f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
             "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n"
             "The Coulomb coefficients are deck variables: -var friction VALUE, -var wall_friction_<wall id> VALUE\n"
-            "(the deck's opening block lists them); every other value is derived into its tables.\n")
+            "(the deck's opening block lists them); every other value is derived into its tables.\n"
+            "It writes post/restart.<step> as it goes. To go on from one after a stop, pass the values of the log's\n"
+            "last 'runout: restart at step STEP peak P quiet0 Q wasfast W dropped D' line:\n"
+            f"    liggghts -in {stem} -var restartstep STEP -var r_peak P -var r_quiet0 Q -var r_wasfast W -var r_dropped D\n"
+            "(`runout run --resume` does this for a run runout started, and reads the whole run back).\n")
 
 
 def names_json(scene, pl: Plan) -> str:
