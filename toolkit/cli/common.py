@@ -33,8 +33,8 @@ EXIT_CODES = (
                   "imported did not end; its log is named"),
     (EXIT_UNREACHABLE, "`calibrate`: a target lies beyond what the --vary range reaches (the range it did "
                        "reach is printed)"),
-    (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept; a reference "
-                       "or LIGGGHTS run left a checkpoint that `--resume` continues"),
+    (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept; a reference, "
+                       "LIGGGHTS or LAMMPS run left a checkpoint that `--resume` continues"),
 )
 
 

@@ -40,7 +40,7 @@ def add(sub):
     p.add_argument("--resume", action="store_true",
                    help="go on with what an earlier run of this command left: a run that ended (ok or unstable) is "
                         "kept, an interrupted reference run continues from its checkpoint bit for bit (--checkpoint), "
-                        "a LIGGGHTS run from its last restart file (the same physics, not bit for bit), "
+                        "a LIGGGHTS or LAMMPS run from its last restart file (the same physics, not bit for bit), "
                         "any other runs from the start")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")

@@ -156,10 +156,10 @@ RESTARTS_PER_RUN = 10       # about this many restart files over run.duration (a
 
 
 def restart_every(sched) -> int:
-    """Steps between restart files: a whole number of frames (chunks end on frames, so a restart step is
-    a check's step), about a tenth of run.duration."""
-    frames = max(sched.total // sched.out_every, 1)
-    return sched.out_every * max(1, round(frames / RESTARTS_PER_RUN))
+    """Steps between restart files: a whole number of checks (both decks end a chunk on every multiple
+    of the sample, so a restart step is a check's step), about a tenth of run.duration."""
+    checks = max(sched.total // sched.sample, 1)
+    return sched.sample * max(1, round(checks / RESTARTS_PER_RUN))
 
 
 def resume_variable_lines(dropped: int) -> list[str]:
@@ -173,6 +173,14 @@ def resume_variable_lines(dropped: int) -> list[str]:
             "variable         r_wasfast index 0",
             f"variable         r_dropped index {int(dropped)}",
             f'if "${{restartstep}} >= 0" then "print \'{MARKER}{RESUMED_MARK} post/restart.${{restartstep}}\'"']
+
+
+def resume_readme(program: str, deck: str) -> str:
+    """The case README's paragraph on going on from a restart file by hand."""
+    return ("It writes post/restart.<step> as it goes. To go on from one after a stop, pass the values of the log's\n"
+            "last 'runout: restart at step STEP peak P quiet0 Q wasfast W dropped D' line:\n"
+            f"    {program} -in {deck} -var restartstep STEP -var r_peak P -var r_quiet0 Q -var r_wasfast W -var r_dropped D\n"
+            "(`runout run --resume` does this for a run runout started, and reads the whole run back).\n")
 
 
 def restart_marker_line() -> str:

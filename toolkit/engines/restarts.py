@@ -1,6 +1,6 @@
 """An external engine's own restart files, kept as runout's checkpoint (``runout run --resume``).
 
-LIGGGHTS writes ``post/restart.<step>`` by itself (its deck's ``restart`` command) and, after the
+LIGGGHTS and LAMMPS write ``post/restart.<step>`` by themselves (its deck's ``restart`` command) and, after the
 check of that step, prints its run loop's values (``runout: restart at step ...``,
 :func:`toolkit.engines.lammps_family.restart_marker`). When runout reads that line it seals the two
 together into ``OUT/checkpoint.npz`` (:mod:`toolkit.checkpoint`: MAC-ed under this user's key, of this
@@ -12,7 +12,7 @@ back as ``post/restart.<step>``, the dumps the interrupted run wrote after that 
 resumed run writes them again), and the deck gets the loop's values as ``-var`` numbers. A restart
 file is the engine's binary data; no string from it, or from the checkpoint, reaches the deck.
 
-A resumed run is not bit for bit the run that was not stopped: LIGGGHTS, as LAMMPS, rebuilds its
+A resumed run is not bit for bit the run that was not stopped: LIGGGHTS and LAMMPS rebuild their
 neighbour lists on a restart step and at a run's setup, which reorders its force sums. It is the same
 physics, and the same deck with the same restarts gives the same run.
 """
@@ -85,8 +85,7 @@ class Restarts:
         what the interrupted run wrote after it. Returns the deck's ``-var`` switches."""
         step = int(meta["step"])
         post = self.case / "post"
-        for pattern in ("frame.*.txt", "frame_*.vtu", "frame_boundingBox_*.vtr", "exit.*.txt", "crossed.*.txt",
-                        "restart.*"):
+        for pattern in ("frame.*", "frame_*", "exit.*.txt", "crossed.*.txt", "restart.*"):
             for f in post.glob(pattern):
                 m = re.search(r"(\d+)\.\w+$", f.name)
                 if m is None or int(m.group(1)) > step or pattern == "restart.*":

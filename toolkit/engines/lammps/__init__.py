@@ -39,7 +39,8 @@ class Lammps(FamilyEngine):
     # this LAMMPS has no VTK dump: the frames are named as VMD and OVITO take a LAMMPS trajectory, and
     # `runout import` makes ParaView's .vtu + .pvd of them
     frame_ext = "lammpstrj"
-    case_files = tuple("post/frame.*.lammpstrj" if f == "post/frame.*.txt" else f for f in FamilyEngine.case_files)
+    case_files = tuple("post/frame.*.lammpstrj" if f == "post/frame.*.txt" else f
+                       for f in FamilyEngine.case_files) + ("post/restart.*",)
     inputs_title = "LAMMPS cases"
     rerun = "cd {dir} && lmp -in {input}    (or mpirun -np 4 lmp -in {input})"
     options = ("np", "mpirun", "balance")
@@ -50,6 +51,8 @@ class Lammps(FamilyEngine):
                       _parse_version)
 
     rough_base = True       # type-2 atoms under fix freeze (lammps/case.py)
+    resumes = True          # from its own restart files (toolkit.engines.restarts)
+    run_files = ("checkpoint.npz",)
 
     def differences(self, scene, particles=None) -> list[str]:
         return _case.differences(scene, particles)

@@ -386,8 +386,13 @@ def input_text(scene, pl: Plan, seed: int) -> str:
       f"steps in chunks of {pl.sample};")
     a("#     it stops when a grain is found behind a wall (tunnelling)" +
       (f", or at rest ({pl.rest.words()})." if stop > 0 else "."))
+    a(f"#     A restart file post/restart.<step> every {lammps_family.restart_every(pl)} steps, the run loop's "
+      "values beside it in the log")
+    a("#     ('runout: restart at step'); the -var values before block 1 resume the run from one.")
     a("")
     deck_lines += lammps_family.variable_lines(variables(scene, geometry), num)
+    a("")
+    deck_lines += lammps_family.resume_variable_lines(1 if pl.drop_step < 0 else 0)
     a("")
     a("# ---- 1. domain")
     a("units            si")
@@ -408,7 +413,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("comm_modify      vel yes")
     a("")
     a("# ---- 2. particles")
-    a("read_data        data/particles.data")
+    a('if "${restartstep} < 0" then "read_data data/particles.data" else "read_restart post/restart.${restartstep}"')
     a(f"neighbor         {num(pl.skin)} bin")
     a("neigh_modify     delay 0 every 1 check yes")
     if pl.nb:
@@ -440,8 +445,18 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         return (f"fix              {pc.deck} {group_of.get(k, pl.grains)} wall/gran/region granular "
                 f"{model_words(scene, pl, friction, True)} region {pc.deck}")
 
+    if wall_friction_after is not None:
+        # a run resumed after the drop makes its walls with the friction after it at once: a wall fix
+        # replaced after the restart is read would lose the contacts' springs the restart gave it
+        a(f'if "${{restartstep}} > {pl.drop_step}" then "jump SELF walls_after_drop"')
     for k, pc in enumerate(pl.pieces):
         a(wall_fix(k, pc, f"${{wall_friction_{pl.owner_ids[pc.owner]}}}"))
+    if wall_friction_after is not None:
+        a("jump             SELF walls_made")
+        a("label            walls_after_drop")
+        for k, pc in enumerate(pl.pieces):
+            a(wall_fix(k, pc, wall_friction_after))
+        a("label            walls_made")
     a("")
     a("# ---- 5. motion")
     if pl.nb:
@@ -510,7 +525,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a("# ---- 8. run")
     a(f"variable         sample equal {pl.sample}")
     a(f"variable         stop equal {stop!r}")
-    a("variable         peak equal 0.0")
+    a("variable         peak equal ${r_peak}")
     a("variable         thresh equal v_stop*v_peak")
     rest = pl.rest
     if stop > 0:
@@ -518,9 +533,19 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         a(f"# {rest.speed:.6g} m/s at every check for {rest.window_steps} steps ({rest.window:.6g} s)")
         a(f"variable         vrest equal {num(rest.speed) if math.isfinite(rest.speed) else '1e300'}")
         a(f"variable         window equal {rest.window_steps}")
-        a("variable         quiet0 equal -1   # step of the first check of the present quiet run (-1: none)")
+        a("variable         quiet0 equal ${r_quiet0}   # step of the first check of the present quiet run (-1: none)")
         a("variable         quietfor equal v_now-v_quiet0")
         a("variable         vmaxnow equal c_vmax")
+    else:
+        a("variable         quiet0 equal -1")
+    a("variable         wasfast equal 0   # (LIGGGHTS' loop has one; the restart line names it in both)")
+    a("variable         dropped equal ${r_dropped}")
+    every = lammps_family.restart_every(pl)
+    a(f"# a restart file every {every} steps (a check's step), post/restart.<step>, and the run loop's values")
+    a("# beside it in the log (`runout: restart at step`): runout run --resume goes on from the last one; a")
+    a("# resumed run skips the chunks that ended at or before its restart")
+    a(f"restart          {every} post/restart.*")
+    a(f"variable         ckhere equal (v_now%{every})==0")
     a("run              0 post no")
     checks = []
     checks.append("if \"${natoms} == 0\" then \"print 'runout: every particle left the domain at step ${now}'\" "
@@ -553,28 +578,44 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         regroup.append(f"group            {nr.deck} clear")
         regroup.append(near_group_line(pl, nr.deck, again=True))
     checks.extend(regroup)   # (no fix is added or removed between chunks: `run ... pre no` does not re-init)
+    checks.append(lammps_family.restart_marker_line())
+    if regroup:
+        # a resumed run's near groups and move limit from its grains' speeds now, as its last check made them
+        a('if "${restartstep} < 0" then "jump SELF regrouped"')
+        deck_lines.extend(regroup)
+        a("label            regrouped")
 
     def chunked(first, steps, tag):
-        # chunk ends on multiples of the sample (where fix halt looks), whatever step this starts at
+        # chunk ends on multiples of the sample (where fix halt looks), whatever step this starts at; a
+        # resumed run (restartstep, a multiple of the sample) skips every chunk that ended at or before it
         lead = min((-first) % pl.sample, steps)
+        nch, rem = divmod(steps - lead, pl.sample)
+        start, end = first + lead, first + lead + nch * pl.sample
         if lead:
+            a(f'if "${{restartstep}} >= {start}" then "jump SELF {tag}_loop"')
             a(f"run              {lead} pre no post no")
             deck_lines.extend(checks)
-        nch, rem = divmod(steps - lead, pl.sample)
+            a(f"label            {tag}_loop")
         if nch > 0:
-            a(f"variable         {tag} loop {nch}")
+            a(f'if "${{restartstep}} >= {end}" then "jump SELF {tag}_rem"')
+            a(f"variable         {tag} loop $(floor((v_restartstep>={start})*(v_restartstep-{start})/{pl.sample})+1) {nch}")
             a(f"label            {tag}_next")
             a("run              ${sample} pre no post no")
             deck_lines.extend(checks)
             a(f"next             {tag}")
             a(f"jump             SELF {tag}_next")
+            a(f"label            {tag}_rem")
         if rem > 0:
+            a(f'if "${{restartstep}} >= {end + rem}" then "jump SELF {tag}_end"')
             a(f"run              {rem} pre no post no")
             deck_lines.extend(checks)
+            a(f"label            {tag}_end")
 
     if pl.drop_step >= 0:
         chunked(0, pl.drop_step, "before")
-        a("print            \"runout: friction drop at step ${now}\"")
+        # (printed by a run resumed at the drop's step too: its first part stopped before it)
+        a(f'if "${{restartstep}} <= {pl.drop_step}" then "print \'runout: friction drop at step ${{now}}\'"')
+        a("variable         dropped equal 1")
         if rel.friction is not None:
             a(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
         if pl.nb and (rel.friction is not None or wall_friction_after is not None):
@@ -582,9 +623,11 @@ def input_text(scene, pl: Plan, seed: int) -> str:
             mub = roughness.friction_on_base(scene, rel.friction, wall_friction_after)
             a(f"pair_coeff       1 2 {model_words(scene, pl, mub)}")
         if wall_friction_after is not None:
+            a(f'if "${{restartstep}} > {pl.drop_step}" then "jump SELF walls_replaced"')
             for k, pc in enumerate(pl.pieces):
                 a(f"unfix            {pc.deck}")
                 a(wall_fix(k, pc, wall_friction_after))
+            a("label            walls_replaced")
         a("run              0 post no")
         chunked(pl.drop_step, pl.total - pl.drop_step, "after")
     else:
@@ -622,7 +665,8 @@ def readme_text() -> str:
             f"{SCENE_COPY} is the scene it was written from: `runout run {SCENE_COPY}` runs it again in any engine;\n"
             "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n"
             "The Coulomb coefficients are deck variables: -var friction VALUE, -var wall_friction_<wall id> VALUE\n"
-            "(the deck's opening block lists them); every other value is derived into its tables.\n")
+            "(the deck's opening block lists them); every other value is derived into its tables.\n"
+            + lammps_family.resume_readme("lmp", DECK))
 
 
 def write_case(scene, particles, case_dir, seed):

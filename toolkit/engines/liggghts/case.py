@@ -406,7 +406,7 @@ def input_text(scene, pl: Plan, geometry, seed: int) -> str:
       f"{pl.total} steps (run.duration = {scene.run.duration:g} s)" +
       (f", stopping at rest: {pl.rest.words()} since release,"
        f" checked every {pl.sample} steps and at the frames." if pl.rest.on else "."))
-    a(f"#     A restart file post/restart.<step> every {lammps_family.restart_every(pl.sched)} steps, the run loop's "
+    a(f"#     A restart file post/restart.<step> every {lammps_family.restart_every(pl)} steps, the run loop's "
       "values beside it in the log")
     a("#     ('runout: restart at step'); the -var values before block 1 resume the run from one.")
     a("")
@@ -525,7 +525,7 @@ def run_block(scene, pl: Plan) -> list[str]:
     else:
         a("variable         quiet0 equal -1")
     a("variable         wasfast equal ${r_wasfast}")
-    every = lammps_family.restart_every(pl.sched)
+    every = lammps_family.restart_every(pl)
     a(f"# a restart file every {every} steps (a check's step), post/restart.<step>, and the run loop's values")
     a("# beside it in the log (`runout: restart at step`): runout run --resume goes on from the last one")
     a(f"restart          {every} post/restart.*")
@@ -635,10 +635,7 @@ def readme_text(stem) -> str:
             "after a run by hand, `runout import THIS_FOLDER -o RUN_FOLDER` reads it back for `runout compare`.\n"
             "The Coulomb coefficients are deck variables: -var friction VALUE, -var wall_friction_<wall id> VALUE\n"
             "(the deck's opening block lists them); every other value is derived into its tables.\n"
-            "It writes post/restart.<step> as it goes. To go on from one after a stop, pass the values of the log's\n"
-            "last 'runout: restart at step STEP peak P quiet0 Q wasfast W dropped D' line:\n"
-            f"    liggghts -in {stem} -var restartstep STEP -var r_peak P -var r_quiet0 Q -var r_wasfast W -var r_dropped D\n"
-            "(`runout run --resume` does this for a run runout started, and reads the whole run back).\n")
+            + lammps_family.resume_readme("liggghts", stem))
 
 
 def names_json(scene, pl: Plan) -> str:
