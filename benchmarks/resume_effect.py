@@ -69,7 +69,8 @@ def main(argv=None):
     scene = Path(args.scene) if args.scene.endswith(".toml") else ROOT / "toolkit" / "templates" / args.scene / "scene.toml"
     out = Path(args.out or tempfile.mkdtemp(prefix="resume-effect-"))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; engine {args.engine}; "
-          f"scene {scene.parent.name}; {args.seeds} packings; runs in {out}", flush=True)
+          f"scene {scene.parent.name}; {args.seeds} packings", flush=True)
+    print(f"runs in {out}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     seeds = range(1, args.seeds + 1)
     # packings settle once (their cache), before the two kinds of run ask for them side by side
@@ -91,7 +92,7 @@ def main(argv=None):
         lo, hi = v["interval"]
         print(f"{v['metric']:<22} {v.get('family', ''):<9} {v['mean_a']:>13.5g} {v['mean_b']:>10.5g}  "
               f"{v['difference']:+.3g} [{lo:+.3g}, {hi:+.3g}]{'':<8} {v['verdict']}")
-    print(f"report: {rep / 'report.md'}")
+    print(f"report: {rep / 'report.md'}", file=sys.stderr)
 
 
 if __name__ == "__main__":
