@@ -156,6 +156,7 @@ def test_a_case_resumed_by_hand_is_refused_by_import_saying_why(tmp_path, family
         engines.import_case(case, tmp_path / "imported")
 
 
+@pytest.mark.study      # about 40 s an engine: two runs of a sliding layer and one stopped
 def test_a_run_resumed_after_its_friction_drop_goes_on_with_the_friction_after_it(tmp_path, family):
     # the restart holds the grains, not the deck's tables: a run resumed past the drop must read the
     # drop's tables again, or the layer it resumes would brake on the friction before the drop
@@ -186,3 +187,16 @@ def test_a_run_resumed_after_its_friction_drop_goes_on_with_the_friction_after_i
     # three checks on: measured 1e-5 to 1e-4 in LIGGGHTS, and 1 % to 18 % where its tables before the drop stay
     assert t[after:after + 3] == pytest.approx(whole["energy"]["t"][after:after + 3])
     assert k[after:after + 3] == pytest.approx(whole["energy"]["kinetic"][after:after + 3], rel=1e-2)
+
+
+def test_a_resume_whose_dumps_were_changed_since_is_refused_by_name(tmp_path, family):
+    # the frames and exit records up to the restart are read back as the resumed run's own: sealed with it
+    out, meta = _stop_after_a_restart(tmp_path, family)
+    frames = sorted(f for f in (out / "case" / "post").glob("frame.*") if restarts._step(f.name) <= meta["step"])
+    assert frames and set(meta["dumps"]) >= {f.name for f in frames}
+    with open(frames[-1], "a") as fh:
+        fh.write("1 1 0.001 0.5 0.5 0 0 0\n")
+    sc = small_column(tmp_path / "col", 1)
+    with pytest.raises(checkpoint.CheckpointError, match=rf"dumps up to step {meta['step']} are not those the run "
+                                                         rf"wrote \(changed: {re.escape(frames[-1].name)}\)"):
+        engines.simulate(family, sc, out, progress=False, resume=True)

@@ -271,9 +271,10 @@ class ExternalEngine(Engine):
         """Extra result.json fields for these options (e.g. the MPI process count)."""
         return {}
 
-    def restarts(self, scene, seed: int, out: Path, dt: float):
+    def restarts(self, scene, seed: int, out: Path, dt: float, particles=None):
         """The keeper of this run's restarts (:class:`toolkit.engines.restarts.Restarts`), None where the
-        engine writes none (``resumes`` False)."""
+        engine writes none (``resumes`` False); ``particles``: the run's initial grains, which its
+        checkpoint must be of."""
         return None
 
     def resume_problem(self, scene, seed: int, path: Path) -> str | None:
@@ -300,7 +301,7 @@ class ExternalEngine(Engine):
         rmin = float(min(particles.r)) if len(particles) else 0.0
         inputs = self.input_options(options)
         plan = physics.schedule(scene, rmin) if len(particles) else None
-        keeper = self.restarts(scene, seed, out, plan.dt if plan else 0.0)
+        keeper = self.restarts(scene, seed, out, plan.dt if plan else 0.0, particles)
         # read (and refused by name) before anything of the folder changes
         saved = keeper.read() if resume and keeper is not None else None
         if saved is not None and folder is not None:

@@ -120,7 +120,7 @@ class FamilyEngine(ExternalEngine):
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}
 
-    def restarts(self, scene, seed, out, dt):
+    def restarts(self, scene, seed, out, dt, particles=None):
         """Its deck's restart files, sealed into OUT/checkpoint.npz as they come (``resumes``)."""
         if not self.resumes:
             return None
@@ -129,7 +129,8 @@ class FamilyEngine(ExternalEngine):
 
         out = Path(out)
         return restarts.Restarts(out / checkpoint.NAME, out / "case",
-                                 restarts.expected(self.name, scene, seed, self.version()), dt)
+                                 restarts.expected(self.name, scene, seed, self.version()), dt,
+                                 None if particles is None else checkpoint.initial_sha256(particles))
 
     def extra_args(self, options) -> list[str]:
         """Command-line arguments after ``-in DECK -log LOG`` (e.g. ``-var`` switches)."""

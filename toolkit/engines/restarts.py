@@ -19,13 +19,14 @@ physics, and the same deck with the same restarts gives the same run.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .. import checkpoint
+from .. import checkpoint, workers
 from ..fileio import read_regular
 from . import lammps_family as lf
 
@@ -41,14 +42,16 @@ def expected(engine: str, scene, seed: int, program: str) -> dict:
 class Restarts:
     """Seals the engine's restarts as they come (:meth:`seen`), and puts one back (:meth:`put_back`)."""
 
-    def __init__(self, path: Path, case: Path, identity: dict, dt: float):
+    def __init__(self, path: Path, case: Path, identity: dict, dt: float, initial: str | None = None):
         self.path = Path(path)
         self.case = Path(case)
-        self.identity = identity
+        # what the checkpoint must say of itself; ``initial``: the initial grains' sha256, where known
+        self.identity = identity if initial is None else {**identity, "initial_sha256": initial}
         self.dt = dt
         self.at_step: int | None = None       # the step of the checkpoint on disk now
         self.failed: str | None = None
         self.before: dict = {"wall_seconds": 0.0, "resumed": []}     # the segments before this process
+        self._hashes: dict = {}              # dump name -> (size, mtime_ns, sha256), hashed once
 
     def seen(self, text: str, thermo: "lf.Thermo", wall: float):
         """A marker line (without "runout: "): a restart's seal it is one."""
@@ -60,9 +63,10 @@ class Restarts:
         try:
             data = np.frombuffer(read_regular(file, MAX_RESTART), dtype=np.uint8)
             meta = {"format": checkpoint.FORMAT, **self.identity, **values, "t": step * self.dt,
-                    "thermo": thermo_record(thermo, step),
+                    "thermo": thermo_record(thermo, step), "dumps": self.dumps(step),
                     "wall_seconds": self.before["wall_seconds"] + wall, "resumed": self.before["resumed"]}
-            checkpoint.write(self.path, {"restart": data}, meta)
+            with workers.holding():         # a worker whose parent has gone finishes this first
+                checkpoint.write(self.path, {"restart": data}, meta)
         except (OSError, ValueError) as exc:
             if self.failed is None:
                 print(f"note: {self.path}: the restart at step {step} could not be kept "
@@ -76,8 +80,40 @@ class Restarts:
                 with contextlib.suppress(OSError):
                     old.unlink()
 
+    def dumps(self, upto: int) -> dict:
+        """{name: sha256} of the case's dumps of the steps up to ``upto`` (frames, exit records): the
+        resumed run reads them back as its own, so they are sealed with the restart."""
+        out = {}
+        for f in dump_files(self.case / "post"):
+            if _step(f.name) > upto:
+                continue
+            st = f.lstat()
+            known = self._hashes.get(f.name)
+            if known is None or known[:2] != (st.st_size, st.st_mtime_ns):
+                known = (st.st_size, st.st_mtime_ns, _sha256(f))
+                self._hashes[f.name] = known
+            out[f.name] = known[2]
+        return out
+
     def read(self) -> tuple[dict, np.ndarray]:
+        """The checkpoint's record and restart, refused by name unless this run wrote it and the case's
+        dumps up to its step are the ones it sealed."""
         arrays, meta = checkpoint.read(self.path, self.identity, ("restart",))
+        step = int(meta["step"])
+        now = {}
+        for f in dump_files(self.case / "post"):
+            if _step(f.name) <= step:
+                now[f.name] = None if f.is_symlink() or not f.is_file() else _sha256(f)
+        sealed = meta["dumps"]
+        if now != sealed:
+            gone = sorted(set(sealed) - set(now))
+            other = sorted(k for k in now if k in sealed and now[k] != sealed[k])
+            extra = sorted(set(now) - set(sealed))
+            what = "; ".join(f"{words}: {', '.join(names[:3])}{' ...' if len(names) > 3 else ''}"
+                             for words, names in (("missing", gone), ("changed", other), ("not the run's", extra))
+                             if names)
+            raise checkpoint.CheckpointError(f"{self.path}: the case's dumps up to step {step} are not those the run "
+                                             f"wrote ({what}); run without --resume to start over")
         return meta, arrays["restart"]
 
     def put_back(self, meta: dict, data: np.ndarray, state: dict) -> list[str]:
@@ -85,12 +121,15 @@ class Restarts:
         what the interrupted run wrote after it. Returns the deck's ``-var`` switches."""
         step = int(meta["step"])
         post = self.case / "post"
-        for pattern in ("frame.*", "frame_*", "exit.*.txt", "crossed.*.txt", "restart.*"):
-            for f in post.glob(pattern):
-                m = re.search(r"(\d+)\.\w+$", f.name)
-                if m is None or int(m.group(1)) > step or pattern == "restart.*":
-                    with contextlib.suppress(OSError):
-                        f.unlink()
+        # what came after the step (the exit records of its own check stay: the resumed deck removes those
+        # grains, which its restart still holds, without recording them again)
+        for f in dump_files(post):
+            if _step(f.name) > step:
+                with contextlib.suppress(OSError):
+                    f.unlink()
+        for _, f in restart_files(post):
+            with contextlib.suppress(OSError):
+                f.unlink()
         for name in ("final.txt", "fast.txt"):
             with contextlib.suppress(FileNotFoundError):
                 (post / name).unlink()
@@ -111,6 +150,26 @@ class Restarts:
         for _, f in restart_files(self.case / "post"):
             with contextlib.suppress(OSError):
                 f.unlink()
+
+
+DUMPS = ("frame.*", "frame_*", "exit.*.txt", "crossed.*.txt")     # post/ files named by their step
+
+
+def _step(name: str) -> int:
+    m = re.search(r"(\d+)\.\w+$", name)
+    return int(m.group(1)) if m else -1
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 22):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def dump_files(post: Path) -> list[Path]:
+    return sorted({f for pattern in DUMPS for f in post.glob(pattern) if _step(f.name) >= 0})
 
 
 def restart_files(post: Path) -> list[tuple[int, Path]]:

@@ -426,12 +426,25 @@ def input_text(scene, pl: Plan, seed: int) -> str:
     a(f"pair_coeff       * * {model_words(scene, pl, '${friction}')}")
     if pl.nb:
         a(f"pair_coeff       1 2 {model_words(scene, pl, roughness.friction_on_base(scene, '${friction}'))}")
+    wall_friction_after = rel.wall_friction if pl.drop_step >= 0 and rel.wall_friction is not None else None
+    pair_after = []     # the coefficients after a friction drop
+    if pl.drop_step >= 0 and rel.friction is not None:
+        pair_after.append(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
+    if pl.drop_step >= 0 and pl.nb and (rel.friction is not None or wall_friction_after is not None):
+        # the base is the bed: the wall friction after the drop sets it, or the grains' where it follows them
+        mub = roughness.friction_on_base(scene, rel.friction, wall_friction_after)
+        pair_after.append(f"pair_coeff       1 2 {model_words(scene, pl, mub)}")
+    if pair_after:
+        # a run resumed after the drop has them before its first setup, which caps the restart's springs
+        # at the coefficients then in force
+        a(f'if "${{restartstep}} <= {pl.drop_step}" then "jump SELF pair_now"')
+        deck_lines.extend(pair_after)
+        a("label            pair_now")
     a("")
     a("# ---- 4. walls")
     for pc in pl.pieces:
         if pc.style in ("block", "prism"):
             a(f"region           {pc.deck} {pc.style} {pc.args} side out units box")
-    wall_friction_after = rel.wall_friction if pl.drop_step >= 0 and rel.wall_friction is not None else None
 
     group_of = {k: nr.deck for nr in pl.near for k in nr.pieces}
     for nr in pl.near:
@@ -616,12 +629,7 @@ def input_text(scene, pl: Plan, seed: int) -> str:
         # (printed by a run resumed at the drop's step too: its first part stopped before it)
         a(f'if "${{restartstep}} <= {pl.drop_step}" then "print \'runout: friction drop at step ${{now}}\'"')
         a("variable         dropped equal 1")
-        if rel.friction is not None:
-            a(f"pair_coeff       * * {model_words(scene, pl, rel.friction)}")
-        if pl.nb and (rel.friction is not None or wall_friction_after is not None):
-            # the base is the bed: the wall friction after the drop sets it, or the grains' where it follows them
-            mub = roughness.friction_on_base(scene, rel.friction, wall_friction_after)
-            a(f"pair_coeff       1 2 {model_words(scene, pl, mub)}")
+        deck_lines.extend(pair_after)
         if wall_friction_after is not None:
             a(f'if "${{restartstep}} > {pl.drop_step}" then "jump SELF walls_replaced"')
             for k, pc in enumerate(pl.pieces):
