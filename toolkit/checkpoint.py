@@ -1,4 +1,5 @@
-"""A reference run's checkpoint: the state it continues from bit for bit (``runout run --resume``).
+"""A run's checkpoint: the state it continues from (``runout run --resume``): the reference's, bit for
+bit, described here; LIGGGHTS' and LAMMPS' hold their own restart file (:mod:`toolkit.engines.restarts`).
 
 ``OUT/checkpoint.npz`` is a NumPy archive, stored (not compressed): the Simulation's arrays
 (:meth:`toolkit.dem.solver.Simulation.snapshot`), the run loop's record as UTF-8 JSON (``meta``) and,
@@ -222,7 +223,9 @@ def _check(path: Path, fh, expect: dict, names: tuple) -> dict:
             what = {"scene_sha256": "another scene (or the scene file changed since)",
                     "initial_sha256": "another initial packing", "seed": "another packing seed",
                     "code": "another version of runout, numba or numpy (resuming would not continue it bit for bit)",
-                    "engine": "another engine"}.get(key_name, f"another {key_name}")
+                    "engine": "another engine",
+                    "program": "another version of the engine (its restart files are its own format)"}.get(
+                        key_name, f"another {key_name}")
             raise CheckpointError(f"{path}: written for {what}; run without --resume to start over")
     return meta
 

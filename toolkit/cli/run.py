@@ -231,6 +231,10 @@ def _show(name, folder, info, print_folder=False, said: set | None = None):
     threads = _threads_line(info.get("thread_choice"))
     if threads:
         print(f"[{name}] {threads}")
+    for r in info.get("resumed") or []:
+        print(f"[{name}] resumed at step {r['step']} (t = {r['t']:.4g} s)" +
+              (" from its checkpoint, bit for bit" if info.get("engine") == "ref" else
+               " from the engine's restart file: the same physics, not bit for bit"))
     said = set() if said is None else said
     again = 0
     for d in info.get("differences", []):
