@@ -286,15 +286,19 @@ def test_the_lammps_deck_gives_the_base_its_own_friction_and_the_drop_its_rule(t
     sc = scene_mod.load(tmp_path / "scene.toml")
     parts = packing.initial(sc)
     deck = lcase.input_text(sc, lcase.plan(sc, parts), 1)
+    # the base's own, then the one after the drop twice: for a run resumed past the drop (before its first
+    # setup, see test_engine_restarts.py) and at the drop
     pairs = [ln for ln in deck.splitlines() if ln.startswith("pair_coeff       1 2")]
-    assert len(pairs) == 2 and all(" 0.4" in ln.split("linear_history")[1] for ln in pairs)
+    assert len(pairs) == 3 and all(" 0.4" in ln.split("linear_history")[1] for ln in pairs)
+    assert pairs[1] == pairs[2]
     assert "fix              fixbase base freeze" in deck and "neigh_modify     exclude type 2 2" in deck
     wall = text.replace("friction = 0.2\n", "friction = 0.2\nwall_friction = 0.1\n")
     (tmp_path / "scene.toml").write_text(wall)
     sc = scene_mod.load(tmp_path / "scene.toml")
     deck = lcase.input_text(sc, lcase.plan(sc, parts), 1)
     pairs = [ln for ln in deck.splitlines() if ln.startswith("pair_coeff       1 2")]
-    assert " 0.4" in pairs[0].split("linear_history")[1] and " 0.1" in pairs[1].split("linear_history")[1]
+    assert " 0.4" in pairs[0].split("linear_history")[1] and pairs[1] == pairs[2]
+    assert " 0.1" in pairs[1].split("linear_history")[1]
 
 
 @pytest.mark.parametrize("wall, after", [(None, 0.4), (0.1, 0.1)])
