@@ -251,7 +251,7 @@ class RunFolder:
             if digest is None or target.is_symlink() or not target.is_file() or self._link_above(rel) is not None:
                 continue
             with contextlib.suppress(OSError):
-                if target.stat().st_size <= MAX_SEALED_BYTES and _sha256(target) == digest:
+                if target.stat().st_size <= MAX_SEALED_BYTES and sha256_of_file(target) == digest:
                     target.unlink()
 
     def _engine_files(self, rel: str) -> set[str]:
@@ -305,7 +305,7 @@ class RunFolder:
         for rel, digest in self.sealed.items():
             f = self.path / rel
             if digest is None and f.is_file() and not f.is_symlink() and f.stat().st_size <= MAX_SEALED_BYTES:
-                self.sealed[rel] = _sha256(f)
+                self.sealed[rel] = sha256_of_file(f)
         data = {"written_by": "runout", "files": sorted(self.files | self.previous), "dirs": sorted(self.dirs)}
         if self.sealed:        # (only then: a manifest of no sealed file reads as before)
             data["sealed"] = dict(sorted(self.sealed.items()))
@@ -441,7 +441,8 @@ def seal(path):
         folder.seal(path)
 
 
-def _sha256(path: Path) -> str:
+def sha256_of_file(path: Path) -> str:
+    """The sha256 (hex) of the file at ``path``, read in blocks."""
     import hashlib
 
     h = hashlib.sha256()

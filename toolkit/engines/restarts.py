@@ -19,7 +19,6 @@ physics, and the same deck with the same restarts gives the same run.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import re
 import sys
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 
 from .. import checkpoint, workers
 from ..fileio import read_regular
+from ..runfolder import sha256_of_file
 from . import lammps_family as lf
 
 MAX_RESTART = 16 << 30       # bytes: larger than any restart this machine's runs write
@@ -90,7 +90,7 @@ class Restarts:
             st = f.lstat()
             known = self._hashes.get(f.name)
             if known is None or known[:2] != (st.st_size, st.st_mtime_ns):
-                known = (st.st_size, st.st_mtime_ns, _sha256(f))
+                known = (st.st_size, st.st_mtime_ns, sha256_of_file(f))
                 self._hashes[f.name] = known
             out[f.name] = known[2]
         return out
@@ -103,7 +103,7 @@ class Restarts:
         now = {}
         for f in dump_files(self.case / "post"):
             if _step(f.name) <= step:
-                now[f.name] = None if f.is_symlink() or not f.is_file() else _sha256(f)
+                now[f.name] = None if f.is_symlink() or not f.is_file() else sha256_of_file(f)
         sealed = meta["dumps"]
         if now != sealed:
             gone = sorted(set(sealed) - set(now))
@@ -158,14 +158,6 @@ DUMPS = ("frame.*", "frame_*", "exit.*.txt", "crossed.*.txt")     # post/ files 
 def _step(name: str) -> int:
     m = re.search(r"(\d+)\.\w+$", name)
     return int(m.group(1)) if m else -1
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 22):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def dump_files(post: Path) -> list[Path]:
