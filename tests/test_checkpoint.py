@@ -264,6 +264,7 @@ def test_a_checkpoint_interval_may_be_zero_and_a_timeout_may_not(key, value, ok)
             engines.check_options(name, {key: value})
 
 
+@pytest.mark.study  # ~35 s: two runs in parallel to their checkpoints; the suite keeps the single run stopped by each signal
 def test_ctrl_c_of_runs_in_parallel_leaves_each_a_checkpoint_and_no_process(tmp_path):
     # the terminal's Ctrl-C reaches every process of the group, and the parent then stops its workers
     # (SIGTERM): each worker still ends its window, keeps its state and records the stop, then ends

@@ -231,7 +231,7 @@ def dask_cluster(tmp_path):
             log.close()
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
+@pytest.mark.study  # ~35 s (a local Dask cluster started and stopped); the shards and SLURM tests stay in the suite
 def test_a_sweep_on_a_dask_cluster_matches_the_local_pool(local, tmp_path, dask_cluster):
     out = tmp_path / "dask"
     argv = ["sweep", local["scene"], *VARY, "--executor", "dask", "--scheduler-file", str(dask_cluster),

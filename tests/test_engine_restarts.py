@@ -1,9 +1,10 @@
-"""Restarts of the external engines (toolkit/engines/restarts.py, `runout run --resume`): LIGGGHTS and
-LAMMPS write their own restart files as they go, runout keeps the last one in the run's MAC-ed checkpoint, and a
-run stopped by a signal and resumed from it ends as a whole run does: the energy series from t = 0,
-every frame, the rest rule's record. It is not the never-stopped run bit for bit after the restart step
-(the engine rebuilds its neighbour lists there); up to that step it is, and at that step its state is
-the one the restart holds."""
+"""Restarts of the external engines (toolkit/engines/restarts.py, `runout run --resume`): LIGGGHTS, LAMMPS
+and YADE's runners write their own restart files as they go, runout keeps the last one in the run's MAC-ed
+checkpoint, and a run stopped by a signal and resumed from it ends as a whole run does: the energy series
+from t = 0, every frame, the rest rule's record. In LIGGGHTS and LAMMPS it is not the never-stopped run bit
+for bit after the restart step (the engine rebuilds its neighbour lists there); up to that step it is, and
+at that step its state is the one the restart holds. YADE's runners load every restart back as they go
+on, as a resumed run does, so there the resumed run is the never-stopped one bit for bit."""
 from __future__ import annotations
 
 import json
@@ -16,24 +17,43 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TEMPLATES, small_column, small_column_run, write_scene
+from conftest import SHORT_COLUMN, TEMPLATES, small_column, small_column_run, write_scene
 from toolkit import checkpoint, engines, packing, physics
 from toolkit.engines import lammps_family as lf
-from toolkit.engines import restarts
 from toolkit.errors import RunoutError
 
 lg = engines.get("liggghts")
 RESUMING = [n for n in engines.names() if engines.get(n).resumes and engines.get(n).program is not None]
+DECKS = [n for n in RESUMING if n != "yade"]         # the engines whose decks write restarts (LIGGGHTS, LAMMPS)
+# every engine that resumes from its own restarts; YADE in its native model: what runout does to resume is
+# the same for both models, and what the exact model keeps apart (its rolling springs) is the subject of
+# test_a_yade_restart_loaded_back_holds_the_state_it_saved (its run to rest is 4 min a stop and resume)
+CASES = [(n, {}) for n in DECKS] + [("yade", {"model": "native"})]
 
 
-@pytest.fixture(params=RESUMING)
-def family(request):
-    """LIGGGHTS and LAMMPS in turn (the engines that resume from their own restart files); skipped,
-    saying why, where not installed."""
-    why = engines.get(request.param).unavailable()
+def _available(name):
+    why = engines.get(name).unavailable()
     if why is not None:
-        pytest.skip(f"engine '{request.param}' not available: {why}")
+        pytest.skip(f"engine '{name}' not available: {why}")
+
+
+@pytest.fixture(params=DECKS)
+def family(request):
+    """LIGGGHTS and LAMMPS in turn (the decks that write restart files); skipped, saying why, where not
+    installed."""
+    _available(request.param)
     return request.param
+
+
+@pytest.fixture(params=CASES, ids=["-".join([n, *o.values()]) for n, o in CASES])
+def case(request):
+    """(engine, options): every engine that resumes from its own restarts (CASES)."""
+    _available(request.param[0])
+    return request.param
+
+
+def _keeper(name, sc, out, options):
+    return engines.get(name).restarts(sc, 1, out, 0.0, options=options)
 
 
 def _runout(*args, cwd):
@@ -58,7 +78,7 @@ def test_a_restart_marker_is_read_as_checked_numbers_only():
         assert lf.restart_marker(bad) is None, bad
 
 
-@pytest.mark.parametrize("name", RESUMING)
+@pytest.mark.parametrize("name", DECKS)
 def test_a_deck_writes_its_restarts_on_the_steps_of_its_checks(tmp_path, name):
     # a restart step must be a check's (chunks end on every multiple of the sample), so the loop's values
     # beside it are its own
@@ -85,12 +105,18 @@ def test_a_checkpoint_of_another_account_is_not_resumed_by_liggghts(tmp_path, ca
     assert "not resumed, the run starts from t = 0" in capsys.readouterr().err
 
 
-def _stop_after_a_restart(tmp_path, name) -> tuple[Path, dict]:
-    """The small column of seed 1 run in engine ``name`` by `runout run`, stopped by SIGINT once a restart
-    is kept; returns its run folder and the checkpoint's record."""
+def _flags(options):
+    return ["--yade-model", options["model"]] if "model" in options else []
+
+
+def _stop_after_a_restart(tmp_path, name, options=None) -> tuple[Path, dict]:
+    """The small column of seed 1 run in engine ``name`` (with ``options``) by `runout run`, stopped by
+    SIGINT once a restart is kept; returns its run folder and the checkpoint's record."""
+    options = options or {}
     sc = small_column(tmp_path / "col", 1)
     out = tmp_path / "run"
-    proc = _runout("run", str(sc.path), "--engine", name, "-o", str(out), "--no-progress", cwd=tmp_path)
+    proc = _runout("run", str(sc.path), "--engine", name, "-o", str(out), "--no-progress", *_flags(options),
+                   cwd=tmp_path)
     t0 = time.time()
     while not (out / checkpoint.NAME).is_file() and proc.poll() is None and time.time() - t0 < 120:
         time.sleep(0.01)
@@ -100,36 +126,45 @@ def _stop_after_a_restart(tmp_path, name) -> tuple[Path, dict]:
     text = proc.communicate(timeout=120)[0]
     assert proc.returncode != 0, text
     assert "--resume continues it" in text, text
-    identity = restarts.expected(name, sc, 1, engines.get(name).version())
-    return out, checkpoint.verify(out / checkpoint.NAME, identity, ("restart",))
+    keeper = _keeper(name, sc, out, options)
+    return out, checkpoint.verify(out / checkpoint.NAME, keeper.identity, keeper.ARRAYS)
 
 
-def test_an_interrupted_run_resumed_from_its_restart_ends_as_a_whole_run(tmp_path, family):
-    out, meta = _stop_after_a_restart(tmp_path, family)
+def test_an_interrupted_run_resumed_from_its_restart_ends_as_a_whole_run(tmp_path, case):
+    name, options = case
+    out, meta = _stop_after_a_restart(tmp_path, name, options)
+    sc = small_column(tmp_path / "col", 1)
+    keeper = _keeper(name, sc, out, options)
     stopped = json.loads((out / "result.json").read_text())
     assert (stopped["status"], stopped["stop"]) == ("failed", "interrupted")
     assert f"restart at step {meta['step']}" in stopped["message"] and "--resume" in stopped["message"]
-    assert not list((out / "case" / "post").glob("restart.*"))      # kept in the checkpoint, not twice
-    proc = _runout("run", str(tmp_path / "col" / "scene.toml"), "--engine", family, "-o", str(out),
-                   "--no-progress", "--resume", cwd=tmp_path)
+    assert not keeper.all_restart_files()       # kept in the checkpoint, not twice
+    proc = _runout("run", str(tmp_path / "col" / "scene.toml"), "--engine", name, "-o", str(out),
+                   "--no-progress", "--resume", *_flags(options), cwd=tmp_path)
     text = proc.communicate(timeout=300)[0]
     assert proc.returncode == 0, text
     info = json.loads((out / "result.json").read_text())
     assert info["status"] == "ok" and info["stop"] == "at_rest", info["message"]
     step = meta["step"]
     assert info["resumed"] == [{"step": step, "t": step * info["dt"]}]
-    assert f"-var restartstep {step} " in info["command"]
-    # the whole run read back: the energy series from t = 0, the frames from the first
+    assert (info["command"].endswith(" --resume") if name == "yade" else f"-var restartstep {step} " in info["command"])
+    # the whole run read back: the energy series from the first sample, the frames from the first
+    _, whole = small_column_run(name, 1, **options)
+    w = json.loads((whole / "result.json").read_text())["energy"]
     t = info["energy"]["t"]
-    assert t[0] == 0.0 and all(b > a for a, b in zip(t, t[1:])) and t[-1] == pytest.approx(info["simulated_time"])
-    pvd = (out / "frames.pvd").read_text()
-    assert 'timestep="0.0"' in pvd and pvd.count("<DataSet") >= info["simulated_time"] / 0.05 - 1
-    assert not (out / checkpoint.NAME).exists() and not list((out / "case" / "post").glob("restart.*"))
+    assert t[0] == w["t"][0] and all(b > a for a, b in zip(t, t[1:])) and t[-1] == pytest.approx(info["simulated_time"])
+    pvd, pvd_whole = (out / "frames.pvd").read_text(), (whole / "frames.pvd").read_text()
+    assert pvd.split("<DataSet")[1].split()[0] == pvd_whole.split("<DataSet")[1].split()[0]    # the first frame's time
+    assert pvd.count("<DataSet") >= info["simulated_time"] / 0.05 - 1
+    assert not (out / checkpoint.NAME).exists() and not keeper.all_restart_files()
+    if name == "yade":
+        # YADE's runner loaded the same restart back in the run never stopped: the same run, bit for bit
+        assert (info["energy"]["t"], info["energy"]["kinetic"]) == (w["t"], w["kinetic"])
+        assert (out / "final.csv").read_bytes() == (whole / "final.csv").read_bytes()
+        return
     # against the run that was never stopped (the same deck, the same restarts): the same numbers up to the
     # restart step, bit for bit; at it the same state (the thermo row the restart's velocities give); after
     # it a neighbour-list rebuild apart, so within chaos' reach after one check, not more
-    _, whole = small_column_run(family, 1)
-    w = json.loads((whole / "result.json").read_text())["energy"]
     upto = [k for k, s in enumerate(w["t"]) if s <= step * info["dt"] + 1e-12]
     assert [w["kinetic"][k] for k in upto] == [info["energy"]["kinetic"][k] for k in upto]
     after = upto[-1] + 1
@@ -156,47 +191,146 @@ def test_a_case_resumed_by_hand_is_refused_by_import_saying_why(tmp_path, family
         engines.import_case(case, tmp_path / "imported")
 
 
+DROP_CASES = [(n, {}) for n in DECKS] + [("yade", {"model": "native"})]
+
+
+@pytest.fixture(params=DROP_CASES, ids=["-".join([n, *o.values()]) for n, o in DROP_CASES])
+def drop_case(request):
+    _available(request.param[0])
+    return request.param
+
+
+def _wall_frictions_after(case_out: Path, step: int) -> set:
+    """The friction coefficients of YADE's grain-wall contacts in the frames after ``step`` (its contacts_*.txt)."""
+    summary = json.loads((case_out / "summary.json").read_text())
+    found = set()
+    for k, _, name in summary["frames"]:
+        if k > step:
+            for line in (case_out / name.replace("frame_", "contacts_")).read_text().splitlines()[1:]:
+                cols = line.split()
+                if cols[2] != "-":
+                    found.add(round(float(cols[6]), 12))
+    return found
+
+
 @pytest.mark.study      # about 40 s an engine: two runs of a sliding layer and one stopped
-def test_a_run_resumed_after_its_friction_drop_goes_on_with_the_friction_after_it(tmp_path, family):
+def test_a_run_resumed_after_its_friction_drop_goes_on_with_the_friction_after_it(tmp_path, drop_case):
     # the restart holds the grains, not the deck's tables: a run resumed past the drop must read the
     # drop's tables again, or the layer it resumes would brake on the friction before the drop
+    name, options = drop_case
     text = (TEMPLATES / "friction-drop" / "scene.toml").read_text()
     text = re.sub(r"(?m)^at = [0-9.]+", "at = 0.2", text)
     text = re.sub(r"(?m)^duration = [0-9.]+", "duration = 0.6", text)
     sc = write_scene(tmp_path / "fd", text)
     out = tmp_path / "run"
-    whole = engines.simulate(family, sc, tmp_path / "whole", progress=False)
+    whole = engines.simulate(name, sc, tmp_path / "whole", progress=False, **options)
     drop = round(0.2 / whole["dt"])
-    proc = _runout("run", str(sc.path), "--engine", family, "-o", str(out), "--no-progress", cwd=tmp_path)
-    identity = restarts.expected(family, sc, sc.packing.seed, engines.get(family).version())
+    proc = _runout("run", str(sc.path), "--engine", name, "-o", str(out), "--no-progress", *_flags(options),
+                   cwd=tmp_path)
+    keeper = engines.get(name).restarts(sc, sc.packing.seed, out, 0.0, options=options)
     t0 = time.time()
     step = -1
     while step <= drop and proc.poll() is None and time.time() - t0 < 300:
         try:
-            step = checkpoint.verify(out / checkpoint.NAME, identity, ("restart",))["step"]
+            step = checkpoint.verify(out / checkpoint.NAME, keeper.identity, keeper.ARRAYS)["step"]
         except checkpoint.CheckpointError:     # none yet
             pass
         time.sleep(0.02)
     assert step > drop, f"no restart after the drop before the run ended:\n{proc.communicate()[0]}"
     proc.send_signal(signal.SIGINT)
     assert proc.communicate(timeout=120)[0]
-    info = engines.simulate(family, sc, out, progress=False, resume=True)
+    info = engines.simulate(name, sc, out, progress=False, resume=True, **options)
     assert info["status"] == "ok" and info["resumed"][0]["step"] > drop, info["message"]
     t, k = info["energy"]["t"], info["energy"]["kinetic"]
+    if name == "yade":
+        # the same run bit for bit (both loaded their restarts back), and after the drop, whether made in the
+        # run never stopped after a restart was loaded or in the resumed one, every wall contact has the
+        # friction after it (0.3): the drop's MatchMaker is the loaded scene's
+        assert (t, k) == (whole["energy"]["t"], whole["energy"]["kinetic"])
+        wall_after = float(sc.release.wall_friction)
+        for case_out in (tmp_path / "whole" / "case" / "out", out / "case" / "out"):
+            assert _wall_frictions_after(case_out, drop) == {round(wall_after, 12)}
+        return
     after = next(i for i, s in enumerate(t) if s > info["resumed"][0]["t"] + 1e-12)
     # three checks on: measured 1e-5 to 1e-4 in LIGGGHTS, and 1 % to 18 % where its tables before the drop stay
     assert t[after:after + 3] == pytest.approx(whole["energy"]["t"][after:after + 3])
     assert k[after:after + 3] == pytest.approx(whole["energy"]["kinetic"][after:after + 3], rel=1e-2)
 
 
-def test_a_resume_whose_dumps_were_changed_since_is_refused_by_name(tmp_path, family):
+def test_a_resume_whose_dumps_were_changed_since_is_refused_by_name(tmp_path, case):
     # the frames and exit records up to the restart are read back as the resumed run's own: sealed with it
-    out, meta = _stop_after_a_restart(tmp_path, family)
-    frames = sorted(f for f in (out / "case" / "post").glob("frame.*") if restarts._step(f.name) <= meta["step"])
+    name, options = case
+    out, meta = _stop_after_a_restart(tmp_path, name, options)
+    sc = small_column(tmp_path / "col", 1)
+    frames = [f for f in _keeper(name, sc, out, options).dump_files(meta)[0] if f.name.startswith("frame")]
     assert frames and set(meta["dumps"]) >= {f.name for f in frames}
     with open(frames[-1], "a") as fh:
         fh.write("1 1 0.001 0.5 0.5 0 0 0\n")
-    sc = small_column(tmp_path / "col", 1)
     with pytest.raises(checkpoint.CheckpointError, match=rf"dumps up to step {meta['step']} are not those the run "
                                                          rf"wrote \(changed: {re.escape(frames[-1].name)}\)"):
-        engines.simulate(family, sc, out, progress=False, resume=True)
+        engines.simulate(name, sc, out, progress=False, resume=True, **options)
+
+
+def _yade_energy(case: Path, model: str, every: int, total: int, out: str) -> list[list[float]]:
+    """The energy rows (step t kinetic max_speed) of the YADE case run by hand with a restart every
+    ``every`` steps (0: none) up to ``total`` steps."""
+    params = json.loads((case / "parameters.json").read_text())
+    params["scene"].update(RESTART_EVERY=every, TOTAL_STEPS=total)
+    (case / "parameters.json").write_text(json.dumps(params))
+    runner = "runout_yade.py" if model == "exact" else "runout_yade_native.py"
+    done = subprocess.run([engines.get("yade").program.path(), "-n", "-x", "-j", "1", runner, ".", out], cwd=case,
+                          capture_output=True, text=True, timeout=300)
+    assert "RUNOUT-END ok" in done.stdout, done.stdout[-2000:] + done.stderr[-2000:]
+    return [[float(v) for v in ln.split()] for ln in (case / out / "energy.txt").read_text().splitlines()[1:]]
+
+
+@pytest.mark.parametrize("model", ["native", "exact"])
+def test_a_yade_restart_loaded_back_holds_the_state_it_saved(tmp_path, model):
+    # a run that loads its restart back (as every YADE run does, and a resumed one) goes on from the state
+    # it saved: its springs (the contacts' shear, the exact model's rolling springs), its rest rule's
+    # values. Against a run without restarts only the order of the force sums may differ after it, so the
+    # next sample agrees to round-off; a lost spring would show at 1e-3 or more
+    _available("yade")
+    text = SHORT_COLUMN.format(seed=1).replace("rolling_friction = 0.1", 'rolling_friction = 0.1\nrolling_model = "epsd"')
+    sc = write_scene(tmp_path / "col", text)
+    case = tmp_path / "case"
+    engines.emit("yade", sc, case, progress=False, model=model)
+    sample = json.loads((case / "parameters.json").read_text())["scene"]["SAMPLE"]
+    every = 6 * sample          # into the collapse: springs loaded everywhere
+    plain = _yade_energy(case, model, 0, every + 2 * sample, "plain")
+    loaded = _yade_energy(case, model, every, every + 2 * sample, "loaded")
+    if model == "exact":
+        springs = json.loads((case / "loaded" / f"restart.{every}.json").read_text())["model_state"]
+        assert len(springs) > 50 and any(abs(m) > 0 for _, _, m in springs)
+    k = next(i for i, row in enumerate(plain) if row[0] > every)
+    assert [r[:3] for r in loaded[:k]] == [r[:3] for r in plain[:k]]
+    assert [r[0] for r in loaded] == [r[0] for r in plain]
+    assert loaded[k][2] == pytest.approx(plain[k][2], rel=1e-9)
+
+
+def test_a_yade_restart_whose_engines_were_changed_is_refused_before_a_step(tmp_path):
+    # an O.save file holds the PyRunners' Python commands, which YADE runs: a resumed runner loads only a
+    # scene whose engines are the ones it makes itself
+    _available("yade")
+    sc = write_scene(tmp_path / "col", SHORT_COLUMN.format(seed=1))
+    case = tmp_path / "case"
+    engines.emit("yade", sc, case, progress=False, model="native")
+    sample = json.loads((case / "parameters.json").read_text())["scene"]["SAMPLE"]
+    _yade_energy(case, "native", 2 * sample, 3 * sample, "out")
+    out = case / "out"
+    for f in out.glob("restart.*"):
+        if f"restart.{2 * sample}." not in f.name:
+            f.unlink()
+    saved = out / f"restart.{2 * sample}.yade.gz"
+    forge = tmp_path / "forge.py"
+    forge.write_text("from yade import *\n"
+                     f"O.load({str(saved)!r})\n"
+                     "[e for e in O.engines if isinstance(e, PyRunner)][0].command = "
+                     f"\"open({str(tmp_path / 'ran')!r}, 'w')\"\n"
+                     f"O.save({str(saved)!r})\n")
+    exe = engines.get("yade").program.path()
+    subprocess.run([exe, "-n", "-x", "-j", "1", str(forge)], cwd=tmp_path, capture_output=True, timeout=120, check=True)
+    done = subprocess.run([exe, "-n", "-x", "-j", "1", "runout_yade_native.py", ".", "out", "--resume"], cwd=case,
+                          capture_output=True, text=True, timeout=120)
+    assert "RUNOUT-ERROR" in done.stdout and "its engines are not the ones this runner makes" in done.stdout, done.stdout
+    assert not (tmp_path / "ran").exists() and done.returncode != 0

@@ -183,6 +183,7 @@ def test_head_on_restitution_is_the_requested_one(engine, tmp_path, e, wall):
     assert rebound(res, wall) == pytest.approx(e, rel=0.005)
 
 
+@pytest.mark.study  # ~26 s: 12 phases x every restitution, each a run; the single-phase rebounds stay in the suite
 @pytest.mark.parametrize("wall", [False, True], ids=["two-spheres", "sphere-on-wall"])
 def test_half_step_dashpot_error_over_contact_phases(tmp_path, wall):
     # the README's statement: the half-step lag is a sawtooth in where within a step the contact starts,
@@ -279,6 +280,7 @@ def res_scene(folder):
     return scene_mod.load(folder / "scene.toml")
 
 
+@pytest.mark.study_in("yade")     # YADE's exact law, a Python callback per step: 30 s for the two sweeps
 @pytest.mark.parametrize("no_tension", [True, False], ids=["clipped", "tension"])
 def test_oblique_impulse_ratio_never_exceeds_mu(engine, tmp_path, tmp_path_factory, no_tension):
     # Coulomb friction caps the tangential force at mu*max(Fn, 0): the tangential impulse is at most

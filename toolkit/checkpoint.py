@@ -1,5 +1,5 @@
 """A run's checkpoint: the state it continues from (``runout run --resume``): the reference's, bit for
-bit, described here; LIGGGHTS' and LAMMPS' hold their own restart file (:mod:`toolkit.engines.restarts`).
+bit, described here; YADE's, LIGGGHTS' and LAMMPS' hold their own restart files (:mod:`toolkit.engines.restarts`).
 
 ``OUT/checkpoint.npz`` is a NumPy archive, stored (not compressed): the Simulation's arrays
 (:meth:`toolkit.dem.solver.Simulation.snapshot`), the run loop's record as UTF-8 JSON (``meta``) and,

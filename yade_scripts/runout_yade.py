@@ -1,6 +1,6 @@
 # runout's YADE runner, the EXACT model: a quasi-2D granular flow, the reference 2D DEM term by term.
 #
-#     yade -n -x -j 1 runout_yade.py [SCENE_FOLDER [OUTDIR]]   (one thread repeats bit for bit)
+#     yade -n -x -j 1 runout_yade.py [SCENE_FOLDER [OUTDIR]] [--resume]   (one thread repeats bit for bit)
 #
 # SCENE_FOLDER (default: this script's folder) holds parameters.json, particles.txt and walls.txt, written
 # by runout (see runout_yade_common.py beside this script, which both models import); OUTDIR defaults to
@@ -242,6 +242,15 @@ def friction_drop():
         I.phys.tangensOfFrictionAngle = mub if on_base else mu if wall is None else walls[wall]
 
 
+def keep_springs(rows=None):
+    """The rolling springs for a restart (rows of id1 id2 torque), or set from them: a Python table that
+    O.save does not hold."""
+    global ROLL_SPRING
+    if rows is None:
+        return [[a, b, m] for (a, b), m in ROLL_SPRING.items()]
+    ROLL_SPRING = {(int(a), int(b)): float(m) for a, b, m in rows}
+
+
 # ---------------------------------------------------------------------------------------------------
 # engines
 
@@ -252,4 +261,4 @@ O.engines = common.contact_engines(friction_table(P.FRICTION, P.WALL_FRICTION, P
     common.motion_engine(),
 ] + common.after_motion_engines()
 
-common.run(friction_drop)
+common.run(friction_drop, (keep_springs, keep_springs))

@@ -14,6 +14,10 @@
 # runner's own, OUTDIR to SCENE_FOLDER/out), or many, by yade-batch:  yade-batch TABLE RUNNER, where TABLE
 # has a column `scene` (quoted folder names, e.g. 'column-collapse'), optionally `out`, and optionally
 # FRICTION, WALL_FRICTION to sweep those coefficients over one scene folder (TABLE_KEYS).
+#
+# Every RESTART_EVERY steps a run writes OUTDIR/restart.STEP.yade.gz and restart.STEP.json and loads them
+# back (see run()); after a stop, the same command with --resume goes on from the last of them, and ends
+# as the run never stopped would, bit for bit.
 import json
 import math
 import os
@@ -39,7 +43,7 @@ SCENE_KEYS = ("NAME", "SHAPE", "DENSITY", "KN", "KT", "VISCOUS", "ZETA", "C0", "
               "ROLLING_EPSD", "KR_FACTOR", "ETA_R", "LOCAL_DAMPING", "GRAVITY", "BOUNDS", "WALL_NAMES",
               "WALL_FRICTION", "GATE", "WALL_HALF_THICKNESS", "Z_HALF", "DT", "DURATION", "TOTAL_STEPS", "OUT_EVERY",
               "SAMPLE", "DROP_STEP", "DROP_FRICTION", "DROP_WALL_FRICTION", "REST_FRACTION", "REST_SPEED",
-              "REST_WINDOW", "REST_AFTER", "MAX_OVERLAP")
+              "REST_WINDOW", "REST_AFTER", "MAX_OVERLAP", "RESTART_EVERY")
 MODEL_KEYS = {"exact": ("CHECK",), "native": ("CHECK", "EN", "WALL_CLASSES", "OMEGA_C")}
 # a rough base's (only where the scene has one, with base.txt beside: null otherwise)
 BASE_KEYS = ("BASE_FRICTION", "DROP_BASE_FRICTION")
@@ -152,7 +156,7 @@ def open_scene(model, flags=()):
     """Read the scene folder given on the command line for ``model`` (exact | native); returns its
     numbers (P). ``flags``: the --options the runner understands (the ones given are in FLAGS)."""
     global CASE, OUT, FLAGS, P, GRAINS, SEGMENTS, N, ACTIVE_SEGMENTS, SEGMENT_WALL, BASE
-    CASE, OUT, FLAGS = arguments(model, flags)
+    CASE, OUT, FLAGS = arguments(model, tuple(flags) + ("--resume",))
     P = parameters(CASE, model)
     for key, value in TABLE.items():
         setattr(P, key, [value] * len(P.WALL_NAMES) if key == "WALL_FRICTION" else value)
@@ -235,7 +239,7 @@ def grain(row, material):
 STEP_RATE = {"t0": None}
 STATE = {"peak": 0.0, "quiet_since": None, "frames": [], "energy": [], "status": "ok", "stop": "duration",
          "message": "", "next_out": None, "alive": [], "last_pos": None, "deleted": 0, "stopped": False,
-         "last_k": -1}
+         "last_k": -1, "restart_at": None}
 ACTIVE_SEGMENTS = np.zeros((0, 4))      # the wall segments a grain must not cross (all but the gate's)
 SEGMENT_WALL = []                       # their walls' names
 
@@ -381,7 +385,7 @@ def monitor(k=None):
         write_frame(k)
         STATE["next_out"] += P.OUT_EVERY
     now = time.time()
-    rate = k * N / max(now - STEP_RATE["t0"], 1e-9)
+    rate = (k - STEP_RATE.get("k0", 0)) * N / max(now - STEP_RATE["t0"], 1e-9)
     print("RUNOUT-PROGRESS t=%.6g steps=%d rate=%.4g" % (k * DT, k, rate))
     sys.stdout.flush()
     if k > P.REST_AFTER:
@@ -395,6 +399,9 @@ def monitor(k=None):
                             "for %d steps" % (P.REST_FRACTION, P.REST_SPEED, P.REST_WINDOW), "at_rest")
         else:
             STATE["quiet_since"] = None
+    if P.RESTART_EVERY and k % P.RESTART_EVERY == 0 and k < P.TOTAL_STEPS:
+        STATE["restart_at"] = k         # run() saves it once this step is complete
+        O.pause()
 
 
 def contact_engines(friction):
@@ -435,23 +442,111 @@ def after_motion_engines():
     ]
 
 
-def run(friction_drop):
+# ---------------------------------------------------------------------------------------------------
+# restarts: every RESTART_EVERY steps (a whole number of samples) the run pauses between two steps and saves
+# the scene (O.save: bodies, contacts with their springs, materials, engines, the step) and this module's
+# bookkeeping (STATE, and the runner's own: the exact model's rolling springs), then loads both back from
+# those files and goes on. A run resumed from them (--resume) does exactly that load: it is the run never
+# stopped, bit for bit. runout keeps the last restart in its checkpoint and removes the files.
+
+WALL = {"before": 0.0, "t0": None}      # seconds of the segments before this process; this one's start
+RESUMED = []                            # the steps this run was resumed from
+
+
+def restart_names(k):
+    return "restart.%d.yade.gz" % k, "restart.%d.json" % k
+
+
+def save_restart(k, keep):
+    """The restart of step k: the scene and the bookkeeping, each written whole (a temporary name, then
+    renamed), then its line."""
+    scene, book = restart_names(k)
+    tmp = os.path.join(OUT, ".part." + scene)       # O.save takes its format from the name's end
+    O.save(tmp)
+    os.replace(tmp, os.path.join(OUT, scene))
+    state = dict(STATE, last_pos=STATE["last_pos"].tolist(), restart_at=None)
+    book_data = {"format": FORMAT, "step": k, "state": state, "model_state": keep[0]() if keep else None,
+                 "wall_seconds": WALL["before"] + time.time() - WALL["t0"], "resumed": list(RESUMED)}
+    atomic_write(book, json.dumps(book_data) + "\n")
+
+
+def engines_made():
+    """What the scene's engines are (class, label, a PyRunner's command): a loaded scene must run the same."""
+    return [(type(e).__name__, e.label, getattr(e, "command", None)) for e in O.engines]
+
+
+def load_restart(k, keep):
+    """Go on from the restart of step k in OUT (O.load, then the bookkeeping); returns its record. The
+    loaded scene's engines must be the ones this runner made (its PyRunners run Python): else it stops
+    before a step."""
+    scene, book = restart_names(k)
+    made = engines_made()
+    O.load(os.path.join(OUT, scene))
+    if engines_made() != made:
+        fail("%s: its engines are not the ones this runner makes for this scene folder"
+             % os.path.join(OUT, scene))
+    with open(os.path.join(OUT, book)) as fh:
+        data = json.load(fh)
+    if data.get("format") != FORMAT or data.get("step") != k or O.iter != k:
+        fail("%s: not the restart of step %d of this runner" % (os.path.join(OUT, book), k))
+    state = data["state"]
+    STATE.update(state, last_pos=np.array(state["last_pos"], dtype=float).reshape(-1, 2))
+    for i in range(len(STATES)):        # the loaded bodies' states (a deleted grain keeps its old one)
+        if O.bodies[i] is not None:
+            STATES[i] = O.bodies[i].state
+    if keep:
+        keep[1](data["model_state"])
+    return data
+
+
+def resume(keep):
+    """--resume: the last whole restart in OUT (runout puts back the one it kept; a run by hand leaves
+    each of its restarts there)."""
+    found = sorted(int(name.split(".")[1]) for name in os.listdir(OUT)
+                   if name.startswith("restart.") and name.endswith(".json") and name.split(".")[1].isdigit()
+                   and os.path.isfile(os.path.join(OUT, restart_names(int(name.split(".")[1]))[0])))
+    if not found:
+        fail("--resume: %s holds no restart (restart.STEP.yade.gz and restart.STEP.json)" % OUT)
+    data = load_restart(found[-1], keep)
+    WALL["before"] = data["wall_seconds"]
+    RESUMED[:] = list(data["resumed"]) + [found[-1]]
+    print("RUNOUT-RESUMED from step %d (%s)" % (found[-1], restart_names(found[-1])[0]))
+    return found[-1]
+
+
+def run(friction_drop, keep=None):
     """The release (the gate's boxes go at t = 0: the grains were settled against it; a friction drop at
-    t = 0 now), the run to TOTAL_STEPS or a stop, and the summary (energy.txt, summary.json)."""
-    if P.GATE is not None:
-        for bid in WALL_BODIES[P.WALL_NAMES.index(P.GATE)]:
-            O.bodies.erase(bid)
-    if P.DROP_STEP == 0:
-        friction_drop()
+    t = 0 now), the run to TOTAL_STEPS or a stop with its restarts on the way, and the summary (energy.txt,
+    summary.json). ``keep``: the runner's own state for a restart, (get, set) as JSON, or None.
+    With --resume, the run goes on from the restart in OUT instead of from t = 0."""
     DT = P.DT
-    print("RUNOUT-START yade %s, %d grains, %d wall segments (%d boxes), dt = %r s, up to %d steps"
-          % (yade.config.version, N, len(SEGMENTS), sum(len(ids) for ids in WALL_BODIES), DT, P.TOTAL_STEPS))
+    start = 0
+    if "--resume" in FLAGS:
+        start = resume(keep)
+    else:
+        if P.GATE is not None:
+            for bid in WALL_BODIES[P.WALL_NAMES.index(P.GATE)]:
+                O.bodies.erase(bid)
+        if P.DROP_STEP == 0:
+            friction_drop()
+        STATE["last_pos"] = positions(STATE["alive"])     # where the leak check starts from
+    print("RUNOUT-START yade %s, %d grains, %d wall segments (%d boxes), dt = %r s, up to %d steps%s"
+          % (yade.config.version, N, len(SEGMENTS), sum(len(ids) for ids in WALL_BODIES), DT, P.TOTAL_STEPS,
+             ", from step %d" % start if start else ""))
     sys.stdout.flush()
-    STATE["last_pos"] = positions(STATE["alive"])     # where the leak check starts from
     t0 = time.time()
-    STEP_RATE["t0"] = t0
-    O.run(P.TOTAL_STEPS, True)
-    wall_seconds = time.time() - t0
+    WALL["t0"] = t0
+    STEP_RATE["t0"], STEP_RATE["k0"] = t0, start
+    while True:
+        O.run(P.TOTAL_STEPS - O.iter, True)
+        k = STATE.get("restart_at")
+        if STATE["stopped"] or k is None or k != O.iter or O.iter >= P.TOTAL_STEPS:
+            break
+        save_restart(k, keep)
+        load_restart(k, keep)
+        print("RUNOUT-RESTART step %d frames %d" % (k, len(STATE["frames"])))
+        sys.stdout.flush()
+    wall_seconds = WALL["before"] + time.time() - t0
     steps = O.iter
     if not STATE["stopped"]:
         monitor(steps)                  # the grains that left or crossed since the last check
@@ -467,7 +562,7 @@ def run(friction_drop):
                "simulated_time": steps * DT,
                "n_particles": N, "lost": N - len(STATE["alive"]), "wall_seconds": wall_seconds,
                "yade_version": yade.config.version, "frames": STATE["frames"], "table": dict(TABLE),
-               "model": STATE.get("model")}
+               "model": STATE.get("model"), "resumed": list(RESUMED)}
     atomic_write("summary.json", json.dumps(summary, indent=1) + "\n")
     print("RUNOUT-END %s: %s (%d steps in %.3f s)" % (STATE["status"], STATE["message"], steps, wall_seconds))
     sys.stdout.flush()

@@ -140,9 +140,10 @@ def main(args):
     from ..engines import lammps_family
 
     every = lammps_family.restart_every(physics.schedule(sc, float(parts.r.min())))
-    print(f"restarts (LIGGGHTS, LAMMPS): their own restart file every {every} steps ({every * s['dt']:.3g} s simulated), kept "
-          "in the run folder's checkpoint.npz; `runout run --resume` continues from the last (the same physics, "
-          "not bit for bit: the engine rebuilds its neighbour lists there)")
+    print(f"restarts (YADE, LIGGGHTS, LAMMPS): their own restart files every {every} steps ({every * s['dt']:.3g} s "
+          "simulated), kept in the run folder's checkpoint.npz; `runout run --resume` continues from the last (YADE "
+          "bit for bit: its runner loads each restart back as it goes on; LIGGGHTS and LAMMPS the same physics, not "
+          "bit for bit: the engine rebuilds its neighbour lists there)")
     for w in s["warnings"][len(sc.warnings):] + overshoots:
         print(f"warning: {w}")
     for r in s["refusals"]:

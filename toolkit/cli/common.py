@@ -34,7 +34,7 @@ EXIT_CODES = (
     (EXIT_UNREACHABLE, "`calibrate`: a target lies beyond what the --vary range reaches (the range it did "
                        "reach is printed)"),
     (EXIT_INTERRUPTED, "interrupted (Ctrl-C, SIGTERM): the engines were stopped, finished runs kept; a reference, "
-                       "LIGGGHTS or LAMMPS run left a checkpoint that `--resume` continues"),
+                       "YADE, LIGGGHTS or LAMMPS run left a checkpoint that `--resume` continues"),
 )
 
 

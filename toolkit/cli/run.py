@@ -40,8 +40,8 @@ def add(sub):
     p.add_argument("--resume", action="store_true",
                    help="go on with what an earlier run of this command left: a run that ended (ok or unstable) is "
                         "kept, an interrupted reference run continues from its checkpoint bit for bit (--checkpoint), "
-                        "a LIGGGHTS or LAMMPS run from its last restart file (the same physics, not bit for bit), "
-                        "any other runs from the start")
+                        "a YADE run from its runner's last restart bit for bit, a LIGGGHTS or LAMMPS run from its "
+                        "last restart file (the same physics, not bit for bit), any other runs from the start")
     p.add_argument("--use-nonempty", action="store_true",
                    help="write into a non-empty folder runout did not create (its files are kept untouched)")
     p.add_argument("--no-progress", action="store_true")
@@ -234,6 +234,7 @@ def _show(name, folder, info, print_folder=False, said: set | None = None):
     for r in info.get("resumed") or []:
         print(f"[{name}] resumed at step {r['step']} (t = {r['t']:.4g} s)" +
               (" from its checkpoint, bit for bit" if info.get("engine") == "ref" else
+               " from its runner's restart, bit for bit" if info.get("engine") == "yade" else
                " from the engine's restart file: the same physics, not bit for bit"))
     said = set() if said is None else said
     again = 0

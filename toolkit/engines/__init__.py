@@ -193,7 +193,7 @@ def _resumable(engine, scene, seed: int, out: Path, options: dict, resume) -> st
     from ..errors import RunoutError
 
     if resume == "checkpoint":
-        return "checkpoint" if engine.resumes and _checkpoint_ok(engine, scene, seed, out) else "start"
+        return "checkpoint" if engine.resumes and _checkpoint_ok(engine, scene, seed, out, options) else "start"
 
     try:
         info = results.read(out).info
@@ -204,14 +204,14 @@ def _resumable(engine, scene, seed: int, out: Path, options: dict, resume) -> st
             and all(info.get(k) == v for k, v in (engine.run_fields(options) if hasattr(engine, "run_fields") else {}).items()))
     if ours and info is not None and info.get("status") in ("ok", "unstable"):
         return "kept"
-    if engine.resumes and _checkpoint_ok(engine, scene, seed, out):
+    if engine.resumes and _checkpoint_ok(engine, scene, seed, out, options):
         return "checkpoint"
     return "start"
 
 
-def _checkpoint_ok(engine, scene, seed: int, out: Path) -> bool:
-    """Whether ``out`` holds a checkpoint ``engine`` continues (its MAC, scene, seed and code checked);
-    why not said on stderr when there is one."""
+def _checkpoint_ok(engine, scene, seed: int, out: Path, options: dict | None = None) -> bool:
+    """Whether ``out`` holds a checkpoint ``engine`` continues with ``options`` (its MAC, scene, seed, code
+    and model checked); why not said on stderr when there is one."""
     import sys
 
     from .. import checkpoint
@@ -219,7 +219,7 @@ def _checkpoint_ok(engine, scene, seed: int, out: Path) -> bool:
     path = out / checkpoint.NAME
     if not (path.exists() or path.is_symlink()):
         return False
-    why = engine.resume_problem(scene, seed, path)
+    why = engine.resume_problem(scene, seed, path, options)
     if why:
         print(f"note: {why}: not resumed, the run starts from t = 0", file=sys.stderr, flush=True)
     return why is None

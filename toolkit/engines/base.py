@@ -271,21 +271,22 @@ class ExternalEngine(Engine):
         """Extra result.json fields for these options (e.g. the MPI process count)."""
         return {}
 
-    def restarts(self, scene, seed: int, out: Path, dt: float, particles=None):
+    def restarts(self, scene, seed: int, out: Path, dt: float, particles=None, options=None):
         """The keeper of this run's restarts (:class:`toolkit.engines.restarts.Restarts`), None where the
         engine writes none (``resumes`` False); ``particles``: the run's initial grains, which its
-        checkpoint must be of."""
+        checkpoint must be of; ``options``: the run's (a model among them)."""
         return None
 
-    def resume_problem(self, scene, seed: int, path: Path) -> str | None:
-        """Why the checkpoint at ``path`` cannot continue this scene's run of ``seed``, or None."""
+    def resume_problem(self, scene, seed: int, path: Path, options=None) -> str | None:
+        """Why the checkpoint at ``path`` cannot continue this scene's run of ``seed`` with ``options``,
+        or None."""
         from .. import checkpoint
 
-        keeper = self.restarts(scene, seed, path.parent, 0.0)
+        keeper = self.restarts(scene, seed, path.parent, 0.0, options=self.accepts(options or {}))
         if keeper is None:
             return f"engine '{self.name}' does not resume a run"
         try:
-            checkpoint.verify(path, keeper.identity, ("restart",))
+            checkpoint.verify(path, keeper.identity, keeper.ARRAYS)
         except checkpoint.CheckpointError as exc:
             return str(exc)
         return None
@@ -301,7 +302,7 @@ class ExternalEngine(Engine):
         rmin = float(min(particles.r)) if len(particles) else 0.0
         inputs = self.input_options(options)
         plan = physics.schedule(scene, rmin) if len(particles) else None
-        keeper = self.restarts(scene, seed, out, plan.dt if plan else 0.0, particles)
+        keeper = self.restarts(scene, seed, out, plan.dt if plan else 0.0, particles, options)
         # read (and refused by name) before anything of the folder changes
         saved = keeper.read() if resume and keeper is not None else None
         if saved is not None and folder is not None:

@@ -120,7 +120,7 @@ class FamilyEngine(ExternalEngine):
     def run_fields(self, options):
         return {"np": int(options.get("np") or 1)}
 
-    def restarts(self, scene, seed, out, dt, particles=None):
+    def restarts(self, scene, seed, out, dt, particles=None, options=None):
         """Its deck's restart files, sealed into OUT/checkpoint.npz as they come (``resumes``)."""
         if not self.resumes:
             return None
@@ -128,7 +128,7 @@ class FamilyEngine(ExternalEngine):
         from . import restarts
 
         out = Path(out)
-        return restarts.Restarts(out / checkpoint.NAME, out / "case",
+        return restarts.DeckRestarts(out / checkpoint.NAME, out / "case",
                                  restarts.expected(self.name, scene, seed, self.version()), dt,
                                  None if particles is None else checkpoint.initial_sha256(particles))
 
@@ -148,7 +148,7 @@ class FamilyEngine(ExternalEngine):
         marks = len(thermo.markers)
         step = thermo.feed(line)
         if len(thermo.markers) > marks and state.get("restarts") is not None:
-            state["restarts"].seen(thermo.markers[-1], thermo, time.perf_counter() - state["t0"])
+            state["restarts"].seen(thermo.markers[-1], time.perf_counter() - state["t0"], thermo=thermo)
         if step is None:
             return None
         el = time.perf_counter() - state["t0"]

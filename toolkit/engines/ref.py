@@ -47,7 +47,7 @@ class Reference(Engine):
         raise EngineError("the reference DEM runs in-process and has no input files; "
                           "use `runout run SCENE --engine ref`")
 
-    def resume_problem(self, scene, seed: int, path: Path) -> str | None:
+    def resume_problem(self, scene, seed: int, path: Path, options=None) -> str | None:
         """Why the checkpoint at ``path`` cannot continue this scene's run of ``seed`` (its MAC, members,
         scene, seed, code), or None; its initial packing is checked when it is read."""
         from ..dem.solver import Simulation

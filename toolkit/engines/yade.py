@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ from . import yade_native
 from .base import ExternalEngine, Outcome, RunOption, integrates_every_grain, stop_message
 from .launch import Program
 from .codegen import SCENE_COPY, deck_number, json_text
+from .lammps_family import restart_every
 
 SCRIPT = "runout_yade.py"
 MODELS = ("exact", "native")  # exact: the reference's model term by term (per-step Python); native: C++ only
@@ -234,6 +236,8 @@ def parameters(scene, particles, seed) -> dict:
         ("REST_WINDOW", int(rest.window_steps), f"steps: at every check for this long ({rest.window:.6g} s)"),
         ("REST_AFTER", int(rest.after_step), "steps: the rest rule starts after this step"),
         ("MAX_OVERLAP", float(MAX_OVERLAP), "largest overlap / mean radius before the run stops as unstable"),
+        ("RESTART_EVERY", int(restart_every(plan)),
+         "steps between restarts (out/restart.STEP.yade.gz + .json; a whole number of samples; 0: none)"),
     ]
     if len(g.base):
         from ..geometry import roughness
@@ -334,7 +338,11 @@ def _readme(scene, particles, seed, model, bundle) -> str:
               "Outputs go to `out/` in the scene folder (or the output folder given after it): `frame_NNNNN.txt` "
               "(id x y r vx vy omega), `contacts_NNNNN.txt` (the contact parameters YADE uses), `energy.txt`, "
               "`summary.json`; the native model adds `yade_energy.txt` (O.energy and the unbalanced force per "
-              "frame) and `vtk/` with `--vtk`.", ""]
+              "frame) and `vtk/` with `--vtk`.", "",
+              "About ten times over the run (every `RESTART_EVERY` steps) the runner writes "
+              "`out/restart.STEP.yade.gz` (`O.save`) and `out/restart.STEP.json` (its own bookkeeping) and loads them "
+              "back before it goes on. After a stop, the same command with `--resume` at its end goes on from the "
+              "last of them and ends as the run never stopped would, bit for bit.", ""]
     for name, what in (("exact", SCRIPT), ("native", native)):
         diffs = differences(scene, particles, name)
         if diffs:
@@ -396,7 +404,8 @@ class Yade(ExternalEngine):
     # run killed mid-write leaves its temporary out/.NAME.part, which the rerun clears)
     case_files = ("README.md", "parameters.json", "particles.txt", "walls.txt", "base.txt", SCRIPT,
                   yade_native.SCRIPT, COMMON, "out/frame_*.txt", "out/contacts_*.txt", "out/energy.txt",
-                  "out/summary.json", "out/yade_energy.txt", "out/.*.part")
+                  "out/summary.json", "out/yade_energy.txt", "out/.*.part", "out/restart.*.yade.gz",
+                  "out/restart.*.json", "out/.part.restart.*.yade.gz")
     option_specs = (RunOption("model", "--yade-model", "choice",
                               f"YADE's model: exact (the reference's terms, per-step Python) or native (YADE's C++ "
                               f"engines only, a viscous rolling law); default {DEFAULT_MODEL}", choices=MODELS,
@@ -405,6 +414,18 @@ class Yade(ExternalEngine):
     program = PROGRAM
 
     rough_base = True       # fixed spheres of infinite mass (base.txt; the runners' base_bodies)
+    resumes = True          # the runners' restarts (O.save + their bookkeeping), --resume
+
+    def restarts(self, scene, seed, out, dt, particles=None, options=None):
+        """The runner's restart files, sealed into OUT/checkpoint.npz as they come: of this model only."""
+        from .. import checkpoint
+        from . import restarts
+
+        out = Path(out)
+        model = check_model((options or {}).get("model"))
+        return restarts.YadeRestarts(out / checkpoint.NAME, out / "case",
+                                     restarts.expected(self.name, scene, seed, self.version(), yade_model=model), dt,
+                                     None if particles is None else checkpoint.initial_sha256(particles))
 
     def differences(self, scene, particles=None, model=None) -> list[str]:
         return differences(scene, particles, check_model(model))
@@ -441,6 +462,10 @@ class Yade(ExternalEngine):
         if isinstance(summary, dict):
             if summary.get("model") in MODELS:
                 options = dict(options, model=summary["model"])
+            if summary.get("resumed"):
+                raise RunoutError(f"{path}: a run resumed by hand from a restart file (at step "
+                                  f"{', '.join(shown(s) for s in summary['resumed'][:3])}): nothing shows that the outputs "
+                                  "before it are that run's; `runout run --resume` resumes a run runout reads whole")
             if summary.get("table"):
                 raise RunoutError(f"{path}: the run was made with a yade-batch table ({shown(summary['table'])}), "
                                   f"so it is not the scene in {SCENE_COPY}: import a run without one")
@@ -462,9 +487,13 @@ class Yade(ExternalEngine):
         return Particles(*(a[:, k].copy() for k in range(6)))
 
     def command(self, exe, script, options):
-        return [exe, "-n", "-x", "-j", str(max(int(options.get("threads") or 1), 1)), script.name]
+        return [exe, "-n", "-x", "-j", str(max(int(options.get("threads") or 1), 1)), script.name] \
+            + list(options.get("resume_args") or [])
 
     def parse_line(self, state, line):
+        if line.startswith("RUNOUT-RESTART") and state.get("restarts") is not None:
+            state["restarts"].seen(line, time.perf_counter() - state["t0"])
+            return None
         if not line.startswith("RUNOUT-PROGRESS"):
             return None
         fields = dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)

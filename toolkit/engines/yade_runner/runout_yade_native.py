@@ -1,6 +1,6 @@
 # runout's YADE runner, the NATIVE model: a quasi-2D granular flow on YADE's own C++ engines only.
 #
-#     yade -n -x -jN runout_yade_native.py [SCENE_FOLDER [OUTDIR]] [--vtk]
+#     yade -n -x -jN runout_yade_native.py [SCENE_FOLDER [OUTDIR]] [--vtk] [--resume]
 #
 # SCENE_FOLDER (default: this script's folder) holds parameters.json, particles.txt and walls.txt, written
 # by runout (see runout_yade_common.py beside this script, which both models import); OUTDIR defaults to
@@ -149,6 +149,13 @@ def friction_drop():
 ENERGY_ROWS = []
 
 
+def keep_energy_rows(rows=None):
+    """yade_energy's rows for a restart, or set from them."""
+    if rows is None:
+        return list(ENERGY_ROWS)
+    ENERGY_ROWS[:] = rows
+
+
 def yade_energy():
     """YADE's own energy budget (O.energy) and unbalanced force, with every frame."""
     k = O.iter + 1
@@ -174,6 +181,6 @@ if VTK:
                                          recorders=["spheres", "velocity", "boxes"], iterPeriod=P.OUT_EVERY,
                                          initRun=True, label="vtk")]
 
-common.run(friction_drop)
+common.run(friction_drop, (keep_energy_rows, keep_energy_rows))
 common.atomic_write("yade_energy.txt", "# step t unbalanced_force O.energy terms (J) as JSON\n" + "".join(
     "%d %r %r %s\n" % (k, t, u, json.dumps(terms, sort_keys=True)) for k, t, u, terms in ENERGY_ROWS))
