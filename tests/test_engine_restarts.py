@@ -271,11 +271,11 @@ def test_a_resume_whose_dumps_were_changed_since_is_refused_by_name(tmp_path, ca
         engines.simulate(name, sc, out, progress=False, resume=True, **options)
 
 
-def _yade_energy(case: Path, model: str, every: int, total: int, out: str) -> list[list[float]]:
+def _yade_energy(case: Path, model: str, every: int, total: int, out: str, **more) -> list[list[float]]:
     """The energy rows (step t kinetic max_speed) of the YADE case run by hand with a restart every
-    ``every`` steps (0: none) up to ``total`` steps."""
+    ``every`` steps (0: none) up to ``total`` steps (``more``: other parameters.json values)."""
     params = json.loads((case / "parameters.json").read_text())
-    params["scene"].update(RESTART_EVERY=every, TOTAL_STEPS=total)
+    params["scene"].update(RESTART_EVERY=every, TOTAL_STEPS=total, **more)
     (case / "parameters.json").write_text(json.dumps(params))
     runner = "runout_yade.py" if model == "exact" else "runout_yade_native.py"
     done = subprocess.run([engines.get("yade").program.path(), "-n", "-x", "-j", "1", runner, ".", out], cwd=case,
@@ -297,20 +297,28 @@ def test_a_yade_restart_loaded_back_holds_the_state_it_saved(tmp_path, model):
     engines.emit("yade", sc, case, progress=False, model=model)
     sample = json.loads((case / "parameters.json").read_text())["scene"]["SAMPLE"]
     every = 6 * sample          # into the collapse: springs loaded everywhere
-    plain = _yade_energy(case, model, 0, every + 2 * sample, "plain")
-    loaded = _yade_energy(case, model, every, every + 2 * sample, "loaded")
+    plain = _yade_energy(case, model, 0, every + 2 * sample, "plain", OUT_EVERY=2 * sample)
+    loaded = _yade_energy(case, model, every, every + 2 * sample, "loaded", OUT_EVERY=2 * sample)
     if model == "exact":
         springs = json.loads((case / "loaded" / f"restart.{every}.json").read_text())["model_state"]
         assert len(springs) > 50 and any(abs(m) > 0 for _, _, m in springs)
     k = next(i for i, row in enumerate(plain) if row[0] > every)
     assert [r[:3] for r in loaded[:k]] == [r[:3] for r in plain[:k]]
-    assert [r[0] for r in loaded] == [r[0] for r in plain]
     assert loaded[k][2] == pytest.approx(plain[k][2], rel=1e-9)
+    # what does not depend on the trajectory is the same: the steps of the samples, the frames, YADE's energy rows
+    assert [r[0] for r in loaded] == [r[0] for r in plain]
+    frames = [json.loads((case / run / "summary.json").read_text())["frames"] for run in ("plain", "loaded")]
+    assert frames[0] == frames[1]
+    if model == "native":
+        rows = [[ln.split()[0] for ln in (case / run / "yade_energy.txt").read_text().splitlines()[1:]]
+                for run in ("plain", "loaded")]
+        assert rows[0] == rows[1] and len(rows[0]) >= 2
 
 
-def test_a_yade_restart_whose_engines_were_changed_is_refused_before_a_step(tmp_path):
-    # an O.save file holds the PyRunners' Python commands, which YADE runs: a resumed runner loads only a
-    # scene whose engines are the ones it makes itself
+def test_a_yade_restart_of_other_engines_is_refused_before_a_step(tmp_path):
+    # a restart of another runner or scene folder would go on as this one: a resumed runner goes on only
+    # with the engines it makes itself (a consistency check: a forged file's labels run as Python while
+    # YADE loads it, so runout's MAC on the checkpoint is what keeps strangers' restarts out)
     _available("yade")
     sc = write_scene(tmp_path / "col", SHORT_COLUMN.format(seed=1))
     case = tmp_path / "case"
@@ -325,7 +333,7 @@ def test_a_yade_restart_whose_engines_were_changed_is_refused_before_a_step(tmp_
     forge = tmp_path / "forge.py"
     forge.write_text("from yade import *\n"
                      f"O.load({str(saved)!r})\n"
-                     "[e for e in O.engines if isinstance(e, PyRunner)][0].command = "
+                     "[e for e in O.engines if e.label == 'checks'][0].command = "
                      f"\"open({str(tmp_path / 'ran')!r}, 'w')\"\n"
                      f"O.save({str(saved)!r})\n")
     exe = engines.get("yade").program.path()
@@ -333,4 +341,20 @@ def test_a_yade_restart_whose_engines_were_changed_is_refused_before_a_step(tmp_
     done = subprocess.run([exe, "-n", "-x", "-j", "1", "runout_yade_native.py", ".", "out", "--resume"], cwd=case,
                           capture_output=True, text=True, timeout=120)
     assert "RUNOUT-ERROR" in done.stdout and "its engines are not the ones this runner makes" in done.stdout, done.stdout
-    assert not (tmp_path / "ran").exists() and done.returncode != 0
+    assert not (tmp_path / "ran").exists() and done.returncode != 0     # the checks' PyRunner fires every CHECK steps
+
+
+def test_a_yade_run_without_restarts_writes_and_loads_none(tmp_path):
+    # --no-yade-restarts: the run as it goes without them (no reload reorders its contacts), and says so
+    _available("yade")
+    sc = write_scene(tmp_path / "col", SHORT_COLUMN.format(seed=1))
+    case = tmp_path / "case"
+    engines.emit("yade", sc, case, progress=False, model="native", restarts=False)
+    assert json.loads((case / "parameters.json").read_text())["scene"]["RESTART_EVERY"] == 0
+    out = tmp_path / "run"
+    info = engines.simulate("yade", sc, out, progress=False, model="native", restarts=False)
+    assert info["status"] == "ok" and info["yade_restarts"] is False
+    assert "RUNOUT-RESTART" not in (out / "yade.log").read_text()
+    assert not (out / checkpoint.NAME).exists() and not list((out / "case" / "out").glob("restart.*"))
+    with pytest.raises(RunoutError, match="restarts option 'no'"):
+        engines.check_options("yade", {"restarts": "no"})

@@ -470,21 +470,30 @@ def save_restart(k, keep):
     atomic_write(book, json.dumps(book_data) + "\n")
 
 
+def held(keep):
+    """What a restart must give back (JSON text): the bookkeeping, the runner's own state, and every body's
+    position, velocity and spin as YADE holds them."""
+    bodies = [None if b is None else (tuple(b.state.pos), tuple(b.state.vel), tuple(b.state.angVel)) for b in O.bodies]
+    state = dict(STATE, last_pos=STATE["last_pos"].tolist(), restart_at=None)
+    return json.dumps([state, keep[0]() if keep else None, O.iter, bodies], sort_keys=True)
+
+
 def engines_made():
-    """What the scene's engines are (class, label, a PyRunner's command): a loaded scene must run the same."""
+    """What the scene's engines are (class, label, a PyRunner's command): a loaded scene must run the same
+    (a restart of another runner or scene folder is refused; this is no guard against a forged file, whose
+    labels YADE runs as Python while it loads: runout's MAC is)."""
     return [(type(e).__name__, e.label, getattr(e, "command", None)) for e in O.engines]
 
 
 def load_restart(k, keep):
     """Go on from the restart of step k in OUT (O.load, then the bookkeeping); returns its record. The
-    loaded scene's engines must be the ones this runner made (its PyRunners run Python): else it stops
-    before a step."""
+    loaded scene's engines must be the ones this runner made: else it stops before a step."""
     scene, book = restart_names(k)
     made = engines_made()
     O.load(os.path.join(OUT, scene))
     if engines_made() != made:
-        fail("%s: its engines are not the ones this runner makes for this scene folder"
-             % os.path.join(OUT, scene))
+        fail("%s: its engines are not the ones this runner makes for this scene folder (a restart of another "
+             "runner or scene)" % os.path.join(OUT, scene))
     with open(os.path.join(OUT, book)) as fh:
         data = json.load(fh)
     if data.get("format") != FORMAT or data.get("step") != k or O.iter != k:
@@ -543,7 +552,10 @@ def run(friction_drop, keep=None):
         if STATE["stopped"] or k is None or k != O.iter or O.iter >= P.TOTAL_STEPS:
             break
         save_restart(k, keep)
+        before = held(keep)
         load_restart(k, keep)
+        if held(keep) != before:        # what was saved is what goes on, or the run stops saying so
+            fail("the restart of step %d (%s) did not load back the state it saved" % (k, OUT))
         print("RUNOUT-RESTART step %d frames %d" % (k, len(STATE["frames"])))
         sys.stdout.flush()
     wall_seconds = WALL["before"] + time.time() - t0

@@ -106,6 +106,9 @@ def check_options(name: str, options: dict) -> dict:
     for key in ("np", "threads"):
         if key in out and (not isinstance(out[key], int) or out[key] < 1):
             raise RunoutError(f"--{key} {out[key]!r}: must be a whole number >= 1")
+    for key in ("balance", "restarts"):     # the switches (off-kind flags): true or false only
+        if key in out and not isinstance(out[key], bool):
+            raise RunoutError(f"the {key} option {out[key]!r}: must be true or false")
     _seconds(out, "timeout", zero=False)
     _seconds(out, "checkpoint", zero=True, more=" (0: no checkpoints)")
     if out.get("mpirun") is not None:

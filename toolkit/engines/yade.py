@@ -176,7 +176,7 @@ def _f(v) -> str:
 FORMAT = "runout-yade-scene 1"    # the runners' runout_yade_common.FORMAT
 
 
-def parameters(scene, particles, seed) -> dict:
+def parameters(scene, particles, seed, restarts: bool = True) -> dict:
     """parameters.json of a scene folder: the numbers both runners read ("scene"), each model's own
     ("exact", "native") and what each number is ("about"); SI units."""
     from ..geometry import build
@@ -236,7 +236,7 @@ def parameters(scene, particles, seed) -> dict:
         ("REST_WINDOW", int(rest.window_steps), f"steps: at every check for this long ({rest.window:.6g} s)"),
         ("REST_AFTER", int(rest.after_step), "steps: the rest rule starts after this step"),
         ("MAX_OVERLAP", float(MAX_OVERLAP), "largest overlap / mean radius before the run stops as unstable"),
-        ("RESTART_EVERY", int(restart_every(plan)),
+        ("RESTART_EVERY", int(restart_every(plan)) if restarts else 0,
          "steps between restarts (out/restart.STEP.yade.gz + .json; a whole number of samples; 0: none)"),
     ]
     if len(g.base):
@@ -272,7 +272,8 @@ def runner_files() -> dict[str, str]:
     return {name: (RUNNERS / name).read_text() for name in (SCRIPT, yade_native.SCRIPT, COMMON)}
 
 
-def write(scene, particles, case_dir, seed, model: str | None = None, bundle: bool = True) -> Path:
+def write(scene, particles, case_dir, seed, model: str | None = None, bundle: bool = True,
+          restarts: bool = True) -> Path:
     """Write the YADE scene folder into ``case_dir`` -- parameters.json, particles.txt, walls.txt and a
     README -- and, with ``bundle``, the two runners and their shared module beside them (runout_yade.py:
     exact, runout_yade_native.py: native); returns the path of ``model``'s runner (in ``case_dir`` when
@@ -303,7 +304,7 @@ def write(scene, particles, case_dir, seed, model: str | None = None, bundle: bo
         lines = ["# x y r   (SI; one fixed grain of the rough base per line: never moved, of infinite mass)"]
         lines += [" ".join(_f(v) for v in row) for row in zip(base.x, base.y, base.r)]
         atomic_write_text(case / "base.txt", "\n".join(lines) + "\n")
-    atomic_write_text(case / "parameters.json", json_text(parameters(scene, particles, seed)))
+    atomic_write_text(case / "parameters.json", json_text(parameters(scene, particles, seed, restarts)))
     atomic_write_text(case / "README.md", _readme(scene, particles, seed, model, bundle))
     if bundle:
         for name, text in runner_files().items():
@@ -399,7 +400,7 @@ class Yade(ExternalEngine):
                     "optionally, `out` and `FRICTION`, `WALL_FRICTION` (the coefficients that change no time step, "
                     "dashpot, mass or stability bound), and one line per job (`'column-collapse' 'cc-mu03' 0.3`), "
                     "then `yade-batch --job-threads=1 TABLE runout_yade.py` here.")
-    options = ("threads", "model")
+    options = ("threads", "model", "restarts")
     # the scene folder, the bundled runners, and what they write into out/ (runout_yade_common.py; a
     # run killed mid-write leaves its temporary out/.NAME.part, which the rerun clears)
     case_files = ("README.md", "parameters.json", "particles.txt", "walls.txt", "base.txt", SCRIPT,
@@ -409,8 +410,12 @@ class Yade(ExternalEngine):
     option_specs = (RunOption("model", "--yade-model", "choice",
                               f"YADE's model: exact (the reference's terms, per-step Python) or native (YADE's C++ "
                               f"engines only, a viscous rolling law); default {DEFAULT_MODEL}", choices=MODELS,
-                              for_inputs=True),)
-    write_options = ("model",)
+                              for_inputs=True),
+                    RunOption("restarts", "--no-yade-restarts", "off",
+                              "YADE's runners write no restarts (no --resume) and so load none back: the run as "
+                              "it goes without them (default: about ten a run, each loaded back as it is written, "
+                              "so that a resumed run is the never-stopped one bit for bit)", for_inputs=True))
+    write_options = ("model", "restarts")
     program = PROGRAM
 
     rough_base = True       # fixed spheres of infinite mass (base.txt; the runners' base_bodies)
@@ -423,15 +428,17 @@ class Yade(ExternalEngine):
 
         out = Path(out)
         model = check_model((options or {}).get("model"))
+        if (options or {}).get("restarts", True) is False:
+            return None         # --no-yade-restarts: the runner writes none
         return restarts.YadeRestarts(out / checkpoint.NAME, out / "case",
                                      restarts.expected(self.name, scene, seed, self.version(), yade_model=model), dt,
                                      None if particles is None else checkpoint.initial_sha256(particles))
 
-    def differences(self, scene, particles=None, model=None) -> list[str]:
+    def differences(self, scene, particles=None, model=None, restarts=None) -> list[str]:
         return differences(scene, particles, check_model(model))
 
-    def write(self, scene, particles, case_dir, seed, model=None, bundle=True) -> Path:
-        return write(scene, particles, case_dir, seed, model, bundle)
+    def write(self, scene, particles, case_dir, seed, model=None, bundle=True, restarts=None) -> Path:
+        return write(scene, particles, case_dir, seed, model, bundle, restarts is not False)
 
     def shared_inputs(self) -> dict[str, str]:
         return runner_files()
@@ -444,7 +451,7 @@ class Yade(ExternalEngine):
 
     def run_fields(self, options):
         model = check_model(options.get("model"))
-        return {"yade_model": model, "engine_model": model}
+        return {"yade_model": model, "engine_model": model, "yade_restarts": options.get("restarts", True) is not False}
 
     def engine_dirs(self):
         return ("out",)
