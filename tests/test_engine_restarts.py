@@ -130,7 +130,8 @@ def _stop_after_a_restart(tmp_path, name, options=None) -> tuple[Path, dict]:
     return out, checkpoint.verify(out / checkpoint.NAME, keeper.identity, keeper.ARRAYS)
 
 
-def test_an_interrupted_run_resumed_from_its_restart_ends_as_a_whole_run(tmp_path, case):
+def test_an_interrupted_run_resumes_only_with_its_own_dumps_and_ends_as_a_whole_run(tmp_path, case):
+    # (one stopped run for both: the refusal changes nothing, so the same folder then resumes)
     name, options = case
     out, meta = _stop_after_a_restart(tmp_path, name, options)
     sc = small_column(tmp_path / "col", 1)
@@ -139,6 +140,16 @@ def test_an_interrupted_run_resumed_from_its_restart_ends_as_a_whole_run(tmp_pat
     assert (stopped["status"], stopped["stop"]) == ("failed", "interrupted")
     assert f"restart at step {meta['step']}" in stopped["message"] and "--resume" in stopped["message"]
     assert not keeper.all_restart_files()       # kept in the checkpoint, not twice
+    # the frames and exit records up to the restart are read back as the resumed run's own: sealed with it
+    frames = [f for f in keeper.dump_files(meta)[0] if f.name.startswith("frame")]
+    assert frames and set(meta["dumps"]) >= {f.name for f in frames}
+    kept = frames[-1].read_bytes()
+    with open(frames[-1], "a") as fh:
+        fh.write("1 1 0.001 0.5 0.5 0 0 0\n")
+    with pytest.raises(checkpoint.CheckpointError, match=rf"dumps up to step {meta['step']} are not those the run "
+                                                         rf"wrote \(changed: {re.escape(frames[-1].name)}\)"):
+        engines.simulate(name, sc, out, progress=False, resume=True, **options)
+    frames[-1].write_bytes(kept)
     proc = _runout("run", str(tmp_path / "col" / "scene.toml"), "--engine", name, "-o", str(out),
                    "--no-progress", "--resume", *_flags(options), cwd=tmp_path)
     text = proc.communicate(timeout=300)[0]
@@ -255,20 +266,6 @@ def test_a_run_resumed_after_its_friction_drop_goes_on_with_the_friction_after_i
     # three checks on: measured 1e-5 to 1e-4 in LIGGGHTS, and 1 % to 18 % where its tables before the drop stay
     assert t[after:after + 3] == pytest.approx(whole["energy"]["t"][after:after + 3])
     assert k[after:after + 3] == pytest.approx(whole["energy"]["kinetic"][after:after + 3], rel=1e-2)
-
-
-def test_a_resume_whose_dumps_were_changed_since_is_refused_by_name(tmp_path, case):
-    # the frames and exit records up to the restart are read back as the resumed run's own: sealed with it
-    name, options = case
-    out, meta = _stop_after_a_restart(tmp_path, name, options)
-    sc = small_column(tmp_path / "col", 1)
-    frames = [f for f in _keeper(name, sc, out, options).dump_files(meta)[0] if f.name.startswith("frame")]
-    assert frames and set(meta["dumps"]) >= {f.name for f in frames}
-    with open(frames[-1], "a") as fh:
-        fh.write("1 1 0.001 0.5 0.5 0 0 0\n")
-    with pytest.raises(checkpoint.CheckpointError, match=rf"dumps up to step {meta['step']} are not those the run "
-                                                         rf"wrote \(changed: {re.escape(frames[-1].name)}\)"):
-        engines.simulate(name, sc, out, progress=False, resume=True, **options)
 
 
 def _yade_energy(case: Path, model: str, every: int, total: int, out: str, **more) -> list[list[float]]:

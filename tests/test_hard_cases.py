@@ -144,6 +144,7 @@ def settled(tmp_path_factory):
 # time-step fraction swept up to and past 1
 
 
+@pytest.mark.study_in("yade-0.1")     # the smallest step under YADE's exact law (a Python callback a step): 11 s
 @pytest.mark.parametrize("dtf", [0.1, 0.3, 0.5, 0.6, 0.7, 0.8, 1.0, 1.5, 2.5])
 def test_dt_fraction_sweep_on_a_packing_at_rest(engine, tmp_path, settled, dtf, request):
     # up to 0.5 (where the scene starts to warn) a packing at rest stays at rest; past 1 the explicit

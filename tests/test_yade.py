@@ -108,22 +108,32 @@ def test_contact_parameters_read_back_from_yade(tmp_path):
 
 
 @needs_yade
-@pytest.mark.study
+@pytest.mark.study      # YADE's exact law on three columns: about 2 min a packing
 def test_small_column_runs_to_rest_within_reference_spread(column_reference):
-    ref = [results.read(column_reference[seed]).info["runout"]["front_x_deposit"] for seed in (1, 2, 3, 4)]
-    _, out = small_column_run("yade", 1, model="exact")        # the run the rest-rule test reads too
-    res = results.read(out)
-    info = res.info
-    assert res.status == "ok", res.info["message"]
-    assert res.info["message"].startswith("at rest"), res.info["message"]
-    assert len(res.frames) >= 3 and len(res.final) == info["n_particles"] - info["lost"]
-    front = info["runout"]["front_x_deposit"]
-    lo, hi = min(ref) - 2 * np.std(ref), max(ref) + 2 * np.std(ref)
-    print(f"deposit front: yade {front:.4f} m (seed 1, {info['steps']} steps to rest at "
-          f"{info['simulated_time']:.3f} s, {info['particle_steps_per_second']:.3g} particle-steps/s); "
-          f"ref seeds 1-4 {', '.join(f'{v:.4f}' for v in ref)} m, mean {np.mean(ref):.4f} sd {np.std(ref):.4f}; "
-          f"accepted [{lo:.4f}, {hi:.4f}] (min - 2 sd, max + 2 sd)")
-    assert lo <= front <= hi
+    """About 300 grains collapse to rest in YADE's exact model, compared with the reference DEM over the same
+    three packings. The collapse is chaotic, so two codes (or two restart cadences) do not follow the same
+    grain paths; they must agree in distribution, judged by means over the packings, never by one run
+    against another's scatter: the mean deposit fronts differ by less than three standard errors of the
+    difference (Welch, from both sides' seed-to-seed spreads), and by less than 15 %."""
+    seeds = (1, 2, 3)
+    ref = np.array([results.read(column_reference[s]).info["runout"]["front_x_deposit"] for s in seeds])
+    fronts = []
+    for s in seeds:
+        _, out = small_column_run("yade", s, model="exact")        # seed 1's is the rest-rule test's too
+        res = results.read(out)
+        info = res.info
+        assert res.status == "ok", info["message"]
+        assert info["message"].startswith("at rest"), info["message"]
+        assert len(res.frames) >= 3 and len(res.final) == info["n_particles"] - info["lost"]
+        fronts.append(info["runout"]["front_x_deposit"])
+        print(f"seed {s}: deposit front yade {fronts[-1]:.4f} m, reference {ref[s - 1]:.4f} m ({info['steps']} steps to "
+              f"rest at {info['simulated_time']:.3f} s, {info['particle_steps_per_second']:.3g} particle-steps/s)")
+    y = np.array(fronts)
+    se = math.sqrt(ref.var(ddof=1) / len(ref) + y.var(ddof=1) / len(y))
+    print(f"means {ref.mean():.4f} (reference) and {y.mean():.4f} (yade); difference {y.mean() - ref.mean():+.4f} "
+          f"(3 SE = {3 * se:.4f})")
+    assert abs(y.mean() - ref.mean()) <= 3 * se
+    assert abs(y.mean() - ref.mean()) <= 0.15 * ref.mean()
 
 
 # ---------------------------------------------------------------------------------------------
