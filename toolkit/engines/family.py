@@ -124,13 +124,9 @@ class FamilyEngine(ExternalEngine):
         """Its deck's restart files, sealed into OUT/checkpoint.npz as they come (``resumes``)."""
         if not self.resumes:
             return None
-        from .. import checkpoint
         from . import restarts
 
-        out = Path(out)
-        return restarts.DeckRestarts(out / checkpoint.NAME, out / "case",
-                                 restarts.expected(self.name, scene, seed, self.version()), dt,
-                                 None if particles is None else checkpoint.initial_sha256(particles))
+        return restarts.keeper(restarts.DeckRestarts, self.name, self.version(), scene, seed, out, dt, particles)
 
     def extra_args(self, options) -> list[str]:
         """Command-line arguments after ``-in DECK -log LOG`` (e.g. ``-var`` switches)."""

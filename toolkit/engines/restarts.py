@@ -45,6 +45,15 @@ def expected(engine: str, scene, seed: int, program: str, **more) -> dict:
             "program": program, **more}
 
 
+def keeper(cls, engine: str, program: str, scene, seed: int, out, dt: float, particles=None, **more) -> "Restarts":
+    """The ``cls`` keeper of ``engine``'s run of this scene and seed in the run folder ``out`` (its case in
+    OUT/case, its checkpoint OUT/checkpoint.npz); ``particles``: the run's initial grains, where known;
+    ``more``: what else the identity holds (see :func:`expected`)."""
+    out = Path(out)
+    return cls(out / checkpoint.NAME, out / "case", expected(engine, scene, seed, program, **more), dt,
+               None if particles is None else checkpoint.initial_sha256(particles))
+
+
 class Restarts:
     """Seals an engine's restarts as they come (:meth:`seen`), and puts one back (:meth:`put_back`).
     What each engine has of its own: :meth:`marker` (the values of its marker line), :meth:`files` (the

@@ -43,6 +43,7 @@ from .base import ExternalEngine, Outcome, RunOption, integrates_every_grain, st
 from .launch import Program
 from .codegen import SCENE_COPY, deck_number, json_text
 from .lammps_family import restart_every
+from .restarts import YADE_MARK
 
 SCRIPT = "runout_yade.py"
 MODELS = ("exact", "native")  # exact: the reference's model term by term (per-step Python); native: C++ only
@@ -259,6 +260,11 @@ def parameters(scene, particles, seed, restarts: bool = True) -> dict:
             "about": about}
 
 
+def restarts_on(options: dict) -> bool:
+    """Whether the runners write (and load back) restarts: unless --no-yade-restarts (``restarts`` False)."""
+    return options.get("restarts") is not False
+
+
 def check_model(model) -> str:
     """``model`` (None: the default) as one of MODELS, or a RunoutError naming the choices."""
     model = DEFAULT_MODEL if model is None else model
@@ -423,22 +429,19 @@ class Yade(ExternalEngine):
 
     def restarts(self, scene, seed, out, dt, particles=None, options=None):
         """The runner's restart files, sealed into OUT/checkpoint.npz as they come: of this model only."""
-        from .. import checkpoint
         from . import restarts
 
-        out = Path(out)
-        model = check_model((options or {}).get("model"))
-        if (options or {}).get("restarts", True) is False:
+        options = options or {}
+        if not restarts_on(options):
             return None         # --no-yade-restarts: the runner writes none
-        return restarts.YadeRestarts(out / checkpoint.NAME, out / "case",
-                                     restarts.expected(self.name, scene, seed, self.version(), yade_model=model), dt,
-                                     None if particles is None else checkpoint.initial_sha256(particles))
+        return restarts.keeper(restarts.YadeRestarts, self.name, self.version(), scene, seed, out, dt, particles,
+                               yade_model=check_model(options.get("model")))
 
     def differences(self, scene, particles=None, model=None, restarts=None) -> list[str]:
         return differences(scene, particles, check_model(model))
 
     def write(self, scene, particles, case_dir, seed, model=None, bundle=True, restarts=None) -> Path:
-        return write(scene, particles, case_dir, seed, model, bundle, restarts is not False)
+        return write(scene, particles, case_dir, seed, model, bundle, restarts_on({"restarts": restarts}))
 
     def shared_inputs(self) -> dict[str, str]:
         return runner_files()
@@ -451,7 +454,7 @@ class Yade(ExternalEngine):
 
     def run_fields(self, options):
         model = check_model(options.get("model"))
-        return {"yade_model": model, "engine_model": model, "yade_restarts": options.get("restarts", True) is not False}
+        return {"yade_model": model, "engine_model": model, "yade_restarts": restarts_on(options)}
 
     def engine_dirs(self):
         return ("out",)
@@ -498,7 +501,7 @@ class Yade(ExternalEngine):
             + list(options.get("resume_args") or [])
 
     def parse_line(self, state, line):
-        if line.startswith("RUNOUT-RESTART") and state.get("restarts") is not None:
+        if line.startswith(YADE_MARK) and state.get("restarts") is not None:
             state["restarts"].seen(line, time.perf_counter() - state["t0"])
             return None
         if not line.startswith("RUNOUT-PROGRESS"):

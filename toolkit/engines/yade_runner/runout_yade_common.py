@@ -457,6 +457,11 @@ def restart_names(k):
     return "restart.%d.yade.gz" % k, "restart.%d.json" % k
 
 
+def bookkeeping():
+    """STATE as a restart keeps it (JSON: the leak check's positions as lists, no restart due)."""
+    return dict(STATE, last_pos=STATE["last_pos"].tolist(), restart_at=None)
+
+
 def save_restart(k, keep):
     """The restart of step k: the scene and the bookkeeping, each written whole (a temporary name, then
     renamed), then its line."""
@@ -464,8 +469,7 @@ def save_restart(k, keep):
     tmp = os.path.join(OUT, ".part." + scene)       # O.save takes its format from the name's end
     O.save(tmp)
     os.replace(tmp, os.path.join(OUT, scene))
-    state = dict(STATE, last_pos=STATE["last_pos"].tolist(), restart_at=None)
-    book_data = {"format": FORMAT, "step": k, "state": state, "model_state": keep[0]() if keep else None,
+    book_data = {"format": FORMAT, "step": k, "state": bookkeeping(), "model_state": keep[0]() if keep else None,
                  "wall_seconds": WALL["before"] + time.time() - WALL["t0"], "resumed": list(RESUMED)}
     atomic_write(book, json.dumps(book_data) + "\n")
 
@@ -474,8 +478,7 @@ def held(keep):
     """What a restart must give back (JSON text): the bookkeeping, the runner's own state, and every body's
     position, velocity and spin as YADE holds them."""
     bodies = [None if b is None else (tuple(b.state.pos), tuple(b.state.vel), tuple(b.state.angVel)) for b in O.bodies]
-    state = dict(STATE, last_pos=STATE["last_pos"].tolist(), restart_at=None)
-    return json.dumps([state, keep[0]() if keep else None, O.iter, bodies], sort_keys=True)
+    return json.dumps([bookkeeping(), keep[0]() if keep else None, O.iter, bodies], sort_keys=True)
 
 
 def engines_made():
@@ -511,9 +514,9 @@ def load_restart(k, keep):
 def resume(keep):
     """--resume: the last whole restart in OUT (runout puts back the one it kept; a run by hand leaves
     each of its restarts there)."""
-    found = sorted(int(name.split(".")[1]) for name in os.listdir(OUT)
-                   if name.startswith("restart.") and name.endswith(".json") and name.split(".")[1].isdigit()
-                   and os.path.isfile(os.path.join(OUT, restart_names(int(name.split(".")[1]))[0])))
+    steps = [int(name[len("restart."):-len(".json")]) for name in os.listdir(OUT)
+             if name.startswith("restart.") and name.endswith(".json") and name[len("restart."):-len(".json")].isdigit()]
+    found = sorted(k for k in steps if os.path.isfile(os.path.join(OUT, restart_names(k)[0])))
     if not found:
         fail("--resume: %s holds no restart (restart.STEP.yade.gz and restart.STEP.json)" % OUT)
     data = load_restart(found[-1], keep)
