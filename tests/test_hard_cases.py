@@ -192,7 +192,7 @@ def collapse_fronts():
 def test_column_collapse_with_hard_contact_parameters(engine, tmp_path, settled, variant, collapse_fronts):
     # the same released column: every variant must run at dt_fraction 0.2 (e = 0.05 at 0.06, where its
     # dashpot is resolved), keep its grains in the box,
-    # create no energy, and (the early collapse being free-fall dominated) reach a similar front
+    # create no energy, and (the early collapse being free-fall dominated) move its mass as far
     kw = dict(kn=1e4, kt=5e3, e=0.5)
     kw.update(VARIANTS[variant])
     sc = write_scene(tmp_path, box_toml(release="gate", duration=0.25, oi=0.05, **kw), settled)
@@ -208,11 +208,13 @@ def test_column_collapse_with_hard_contact_parameters(engine, tmp_path, settled,
     assert np.isfinite(ke).all() and ke.max() < released
     front = res.info["runout"]["front_x_deposit"]
     assert 0.04 < front < 0.2
-    key = engine
+    # compared by the mass centre, not by the end of the deposit: four packings perturbed by 1e-12 of a
+    # position put that end 0.073-0.097 m (one grain decides it) and the mass centre 0.028-0.031 m
+    com = float(np.sum(_mass(p.r) * p.x) / np.sum(_mass(p.r)))
     if variant == "kn/kt=2 (default)":
-        collapse_fronts[key] = front
-    elif key in collapse_fronts:
-        assert front == pytest.approx(collapse_fronts[key], rel=0.3)
+        collapse_fronts[engine] = com
+    elif engine in collapse_fronts:
+        assert com == pytest.approx(collapse_fronts[engine], rel=0.15)
 
 
 # ----------------------------------------------------------------------------------------------
