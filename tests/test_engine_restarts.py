@@ -355,3 +355,66 @@ def test_a_yade_run_without_restarts_writes_and_loads_none(tmp_path):
     assert not (out / checkpoint.NAME).exists() and not list((out / "case" / "out").glob("restart.*"))
     with pytest.raises(RunoutError, match="restarts option 'no'"):
         engines.check_options("yade", {"restarts": "no"})
+
+
+def _dump(step, rows):
+    """A `dump custom` snapshot of LIGGGHTS' fast grains (post/fast.txt) at ``step``: id x y vx vy rows."""
+    head = (f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{len(rows)}\nITEM: BOX BOUNDS pp pp pp\n0 1\n0 1\n"
+            "-1 1\nITEM: ATOMS id x y vx vy\n")
+    return (head + "".join(" ".join(str(v) for v in r) + "\n" for r in rows)).encode()
+
+
+def _deck_keeper(tmp_path):
+    from toolkit.engines import restarts
+
+    sc = small_column(tmp_path / "col", 1, settled=False)
+    out = tmp_path / "run"
+    (out / "case" / "post").mkdir(parents=True)
+    return restarts.keeper(restarts.DeckRestarts, "liggghts", "LIGGGHTS (test)", sc, 1, out, 1e-5), out / "case" / "post"
+
+
+@pytest.mark.parametrize("at_seal", ["its check", "an earlier check", "a later check", "half written", "none"])
+def test_a_deck_restart_puts_back_the_fast_grains_of_its_check_or_none(tmp_path, at_seal):
+    # post/fast.txt names the wall a grain that vanishes within the next chunk went through: a resumed run
+    # must follow the grains of the restart's check (or an earlier one), never those of a check after it
+    keeper, post = _deck_keeper(tmp_path)
+    (post / "restart.1200").write_bytes(b"a LIGGGHTS restart")
+    fast = {"its check": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0]]), "an earlier check": _dump(1100, [[3, 0.1, 0.2, 4.0, 0.0]]),
+            "a later check": _dump(1300, [[3, 0.1, 0.2, 4.0, 0.0]]),
+            "half written": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0], [4, 0.1, 0.2, 4.0, 0.0]])[:-25], "none": None}[at_seal]
+    if fast is not None:
+        (post / "fast.txt").write_bytes(fast)
+    keeper.seen("restart at step 1200 peak 0.001 quiet0 -1 wasfast 1 dropped 1", 1.0, thermo=lf.Thermo())
+    assert keeper.at_step == 1200 and not (post / "restart.1200").exists()     # sealed, then removed
+    (post / "fast.txt").write_bytes(_dump(1500, [[7, 0.5, 0.2, 9.0, 0.0]]))    # the interrupted run went on
+    meta, arrays = keeper.read()
+    keeper.put_back(meta, arrays, {})
+    assert (post / "restart.1200").read_bytes() == b"a LIGGGHTS restart"
+    if at_seal in ("its check", "an earlier check"):
+        assert (post / "fast.txt").read_bytes() == fast
+    else:
+        assert not (post / "fast.txt").exists()
+
+
+def test_a_yade_restart_being_written_is_left_alone_and_a_killed_ones_temporaries_go_on_resume(tmp_path):
+    # the runner saves under a temporary name, then renames: sealing the restart before must not delete the
+    # next one as it is written; a run killed as it saved leaves the temporaries, which a resume removes
+    from toolkit.engines import restarts
+
+    sc = small_column(tmp_path / "col", 1, settled=False)
+    out = tmp_path / "run"
+    o = out / "case" / "out"
+    o.mkdir(parents=True)
+    keeper = restarts.keeper(restarts.YadeRestarts, "yade", "YADE (test)", sc, 1, out, 1e-5, yade_model="native")
+    (o / "restart.100.yade.gz").write_bytes(b"O.save")
+    (o / "restart.100.json").write_text("{}")
+    writing = [o / ".part.restart.200.yade.gz", o / ".restart.200.json.part"]
+    for f in writing:
+        f.write_bytes(b"being written")
+    keeper.seen("RUNOUT-RESTART step 100 frames 0", 1.0)
+    assert keeper.at_step == 100 and not (o / "restart.100.yade.gz").exists()
+    assert all(f.exists() for f in writing)
+    meta, arrays = keeper.read()
+    keeper.put_back(meta, arrays, {})
+    assert (o / "restart.100.yade.gz").read_bytes() == b"O.save" and (o / "restart.100.json").read_text() == "{}"
+    assert not any(f.exists() for f in writing)

@@ -62,6 +62,9 @@ class Restarts:
 
     ARRAYS: tuple[str, ...] = ("restart",)      # the checkpoint's members: one per file of a restart
     OUTPUTS: tuple[str, ...] = ()                # what a finished run writes, removed on resume
+    # outputs of the run so far that its next check overwrites: kept with a restart as they were at its step
+    # (an empty member: there was none) and put back with it, so a resumed run reads what it would have read
+    KEPT: dict[str, str] = {}                    # checkpoint member -> the file in the case
 
     def __init__(self, path: Path, case: Path, identity: dict, dt: float, initial: str | None = None):
         self.path = Path(path)
@@ -95,6 +98,11 @@ class Restarts:
         """What else the checkpoint keeps of the run so far (JSON)."""
         return {}
 
+    def kept_as_of(self, member: str, data: bytes, step: int) -> bool:
+        """Whether ``data``, the KEPT file ``member`` as read after the restart of ``step``, is whole and of
+        that step or before (the engine goes on while runout reads it)."""
+        return False
+
     def resume_args(self, meta: dict, state: dict) -> list[str]:
         """The engine's arguments to go on from the restart put back (``state``: the run's, filled in)."""
         raise NotImplementedError
@@ -109,6 +117,7 @@ class Restarts:
         try:
             data = {name: np.frombuffer(read_regular(f, MAX_RESTART), dtype=np.uint8)
                     for name, f in self.files(step).items()}
+            data.update({name: np.frombuffer(self._kept(name, step), dtype=np.uint8) for name in self.KEPT})
             meta = {"format": checkpoint.FORMAT, **self.identity, **values, "t": step * self.dt,
                     **self.record(values, **context), "dumps": self.dumps(values),
                     "wall_seconds": self.before["wall_seconds"] + wall, "resumed": self.before["resumed"]}
@@ -123,9 +132,16 @@ class Restarts:
         self.failed = None
         self.at_step = step
         for f in self.all_restart_files():
-            if _step(f.name) <= step:           # kept in the checkpoint now
+            if 0 <= _step(f.name) <= step:      # kept in the checkpoint now (not a temporary being written)
                 with contextlib.suppress(OSError):
                     f.unlink()
+
+    def _kept(self, member: str, step: int) -> bytes:
+        try:
+            data = read_regular(self.case / self.KEPT[member], MAX_RESTART)
+        except (OSError, ValueError):
+            return b""
+        return data if self.kept_as_of(member, data, step) else b""
 
     def dumps(self, values: dict) -> dict:
         """{name: sha256} of the case's dumps up to the restart (frames, exit records): the resumed run
@@ -171,9 +187,15 @@ class Restarts:
         for name in self.OUTPUTS:
             with contextlib.suppress(FileNotFoundError):
                 (self.case / name).unlink()
-        for name, f in self.files(step).items():
+        puts = {**self.files(step), **{name: self.case / rel for name, rel in self.KEPT.items()}}
+        for name, f in puts.items():
+            data = arrays[name].tobytes()
+            if name in self.KEPT and not data:
+                with contextlib.suppress(FileNotFoundError):
+                    f.unlink()
+                continue
             with atomic_path(f) as tmp:
-                Path(tmp).write_bytes(arrays[name].tobytes())
+                Path(tmp).write_bytes(data)
         self.before = {"wall_seconds": float(meta["wall_seconds"]),
                        "resumed": list(meta["resumed"]) + [{"step": step, "t": step * self.dt}]}
         self.at_step = step
@@ -194,6 +216,20 @@ class DeckRestarts(Restarts):
     # what came after the step goes (the exit records of its own check stay: the resumed deck removes
     # those grains, which its restart still holds, without recording them again)
     OUTPUTS = ("post/final.txt", "post/fast.txt")
+    # LIGGGHTS' fast grains at a check, followed to name the wall a grain that vanished within the next
+    # chunk went through (liggghts/exits.py): the ones of the restart's check, or of an earlier one
+    ARRAYS = ("restart", "fast")
+    KEPT = {"fast": "post/fast.txt"}
+
+    def kept_as_of(self, member, data, step):
+        # a dump custom snapshot: "ITEM: TIMESTEP", its step, "ITEM: NUMBER OF ATOMS", n, 4 lines of box,
+        # the columns' line, then n rows (a later check may be rewriting it as it is read)
+        lines = data.decode("ascii", "replace").split("\n")
+        try:
+            whole = lines[0] == "ITEM: TIMESTEP" and data.endswith(b"\n") and len(lines) == 9 + int(lines[3]) + 1
+            return whole and 0 <= int(lines[1]) <= step
+        except (IndexError, ValueError):
+            return False
 
     def marker(self, text):
         return lf.restart_marker(text)
@@ -247,8 +283,12 @@ class YadeRestarts(Restarts):
         return {name: self.case / "out" / pattern.format(step=step) for name, pattern in YADE_FILES.items()}
 
     def all_restart_files(self):
+        # with the temporary names the runner writes them under (O.save's and its bookkeeping's), which a
+        # run killed as it saved leaves behind
         out = self.case / "out"
-        return sorted(f for f in out.glob("restart.*") if re.fullmatch(r"restart\.\d+\.(yade\.gz|json)", f.name))
+        return sorted(f for f in out.glob("*restart.*")
+                      if re.fullmatch(r"restart\.\d+\.(yade\.gz|json)|\.part\.restart\.\d+\.yade\.gz|\.restart\.\d+\.json\.part",
+                                      f.name))
 
     def dump_files(self, values):
         frames = int(values["frames"])
