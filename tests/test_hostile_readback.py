@@ -377,6 +377,35 @@ def test_a_lock_holding_an_impossible_pid_is_taken_over(tmp_path, scene, pid):
     assert (out / "result.json").is_file() and not (out / runfolder.LOCK).exists()
 
 
+@pytest.mark.parametrize("kind", ["fifo", "link to /dev/zero", "nested 2 000 deep", "larger than a lock"])
+def test_a_lock_that_is_no_file_runout_writes_is_refused_or_taken_over_never_waited_on(tmp_path, scene, kind):
+    # a FIFO as the lock hung the run on its read, a link to /dev/zero read until memory ran out and a
+    # lock nested deeper than json parses ended in a RecursionError: a lock is read without blocking and
+    # bounded; one that is no file runout writes is left in place, named; an unreadable old one is taken over
+    import os
+    import socket
+
+    out = tmp_path / "run"
+    out.mkdir()
+    lock = out / runfolder.LOCK
+    if kind == "fifo":
+        os.mkfifo(lock)
+    elif kind == "link to /dev/zero":
+        lock.symlink_to("/dev/zero")
+    elif kind == "nested 2 000 deep":
+        lock.write_text("[" * 2000 + "]" * 2000)          # past json's recursion limit
+        os.utime(lock, (1e9, 1e9))          # not written this instant: an unreadable old lock is taken over
+    else:
+        lock.write_text(json.dumps({"pid": 1, "host": socket.gethostname() + "x" * runfolder.MAX_LOCK}))
+    if kind in ("fifo", "link to /dev/zero", "larger than a lock"):
+        with pytest.raises(RunoutError, match=r"\.runout\.lock: .*not a lock runout writes; move it away"):
+            engines.simulate("ref", scene, out, progress=False)
+        assert os.path.lexists(lock) and not (out / "result.json").exists()
+    else:
+        engines.simulate("ref", scene, out, progress=False)
+        assert (out / "result.json").is_file() and not os.path.lexists(lock)
+
+
 @pytest.mark.parametrize("listed", ["notes.md", "frames/mine.txt", "case/thesis.tex", "report.md"])
 def test_a_manifest_listing_a_name_a_run_folder_never_holds_is_refused_whole(tmp_path, scene, listed):
     # a downloaded run folder whose manifest names the user's own file beside the results: a name runout

@@ -507,10 +507,25 @@ def _bad_entry(rel: str, engine_dir: bool = False) -> str | None:
     return None
 
 
+MAX_LOCK = 4096        # bytes: a lock runout writes holds a pid, a host name and a time
+
+
 def _read_lock(path: Path):
+    """The holder a folder's lock names, None where there is none; a lock that is no file runout writes (a
+    FIFO, a device or a link to one, which a read would wait on or never end) is refused, left in place."""
+    from .fileio import read_regular
+
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
+        text = read_regular(path, MAX_LOCK)
+    except FileNotFoundError:
+        return None
+    except ValueError as exc:
+        raise FolderError(f"{path}: {exc}: not a lock runout writes; move it away") from None
+    except OSError:
+        text = b""
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError):
         # a lock being written this instant reads empty: treat it as held for a moment
         try:
             age = time.time() - path.stat().st_mtime
