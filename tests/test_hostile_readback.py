@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -131,6 +132,8 @@ def test_a_plan_cannot_carry_an_mpi_launcher(plan_dir, tmp_path):
     ("options", {"rm": "-rf"}, "not an option"),
     ("engine", "sh", "not one of"),
     ("seed", "1; rm", "seed"),
+    ("options", {"threads": 10 ** 9}, "from 1 to 4096"),          # the command line's bounds, in a plan too
+    ("options", {"timeout": 1e300}, "at most"),
 ])
 def test_a_plan_is_checked_as_data(plan_dir, tmp_path, key, value, words):
     # each wrote outside the plan, ran something or ended in a traceback
@@ -143,6 +146,51 @@ def test_a_plan_is_checked_as_data(plan_dir, tmp_path, key, value, words):
     with pytest.raises(SweepError, match="not a readable sweep manifest") as err:
         manifest.load(forged(plan_dir, tmp_path, change))
     assert words in str(err.value)
+
+
+@pytest.mark.parametrize("meta,words", [
+    ({}, "meta.title is missing"),
+    ("abc", "meta must be a table"),
+    ({"drop": "engine"}, "meta.engine is missing"),
+    ({"seeds": "12"}, "meta.seeds must be a list"),
+    ({"n_points": "9"}, "meta.n_points must be a whole number"),
+    ({"tolerances": {"front_q90": ["rel"]}}, "meta.tolerances['front_q90'] must be"),
+    ({"tolerances": {"front_q90": ["rel", float("inf")]}}, "meta.tolerances['front_q90'] must be"),
+    ({"tolerances": {"front_x": ["rel", 0.1]}}, "never judged"),
+    ({"tolerances": {"no_such": ["abs", 0.1]}}, "no such metric"),
+])
+def test_a_plans_meta_is_read_against_its_shape(plan_dir, tmp_path, meta, words):
+    # meta = {} ended `sweep --collect` in KeyError: 'engine' and `sweep --run` in KeyError: 'n_points'
+    def change(doc):
+        if not isinstance(meta, dict) or not meta:
+            doc["meta"] = meta
+        elif "drop" in meta:
+            del doc["meta"][meta["drop"]]
+        else:
+            doc["meta"].update(meta)
+    with pytest.raises(SweepError, match="not a readable sweep manifest") as err:
+        manifest.load(forged(plan_dir, tmp_path, change))
+    assert words in str(err.value)
+
+
+def test_a_plan_with_no_cache_keeps_its_packings_inside_unless_its_scene_file_is_here(tmp_path):
+    # "cache": null (how `sweep -o` writes a local plan) put the packings beside the scene path the plan
+    # names: a downloaded plan naming /victim/scene.toml made runout write /victim/.runout-cache
+    victim = tmp_path / "victim"
+    short_column(victim)
+    assert cli_main(["sweep", str(victim / "scene.toml"), "--vary", "material.friction=0.3,0.5", "--seeds", "1",
+                     "--jobs", "1", "--plan", str(tmp_path / "plan")]) == 0
+    doc = json.loads((tmp_path / "plan" / manifest.MANIFEST).read_text())
+    doc["cache"] = None
+    (tmp_path / "plan" / manifest.MANIFEST).write_text(json.dumps(doc))
+    shutil.rmtree(victim)                       # the plan came from a machine where that scene was
+    plan = manifest.load(tmp_path / "plan")
+    assert all(Path(manifest.packing_file(t)).parent == plan.root / "cache" for t in plan.tasks)
+    assert not victim.exists()
+    # a local sweep's plan, whose scene file is where it says: its packings stay beside it, shared with runs
+    short_column(victim)
+    plan = manifest.load(tmp_path / "plan")
+    assert all(Path(manifest.packing_file(t)).parent == victim / ".runout-cache" for t in plan.tasks)
 
 
 def test_a_plan_run_dir_through_a_link_is_refused(plan_dir, tmp_path):
@@ -216,6 +264,42 @@ def test_a_frame_list_naming_a_file_outside_the_run_is_refused(tmp_path, scene):
     (out / "frames.pvd").write_text('<DataSet timestep="0" file="../../etc/passwd"/>')
     with pytest.raises(RunoutError, match="outside the run folder"):
         results.read(out)
+
+
+def test_a_frame_that_links_outside_the_run_is_refused(tmp_path, scene):
+    # a listed frames/x.vtu that is a link to a file elsewhere was read as the run's
+    import os
+
+    from toolkit import results
+
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    first = results.read_pvd(out)[0][1]
+    elsewhere = tmp_path / "elsewhere.vtu"
+    os.replace(first, elsewhere)
+    first.symlink_to(elsewhere)
+    with pytest.raises(RunoutError, match="leads outside the run folder"):
+        results.read(out)
+
+
+@pytest.mark.parametrize("which", ["frame", "final.csv", "packing file"])
+def test_a_file_larger_than_runout_reads_is_refused_by_name_before_it_is_read(tmp_path, scene, monkeypatch, which):
+    # VTU frames, final.csv and a scene's particle file were read whole, whatever their size (the limits are
+    # GiB: lowered here to the file's own size less one byte)
+    from toolkit import fileio, particles, results
+
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    path = {"frame": results.read_pvd(out)[0][1], "final.csv": out / "final.csv",
+            "packing file": out / "final.csv"}[which]
+    monkeypatch.setitem(fileio.LIMITS, "frame" if which == "frame" else "csv", path.stat().st_size - 1)
+    with pytest.raises(RunoutError, match=f"{path.name}.*is {path.stat().st_size} bytes, more than the"):
+        if which == "frame":
+            results.read_frame(path)
+        elif which == "final.csv":
+            results.read(out)
+        else:
+            particles.read_csv(path)
 
 
 def test_a_fifo_in_the_packing_cache_is_passed_over(tmp_path, monkeypatch):

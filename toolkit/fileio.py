@@ -126,6 +126,16 @@ def not_regular(path) -> str | None:
     return f"is {kind}, not a regular file"
 
 
+def too_large(path, limit: int) -> str | None:
+    """Why ``path`` is more than a reader takes (``limit`` bytes), or None (within it, or nothing there)
+    -- for a file read by a library that opens it by name (meshio, csv); :func:`read_regular` bounds its own."""
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        return None
+    return f"is {size} bytes, more than the {limit} runout reads of such a file" if size > limit else None
+
+
 def read_regular(path, limit: int) -> bytes:
     """The bytes of the regular file ``path``, at most ``limit`` of them. Raises OSError as open() does
     (a missing file), and ValueError saying what is wrong for anything that is not a regular file or is

@@ -48,12 +48,12 @@ def read_csv(path, label: str | None = None) -> Particles:
     (a scene may name any file) is refused at its first line without showing it."""
     import re
 
-    from .fileio import not_regular
+    from .fileio import LIMITS, not_regular, too_large
 
     path = Path(path)
     label = label or path.name
     name = path.name
-    odd = not_regular(path)
+    odd = not_regular(path) or too_large(path, LIMITS["csv"])
     if odd:
         raise SceneError(label, "packing.file", str(path), f"cannot read it: it {odd}")
     try:

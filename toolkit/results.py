@@ -85,6 +85,11 @@ def read_pvd(run_dir) -> list[tuple[float, Path]]:
             t = float(m.group(1))
         except ValueError:
             raise RunoutError(f"{pvd}: a frame's timestep {m.group(1)[:40]!r} is not a number") from None
+        try:            # its links followed too: a frame is the run's own file
+            (run_dir / rel).resolve().relative_to(run_dir.resolve())
+        except (ValueError, OSError, RuntimeError):
+            raise RunoutError(f"{pvd}: lists the frame {rel[:200]!r}, which leads outside the run folder "
+                              "(through a link)") from None
         out.append((t, run_dir / rel))
     return out
 
@@ -94,9 +99,9 @@ def read_frame(path):
     import meshio
 
     from .errors import RunoutError
-    from .fileio import not_regular
+    from .fileio import LIMITS, not_regular, too_large
 
-    odd = not_regular(path)
+    odd = not_regular(path) or too_large(path, LIMITS["frame"])
     if odd:
         raise RunoutError(f"{path}: not a readable particle frame (it {odd})")
     try:
@@ -158,7 +163,7 @@ def read(run_dir) -> Result:
     if problem:
         raise RunoutError(f"{rj}: {problem}")
     fc = run_dir / "final.csv"
-    odd = fileio.not_regular(fc)
+    odd = fileio.not_regular(fc) or fileio.too_large(fc, fileio.LIMITS["csv"])
     if odd:
         raise RunoutError(f"{fc}: not a readable particle file (it {odd})")
     if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost

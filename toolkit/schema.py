@@ -5,7 +5,7 @@ checked against a small declared shape and a wrong one is named by its path (``v
 must be a whole number, not text``), never met as a KeyError deep inside a report. A shape is:
 
 * ``TEXT``, ``INT``, ``NUMBER``, ``BOOL`` -- a JSON string, whole number, number, true/false (a bool is
-  never a number here);
+  never a number here); ``ANY`` -- any value (its reader checks it);
 * ``Opt(shape)`` -- the shape or null;
 * ``OneOf(*values)`` -- one of these values;
 * ``[shape]`` -- a list of it;
@@ -24,6 +24,7 @@ class _Kind:
 
 
 TEXT, INT, NUMBER, BOOL = _Kind("text"), _Kind("a whole number"), _Kind("a number"), _Kind("true or false")
+ANY = _Kind("anything")      # a value its reader checks itself (a scene value, re-validated with the scene)
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ def problem(value, shape, where: str = "") -> str | None:
         ok = {"text": isinstance(value, str),
               "a whole number": isinstance(value, int) and not isinstance(value, bool),
               "a number": isinstance(value, (int, float)) and not isinstance(value, bool),
-              "true or false": isinstance(value, bool)}[shape.name]
+              "true or false": isinstance(value, bool), "anything": True}[shape.name]
         return None if ok else f"{at} must be {shape.name}, not {_kind_of(value)}"
     if isinstance(shape, OneOf):
         if any(value == v and type(value) is type(v) for v in shape.values):

@@ -10,12 +10,13 @@ import sys
 from pathlib import Path
 
 from .. import scene as scene_mod
+# --np, --threads, --jobs: 1 to MAX_PROCESSES; --timeout, --checkpoint: up to MAX_TIMEOUT s (a plan's options
+# are held to the same bounds by toolkit.engines.check_options)
+from ..engines import MAX_PROCESSES, MAX_TIMEOUT
 from ..errors import RunoutError, shown
 
 MAX_SEED = 2**63 - 1       # a packing seed: numpy's generators take any, folders and JSON an int64
 MAX_SEEDS = 1000           # packings per run or grid point
-MAX_PROCESSES = 4096       # --np, --threads, --jobs
-MAX_TIMEOUT = 30 * 86400   # s; leave --timeout out for no limit
 
 # the exit status of every command; `runout --help` prints this table and README.md holds it (a test
 # keeps the two the same)

@@ -88,15 +88,22 @@ def with_inputs() -> list[str]:
     return [n for n in REGISTRY if get(n).inputs_folder is not None]
 
 
+MAX_PROCESSES = 4096       # the most processes or threads a run option asks for (--np, --threads, --jobs)
+MAX_TIMEOUT = 30 * 86400   # s: the longest --timeout or --checkpoint interval
+
+
 def _seconds(out: dict, key: str, zero: bool, more: str = ""):
-    """Option ``key`` of ``out``, if given, must be a finite number of seconds, > 0 (>= 0 when ``zero``)."""
+    """Option ``key`` of ``out``, if given, must be a finite number of seconds, > 0 (>= 0 when ``zero``), up
+    to MAX_TIMEOUT."""
     import math
 
     t = out.get(key)
     if t is None:
         return
-    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0 or (t == 0 and not zero):
-        raise RunoutError(f"--{key} {t!r}: must be a finite number of seconds {'>=' if zero else '>'} 0{more}")
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0 or (t == 0 and not zero) \
+            or t > MAX_TIMEOUT:
+        raise RunoutError(f"--{key} {t!r}: must be a finite number of seconds {'>=' if zero else '>'} 0 and at most "
+                          f"{MAX_TIMEOUT}{more}")
 
 
 def check_options(name: str, options: dict) -> dict:
@@ -104,8 +111,9 @@ def check_options(name: str, options: dict) -> dict:
     engine = get(name)
     out = engine.accepts({k: v for k, v in options.items() if v is not None})
     for key in ("np", "threads"):
-        if key in out and (not isinstance(out[key], int) or out[key] < 1):
-            raise RunoutError(f"--{key} {out[key]!r}: must be a whole number >= 1")
+        v = out.get(key)
+        if key in out and (not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_PROCESSES):
+            raise RunoutError(f"--{key} {v!r}: must be a whole number from 1 to {MAX_PROCESSES}")
     for key in ("balance", "restarts"):     # the switches (off-kind flags): true or false only
         if key in out and not isinstance(out[key], bool):
             raise RunoutError(f"the {key} option {out[key]!r}: must be true or false")

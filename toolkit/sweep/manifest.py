@@ -22,7 +22,7 @@ from pathlib import Path
 from .. import fileio, results
 from .. import scene as scene_mod
 from ..errors import FolderError, RunoutError
-from ..schema import BOOL, INT, NUMBER, TEXT, Map, Opt, problem
+from ..schema import ANY, BOOL, INT, NUMBER, TEXT, Map, Opt, problem
 from .grid import SweepError
 
 MANIFEST = "manifest.json"
@@ -274,6 +274,16 @@ def save(plan: Plan) -> Path:
     return root / MANIFEST
 
 
+def _a_scene_file(path: str) -> bool:
+    """Whether ``path`` is a regular file named like a scene, ``*.toml`` (its folder holds its cache)."""
+    import stat
+
+    try:
+        return path.endswith(".toml") and stat.S_ISREG(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return False
+
+
 def _inside(root: Path, rel, what: str) -> str:
     """``root / rel`` for a path a plan names (run_dir, cache): relative, no '..', inside the plan
     folder even with its links followed; ValueError otherwise (a plan is data from anyone)."""
@@ -317,6 +327,28 @@ def _plan_options(engine: str, options) -> dict:
     return dict(options)
 
 
+# what a plan's meta holds (workflow.plan writes it; the report, verdicts and rounds read it): a plan is
+# data from anyone, so its shape is checked before a field is read
+META_SHAPE = {"title": Opt(TEXT), "base": TEXT, "engine": TEXT, "seeds": [INT], "fixed": Map(ANY), "command": TEXT,
+              "n_points": INT, "shared": BOOL, "tolerances": Map([ANY]), "missing?": [TEXT], "design?": ANY}
+
+
+def _meta_tolerances(tolerances: dict):
+    """A plan's tolerances pass the command line's check (judged metrics, a kind and a finite value)."""
+    import math
+
+    from .workflow import _check_tolerances
+
+    for k, spec in tolerances.items():
+        if len(spec) != 2 or spec[0] not in ("rel", "abs") or isinstance(spec[1], bool) \
+                or not isinstance(spec[1], (int, float)) or not (math.isfinite(spec[1]) and spec[1] > 0):
+            raise ValueError(f"meta.tolerances[{k!r}] must be [\"rel\" or \"abs\", a number > 0], not {str(spec)[:60]}")
+    try:
+        _check_tolerances(tolerances)
+    except SweepError as exc:
+        raise ValueError(f"meta.tolerances: {exc}") from None
+
+
 def load(root) -> Plan:
     """The plan in folder ``root`` (SweepError naming the file when there is none or it is damaged)."""
     from .grid import Group
@@ -332,8 +364,10 @@ def load(root) -> Plan:
                              f"expected {FORMAT!r} version {VERSION}")
         if not isinstance(doc.get("runs"), list) or not isinstance(doc.get("groups"), list):
             raise ValueError("'runs' and 'groups' must be lists")
-        if not isinstance(doc.get("meta"), dict):
-            raise ValueError("'meta' must be a table")
+        why = problem(doc.get("meta"), META_SHAPE, "meta")
+        if why:
+            raise ValueError(why)
+        _meta_tolerances(doc["meta"]["tolerances"])
         cache = _inside(root, doc["cache"], "cache") if doc.get("cache") is not None else None
         tasks = []
         for r in doc["runs"]:
@@ -346,6 +380,13 @@ def load(root) -> Plan:
         for t, r in zip(tasks, doc["runs"]):
             if t.id != r["id"]:      # edited by hand: its runs would not be the ones planned
                 raise ValueError(f"run {t.label} seed {t.seed}: its scene does not match its id {r['id']}")
+        if cache is None and not all(_a_scene_file(t.path) for t in tasks):
+            # packings are cached beside the scene only where that scene file is here (a local sweep's): a
+            # plan from elsewhere naming a path that is not keeps them inside itself, never creating a folder
+            # at a path a stranger chose
+            cache = str(root / "cache")
+            for t in tasks:
+                t.cache = cache
         ids = {t.id for t in tasks}
         groups, point_tasks = [], {}
         for g in doc["groups"]:
