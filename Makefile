@@ -28,7 +28,7 @@ engines:
 # the suite, on every core (pytest-xdist), a test module's tests on one worker so that its shared
 # fixtures (the settled packings) are built once; the studies run as tests are left to test-studies
 test: setup
-	$(PY) -m pytest -q -ra -m "not study" -n $(JOBS) --dist loadscope
+	$(PY) -m pytest -q -ra -m "not study" -n $(JOBS) --dist loadscope --durations=15
 	$(MAKE) test-nojit
 
 # the studies run as tests (the `study` marker: every template run to rest, the engines against the

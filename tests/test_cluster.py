@@ -90,7 +90,7 @@ def test_plan_writes_one_entry_per_run_and_settles_each_packing_once(local, tmp_
     assert not (plan / "runs").exists()      # planning runs nothing
 
 
-@pytest.mark.slow   # ~30 s: in the full suite, not in test-fast
+@pytest.mark.study   # 17-30 s: a study (make test-studies, run by CI), the suite's time kept under 12 min
 def test_shards_in_two_processes_then_collect_give_the_local_sweeps_tables(local, tmp_path):
     plan = _plan(local, tmp_path)
     # the shards must use the plan's packings: a cache anywhere else staying empty shows no one settled
@@ -252,6 +252,7 @@ def test_dask_without_a_scheduler_is_a_named_error_before_any_run(local, tmp_pat
 # SLURM: the job-array script, its tasks run as written (bash, SLURM_ARRAY_TASK_ID), concurrently
 
 
+@pytest.mark.study   # 14 s: a study (make test-studies, run by CI); the suite keeps the killed-shard rerun
 def test_the_slurm_array_tasks_run_as_written_and_collect_after_them(local, tmp_path):
     plan = _plan(local, tmp_path, "--emit-slurm", "--shards", "2", "--throttle", "1",
                  "--sbatch=--partition=short", "--sbatch", "time=00:10:00")

@@ -3,11 +3,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from toolkit.cli import main as cli
 from toolkit.dem.jit import cores_per_job, max_threads
 from conftest import small_column
 
 
+@pytest.mark.study   # 32 s: a study (make test-studies, run by CI); the suite's killed-run tests run --jobs 2
 def test_parallel_runs_give_the_results_of_serial_runs(tmp_path):
     # each run is deterministic from its packing: where it ran must not matter
     small_column(tmp_path / "scene", 2)      # both packings settled once a test run, not by this test
