@@ -149,10 +149,15 @@ def _running(pids) -> list[int]:
     return [p for p in pids if alive(p)]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, sig):
-    # `run --seeds 4 --jobs 2` killed: its workers kept running, and one started a new run after the parent
-    # had died; now each worker watches the runout that started it
+KILLED = [pytest.param("run", signal.SIGKILL, id="run-SIGKILL"), pytest.param("run", signal.SIGTERM, id="run-SIGTERM"),
+          # the issue's own case, a sweep's pool: a study (make test-studies, run by CI), 15 s
+          pytest.param("sweep", signal.SIGKILL, id="sweep-SIGKILL", marks=pytest.mark.study)]
+
+
+@pytest.mark.parametrize("command,sig", KILLED)
+def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, command, sig):
+    # `run --seeds 4 --jobs 2` or `sweep --jobs 2` killed: their workers kept running, and one started a new
+    # run after the parent had died; now each worker watches the runout that started it
     from conftest import SHORT_COLUMN, short_column
 
     folder = tmp_path / "scene"
@@ -162,13 +167,15 @@ def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, si
     scene.write_text(SHORT_COLUMN.format(seed=1).replace("duration = 1.5", "duration = 60.0")
                      .replace("stop_when_kinetic_below = 1e-4", "stop_when_kinetic_below = 0.0"))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "toolkit", "run", str(scene), "--seeds", "4", "--jobs", "2",
-                             "-o", str(out), "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    how = (["run", str(scene), "--seeds", "4", "--no-progress"] if command == "run" else
+           # a run setting varied: the packings are the settled ones (their key leaves [run] out)
+           ["sweep", str(scene), "--vary", "run.dt_fraction=0.2,0.25", "--seeds", "2"])
+    proc = subprocess.Popen([sys.executable, "-m", "toolkit", *how, "--jobs", "2", "-o", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 180
-    while time.time() < deadline and len(list(out.glob("*/frames/frame_00001.vtu"))) < 2:
+    while time.time() < deadline and len(list(out.rglob("frames/frame_00001.vtu"))) < 2:
         time.sleep(0.2)
-    started = {p.parent.parent for p in out.glob("*/frames/frame_00001.vtu")}
+    started = {p.parent.parent for p in out.rglob("frames/frame_00001.vtu")}
     kids = _descendants(proc.pid)
     assert len(started) == 2 and kids, "the two first runs did not start"
     proc.send_signal(sig)
@@ -181,5 +188,5 @@ def test_workers_of_a_killed_multi_packing_run_die_and_start_no_run(tmp_path, si
         os.kill(pid, signal.SIGKILL)
     assert not left, f"worker processes still running 20 s after runout ended: {left}"
     time.sleep(1.0)
-    now = {p.parent.parent for p in out.glob("*/frames/frame_00001.vtu")}
+    now = {p.parent.parent for p in out.rglob("frames/frame_00001.vtu")}
     assert now == started, f"a run started after runout ended: {sorted(now - started)}"
