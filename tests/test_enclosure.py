@@ -16,8 +16,8 @@ BOX = """
     gravity = [0.0, {g}]
     [material]
     density = 2650.0
-    kn = 1.0e4
-    kt = 5.0e3
+    kn = {kn}
+    kt = {kt}
     [[slope]]
     id = "floor"
     kind = "polyline"
@@ -41,13 +41,14 @@ BOX = """
     [domain]
     bounds = [[-0.02, -0.02], [0.12, 0.08]]
     [run]
-    duration = 0.01
-    output_interval = 0.005
+    duration = {duration}
+    output_interval = {oi}
 """
 
 
-def box(tmp_path, g=-9.81, lid0=0.0, release="none", gate=""):
-    return write_scene(tmp_path, BOX.format(g=g, lid0=lid0, release=release, gate=gate))
+def box(tmp_path, g=-9.81, lid0=0.0, release="none", gate="", kn=1.0e4, duration=0.01):
+    return write_scene(tmp_path, BOX.format(g=g, lid0=lid0, release=release, gate=gate, kn=kn, kt=kn / 2,
+                                            duration=duration, oi=duration / 2))
 
 
 def grains(*xy, r=0.002):
@@ -79,15 +80,20 @@ def test_a_grain_outside_the_box_the_others_fill_is_a_stray(tmp_path):
     assert strays(sc, build(sc), grains(*inside)) == 0
 
 
-@pytest.mark.parametrize("name", engines.names())
-def test_grains_driven_out_of_a_closed_box_are_tunnelling_in_every_engine(tmp_path, name):
-    # gravity 1e6 m/s^2 into the floor: every grain goes through it and out of the domain; an engine that
-    # counts them as lost (LAMMPS did, and ended ok) must end unstable, since the box has no way out
+DRIVEN_OUT = [(name, {}) for name in engines.names()] + [("lammps", {"np": 2})]
+
+
+@pytest.mark.parametrize("how", ["gravity 1e6", "kn 1e-2"])
+@pytest.mark.parametrize("name,options", DRIVEN_OUT, ids=[n + ("-np2" if o else "") for n, o in DRIVEN_OUT])
+def test_grains_driven_out_of_a_closed_box_are_tunnelling_in_every_engine(tmp_path, name, options, how):
+    # gravity 1e6 m/s^2 into the floor, or contacts too soft to hold a grain (kn 1e-2 N/m): every grain goes
+    # through the floor and out of the domain; an engine that counts them as lost (LAMMPS did, serial and
+    # -np 2, and ended ok) must end unstable, since the box has no way out
     why = engines.get(name).unavailable()
     if why is not None:
         pytest.skip(f"engine '{name}' not available: {why}")
-    sc = box(tmp_path / "s", g=-1.0e6)
-    info = engines.simulate(name, sc, tmp_path / "out", progress=False)
+    sc = box(tmp_path / "s", g=-1.0e6) if how == "gravity 1e6" else box(tmp_path / "s", kn=1.0e-2, duration=3.0)
+    info = engines.simulate(name, sc, tmp_path / "out", progress=False, **options)
     assert info["status"] == "unstable", info["message"]
     assert any(w in info["message"] for w in ("tunnelling", "overlap exceeded", "crossed", "went through"))
 
@@ -95,7 +101,7 @@ def test_grains_driven_out_of_a_closed_box_are_tunnelling_in_every_engine(tmp_pa
 def stray_box(tmp_path):
     """The box with its packing given as a file: six grains inside, one above the lid."""
     rows = [(0.02 + 0.01 * k, 0.02, 0.002) for k in range(6)] + [(0.05, 0.07, 0.002)]
-    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="").replace(
+    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="", kn=1.0e4, kt=5.0e3, duration=0.01, oi=0.005).replace(
         'region = [[0.01, 0.01], [0.09, 0.01], [0.09, 0.04], [0.01, 0.04]]\n    radius = [0.002, 0.003]\n'
         '    settle = false', 'file = "particles.csv"')
     return write_scene(tmp_path, text, rows)
@@ -129,7 +135,7 @@ def test_emit_refuses_the_case_of_a_grain_outside_the_closed_box(tmp_path, name)
 def cut_box(tmp_path, depth: float = 0.7):
     """The box of stray_box with its seventh grain on the floor instead, cut by it ``depth`` of its radius."""
     rows = [(0.02 + 0.01 * k, 0.02, 0.002) for k in range(6)] + [(0.09, (1.0 - depth) * 0.002, 0.002)]
-    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="").replace(
+    text = BOX.format(g=-9.81, lid0=0.0, release="none", gate="", kn=1.0e4, kt=5.0e3, duration=0.01, oi=0.005).replace(
         'region = [[0.01, 0.01], [0.09, 0.01], [0.09, 0.04], [0.01, 0.04]]\n    radius = [0.002, 0.003]\n'
         '    settle = false', 'file = "particles.csv"')
     return write_scene(tmp_path, text, rows)
