@@ -321,6 +321,9 @@ def test_a_fifo_in_the_packing_cache_is_passed_over(tmp_path, monkeypatch):
     ("material.kn", "9" * 5000, "thousands of digits"),
     ("scene.gravity", "[0.0, -1e300]", "between 1e-30 and 1e+30"),
     ("scene.gravity", "[" * 20000 + "]" * 20000, "nest too deep"),
+    ("packing.radius", "[1e-300, 2e-300]", "between 1e-30 and 1e+30"),
+    ("domain.bounds", "[[-1e300, -1e300], [1e300, 1e300]]", "between 1e-30 and 1e+30"),
+    ("packing.seed", "1" + "0" * 29, "must be <= 9223372036854775807"),       # a 30-digit seed passed check
 ])
 def test_numbers_past_what_the_engines_compute_get_a_named_error(tmp_path, capsys, key, text, words):
     # each divided by zero or overflowed in every engine, or ended in a traceback from the parser

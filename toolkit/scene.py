@@ -34,6 +34,8 @@ MAX_SPLINE_POINTS = 10_000     # control points of a spline (its cut samples 400
 MAX_REGION_POINTS = 10_000     # corners of packing.region (generation tests every grain against every edge)
 TOLERANCE_FLOOR = 1e-9         # slope[i].tolerance / the curve's size: below it the cut is round-off and never ends
 
+MAX_SEED = 2**63 - 1       # a packing seed: numpy's generators take any, folders and JSON an int64
+
 
 @dataclass(frozen=True)
 class Material:
@@ -405,7 +407,7 @@ def from_dict(raw: dict, path) -> Scene:
         raise SceneError(v.file, "packing.settle", True, "a scene with no [[slope]] or [[wall]] has nothing to "
                          "settle against (the grains would fall out of the domain): set packing.settle = false")
     packing = PackingSpec(region=region, radius=radius, size_classes=classes,
-                          seed=v.integer(pk, "packing.seed", default=0, minimum=0),
+                          seed=v.integer(pk, "packing.seed", default=0, minimum=0, maximum=MAX_SEED),
                           settle=v.boolean(pk, "packing.settle", default=file is None),
                           settle_frictionless=v.boolean(pk, "packing.settle_frictionless", default=False),
                           file=file)

@@ -15,7 +15,7 @@ from .. import scene as scene_mod
 from ..engines import MAX_PROCESSES, MAX_TIMEOUT
 from ..errors import RunoutError, shown
 
-MAX_SEED = 2**63 - 1       # a packing seed: numpy's generators take any, folders and JSON an int64
+MAX_SEED = scene_mod.MAX_SEED   # a packing seed: numpy's generators take any, folders and JSON an int64
 MAX_SEEDS = 1000           # packings per run or grid point
 
 # the exit status of every command; `runout --help` prints this table and README.md holds it (a test
