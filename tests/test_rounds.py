@@ -135,3 +135,37 @@ def test_a_rounds_record_runout_wrote_is_read_back(tmp_path):
     (tmp_path / rounds.RECORD).write_text(json.dumps({"format": "runout-rounds",
                                                       "designs": [{"looks": [3, 5, 8], "alpha": 0.05}]}))
     assert rounds.earlier_designs(tmp_path) == [{"looks": [3, 5, 8], "alpha": 0.05}]
+
+
+def _row(metric, verdict, interval=None, tolerance=0.01, flags=()):
+    return {"metric": metric, "family": "headline", "verdict": verdict, "interval_tost": interval,
+            "tolerance": tolerance, "unit": "m", "flags": list(flags), "note": ""}
+
+
+def test_the_demo_says_one_line_per_engine_settled_or_which_verdict_is_open_and_why():
+    # the main job's last lines: an engine settled says its answer and the packings it took; one still open
+    # names each open headline metric and where its interval lies against the tolerance; one with no run
+    # ended ok says so; secondary metrics never hold a line open
+    from toolkit import rounds
+
+    design = seq.design(5)
+    data = {"verdicts": [
+        {"group": "yade", "reference": "ref", "design": {"packings": 3},
+         "rows": [_row("front_q90", "differ"), _row("com_travel", "equivalent"),
+                  {**_row("kinetic_peak", "inconclusive"), "family": "secondary"}]},
+        {"group": "liggghts", "reference": "ref", "design": {"packings": 5},
+         "rows": [_row("front_q90", "inconclusive", [-0.02, 0.005]), _row("com_travel", "inconclusive", [-0.004, 0.003]),
+                  _row("h_over_l", "inconclusive", [0.02, 0.03]), _row("deposit_area", "inconclusive", flags=["clusters: 2"])]},
+        {"group": "lammps", "reference": "ref", "design": {"packings": 3},
+         "rows": [_row("front_q90", "inconclusive", [-0.02, 0.005])]}]}
+    lines = rounds.summary_lines({"design": design, "data": data,
+                                  "open": {"liggghts": ["front_q90"], "lammps": ["front_q90"], "mine": ["(no run ended ok)"]}})
+    assert lines == [
+        "yade vs ref: settled by 3 packings: DIFFER on front_q90 (1 of 2 equivalent)",
+        "liggghts vs ref: open after 5 packings (the design's last look, 5): front_q90 (its 90 % interval [-0.02, 0.005] m "
+        "straddles the tolerance +-0.01); com_travel (its 90 % interval [-0.004, 0.003] m lies inside +-0.01, short of the "
+        "level of the look); h_over_l (its 90 % interval [0.02, 0.03] m lies beyond +-0.01, short of the level of the look); "
+        "deposit_area (a group splits into clusters)",
+        "lammps vs ref: open after 3 packings (stopped before the look at 5): front_q90 (its 90 % interval [-0.02, 0.005] m "
+        "straddles the tolerance +-0.01)",
+        "mine: no verdict (no run ended ok)"]

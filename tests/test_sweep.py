@@ -342,7 +342,8 @@ def test_a_sweep_in_rounds_is_not_a_plan_for_shards(tmp_path, capsys):
 
 @pytest.mark.study   # ~30-40 s: make test-studies
 def test_a_sweep_in_rounds_runs_a_point_only_while_its_verdicts_are_open(tmp_path, monkeypatch, capsys):
-    # a point whose pair settled costs no more packings; the reference runs as long as any pair is open
+    # a point whose pair settled costs no more packings; the reference runs as long as any pair is open; a
+    # planted change is called differ
     from conftest import short_column
 
     monkeypatch.setenv("RUNOUT_CACHE", str(tmp_path / "cache"))
@@ -366,6 +367,9 @@ def test_a_sweep_in_rounds_runs_a_point_only_while_its_verdicts_are_open(tmp_pat
         assert runs[v["group"]] == (settled_at or 5) and judged[-1] == runs[v["group"]]
         assert f"{v['group']} vs {ref}: " + ("settled by" if settled_at else "open after") in said
     assert runs[ref] == max(runs[lab] for lab in runs if lab != ref)
+    # the planted change (friction 0.5 -> 0.1) is found by the packings the rounds asked for
+    planted = next(v for v in data["verdicts"] if v["group"].endswith("=0.1"))
+    assert any(r["verdict"] == "differ" for r in planted["rows"] if r["family"] == "headline"), planted["rows"]
     assert len(p.tasks) == sum(runs.values())       # the plan lists only the runs asked for
     assert cli_main(argv) == 0                      # a rerun resumes: every run kept
     assert capsys.readouterr().out.count("(kept;") == len(p.tasks)
