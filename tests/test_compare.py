@@ -482,6 +482,26 @@ def test_cli_compare_prints_the_verdicts_and_takes_tolerances(runs, capsys):
     assert "different scenes" in capsys.readouterr().err
 
 
+@pytest.mark.study
+def test_compare_sequential_judges_at_the_looks_and_finds_a_planted_change_but_no_null_one(runs, capsys):
+    # `compare --sequential MAX`: the design `run --seeds auto:MAX` judges by, applied to finished runs; the
+    # planted friction change differs on a headline metric by a look, two disjoint sets of one scene never do
+    out = runs["root"] / "cli-sequential"
+    argv = ["compare", *(f"base={p}" for p in runs["base"][:12]), *(f"slick={p}" for p in runs["slick"][:12]),
+            "-o", str(out), "--sequential", "12", "--across-scenes"]
+    assert cli(argv) == 0
+    (v,) = compare.read_metrics(out)["verdicts"]
+    assert v["design"]["judged_looks"] == [3, 5, 8, 12]
+    heads = [r for r in v["rows"] if r["family"] == "headline"]
+    assert any(r["verdict"] == "differ" and r["reached_at"] in (3, 5, 8, 12) for r in heads), heads
+    null = ["compare", *(f"a={p}" for p in runs["base"][:8]), *(f"b={p}" for p in runs["base"][8:16]),
+            "-o", str(runs["root"] / "cli-sequential-null"), "--sequential", "8"]
+    assert cli(null) == 0
+    (v,) = compare.read_metrics(runs["root"] / "cli-sequential-null")["verdicts"]
+    assert not [r["metric"] for r in v["rows"] if r["verdict"] == "differ"]
+    capsys.readouterr()
+
+
 @pytest.mark.parametrize("info, usable, final", [
     ({"status": "ok", "stop": "at_rest", "at_rest": True}, True, True),
     ({"status": "ok", "stop": "duration", "at_rest": False}, True, False),
