@@ -7,7 +7,7 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # result.json and the report): YADE_MODEL=exact for the term-by-term model comparisons default to
 YADE_MODEL ?= native
 # packings in rounds until the engines' headline verdicts against the reference settle, at most 5 per
-# engine (a few minutes on 2 cores); DEMO_SEEDS=auto runs up to 12, which settles every engine here
+# engine (4.0 min on this project's 2-core machine, installs done); DEMO_SEEDS=auto runs up to 12 (README)
 DEMO_SEEDS ?= auto:5
 
 .PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs docs bench study
