@@ -373,7 +373,8 @@ def _deck_keeper(tmp_path):
     return restarts.keeper(restarts.DeckRestarts, "liggghts", "LIGGGHTS (test)", sc, 1, out, 1e-5), out / "case" / "post"
 
 
-@pytest.mark.parametrize("at_seal", ["its check", "an earlier check", "a later check", "half written", "none"])
+@pytest.mark.parametrize("at_seal", ["its check", "an earlier check", "a later check", "half written", "cut at a row",
+                                     "none"])
 def test_a_deck_restart_puts_back_the_fast_grains_of_its_check_or_none(tmp_path, at_seal):
     # post/fast.txt names the wall a grain that vanishes within the next chunk went through: a resumed run
     # must follow the grains of the restart's check (or an earlier one), never those of a check after it
@@ -381,7 +382,9 @@ def test_a_deck_restart_puts_back_the_fast_grains_of_its_check_or_none(tmp_path,
     (post / "restart.1200").write_bytes(b"a LIGGGHTS restart")
     fast = {"its check": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0]]), "an earlier check": _dump(1100, [[3, 0.1, 0.2, 4.0, 0.0]]),
             "a later check": _dump(1300, [[3, 0.1, 0.2, 4.0, 0.0]]),
-            "half written": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0], [4, 0.1, 0.2, 4.0, 0.0]])[:-25], "none": None}[at_seal]
+            "half written": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0], [4, 0.1, 0.2, 4.0, 0.0]])[:-25],
+            "cut at a row": _dump(1200, [[3, 0.1, 0.2, 4.0, 0.0], [4, 0.1, 0.2, 4.0, 0.0]]).rsplit(b"4 0.1", 1)[0],
+            "none": None}[at_seal]
     if fast is not None:
         (post / "fast.txt").write_bytes(fast)
     keeper.seen("restart at step 1200 peak 0.001 quiet0 -1 wasfast 1 dropped 1", 1.0, thermo=lf.Thermo())

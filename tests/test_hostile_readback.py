@@ -148,6 +148,21 @@ def test_a_plan_is_checked_as_data(plan_dir, tmp_path, key, value, words):
     assert words in str(err.value)
 
 
+def test_a_plan_the_command_line_wrote_loads_with_a_zero_tolerance_and_without_the_later_keys(tmp_path):
+    # --tolerance front_q90=0 is a tolerance the command line takes (every difference matters), and a plan
+    # of this format written before tolerances, shared and base were recorded is still this format
+    short_column(tmp_path / "col")
+    plan = tmp_path / "plan"
+    assert cli_main(["sweep", str(tmp_path / "col" / "scene.toml"), "--vary", "material.friction=0.3,0.5",
+                     "--seeds", "1", "--jobs", "1", "--tolerance", "front_q90=0", "--plan", str(plan)]) == 0
+    assert manifest.load(plan).meta["tolerances"]["front_q90"][1] == 0
+    doc = json.loads((plan / manifest.MANIFEST).read_text())
+    for key in ("tolerances", "shared", "base"):
+        doc["meta"].pop(key, None)
+    (plan / manifest.MANIFEST).write_text(json.dumps(doc))
+    assert manifest.load(plan).meta["engine"] == "ref"
+
+
 @pytest.mark.parametrize("meta,words", [
     ({}, "meta.title is missing"),
     ("abc", "meta must be a table"),
@@ -156,6 +171,7 @@ def test_a_plan_is_checked_as_data(plan_dir, tmp_path, key, value, words):
     ({"n_points": "9"}, "meta.n_points must be a whole number"),
     ({"tolerances": {"front_q90": ["rel"]}}, "meta.tolerances['front_q90'] must be"),
     ({"tolerances": {"front_q90": ["rel", float("inf")]}}, "meta.tolerances['front_q90'] must be"),
+    ({"tolerances": {"front_q90": ["abs", -0.1]}}, "meta.tolerances['front_q90'] must be"),
     ({"tolerances": {"front_x": ["rel", 0.1]}}, "never judged"),
     ({"tolerances": {"no_such": ["abs", 0.1]}}, "no such metric"),
 ])
@@ -186,7 +202,14 @@ def test_a_plan_with_no_cache_keeps_its_packings_inside_unless_its_scene_file_is
     shutil.rmtree(victim)                       # the plan came from a machine where that scene was
     plan = manifest.load(tmp_path / "plan")
     assert all(Path(manifest.packing_file(t)).parent == plan.root / "cache" for t in plan.tasks)
+    for t in plan.tasks:
+        manifest.settle_task(t)                 # finds or makes its packing: inside the plan
     assert not victim.exists()
+    # another scene file at that path (any .toml a stranger names) is not the plan's: inside the plan still
+    victim.mkdir()
+    (victim / "scene.toml").write_text('[scene]\nname = "not this plan\'s"\n')
+    plan = manifest.load(tmp_path / "plan")
+    assert all(Path(manifest.packing_file(t)).parent == plan.root / "cache" for t in plan.tasks)
     # a local sweep's plan, whose scene file is where it says: its packings stay beside it, shared with runs
     short_column(victim)
     plan = manifest.load(tmp_path / "plan")
@@ -280,6 +303,21 @@ def test_a_frame_that_links_outside_the_run_is_refused(tmp_path, scene):
     first.symlink_to(elsewhere)
     with pytest.raises(RunoutError, match="leads outside the run folder"):
         results.read(out)
+
+
+@pytest.mark.parametrize("which", ["final.csv", "packing file"])
+def test_a_particle_file_that_is_not_text_is_named_not_a_traceback(tmp_path, scene, which):
+    # a final.csv (or a scene's particle file) holding bytes that are not UTF-8 ended in UnicodeDecodeError
+    from toolkit import particles, results
+
+    out = tmp_path / "run"
+    engines.simulate("ref", scene, out, progress=False)
+    (out / "final.csv").write_bytes(b"id,x,y,r\n0,\xff\xfe,1,1\n1,2,2,1\n")
+    with pytest.raises(RunoutError, match="final.csv.*not UTF-8 text"):
+        if which == "final.csv":
+            results.read(out)
+        else:
+            particles.read_csv(out / "final.csv")
 
 
 @pytest.mark.parametrize("which", ["frame", "final.csv", "packing file"])

@@ -361,6 +361,16 @@ def test_run_option_out_of_range_is_refused(tmp_path, capsys, no_settling, optio
     assert "Traceback" not in err
 
 
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_packings_past_the_last_seed_are_refused(tmp_path, capsys, no_settling, command):
+    # --seed 2^63-1 --seeds 2 asked for the packing 2^63, which no folder or JSON int64 holds
+    extra = ["--vary", "material.friction=0.3,0.5"] if command == "sweep" else []
+    rc, err = run_cli([command, write(tmp_path), *extra, "-o", tmp_path / "out", "--seed", str(2 ** 63 - 1),
+                       "--seeds", "2"], capsys)
+    assert rc == 2 and "2 packings from seed 9223372036854775807 pass the last seed" in err, err
+    assert not (tmp_path / "out" / "runs").exists() and not (tmp_path / "out" / "seed-9223372036854775807").exists()
+
+
 @pytest.mark.parametrize("template", ["srun -n {np}", "mpirun --oversubscribe -np {np}", "srun", "launch 'a b' {np}"])
 def test_launcher_templates_with_only_np_are_accepted(template):
     from toolkit.cli.common import launcher

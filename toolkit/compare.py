@@ -91,9 +91,11 @@ def scene_raw(res, scenes=()) -> dict | None:
     if toml.is_file():
         import tomllib
 
+        from . import fileio
+
         try:
-            return tomllib.loads(toml.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            return tomllib.loads(fileio.read_regular(toml, fileio.LIMITS["scene"]).decode("utf-8"))
+        except (OSError, ValueError, RecursionError) as exc:   # TOMLDecodeError, UnicodeDecodeError are ValueErrors
             raise RunoutError(f"{toml}: not a readable scene file ({exc})") from None
     for sc in scenes:
         if sc.sha256 == res.info.get("scene_sha256"):

@@ -76,7 +76,7 @@ def read_pvd(run_dir) -> list[tuple[float, Path]]:
         text = fileio.read_regular(pvd, fileio.LIMITS["json"]).decode("utf-8", errors="replace")
     except (OSError, ValueError) as exc:
         raise RunoutError(f"{pvd}: cannot be read as a frame list ({exc})") from None
-    out = []
+    out, inside = [], run_dir.resolve()
     for m in re.finditer(r'timestep="([^"]+)"[^>]*file="([^"]+)"', text):
         rel = m.group(2)
         if rel.startswith("/") or ".." in Path(rel).parts or "\\" in rel:
@@ -86,7 +86,7 @@ def read_pvd(run_dir) -> list[tuple[float, Path]]:
         except ValueError:
             raise RunoutError(f"{pvd}: a frame's timestep {m.group(1)[:40]!r} is not a number") from None
         try:            # its links followed too: a frame is the run's own file
-            (run_dir / rel).resolve().relative_to(run_dir.resolve())
+            (run_dir / rel).resolve().relative_to(inside)
         except (ValueError, OSError, RuntimeError):
             raise RunoutError(f"{pvd}: lists the frame {rel[:200]!r}, which leads outside the run folder "
                               "(through a link)") from None
@@ -166,7 +166,7 @@ def read(run_dir) -> Result:
     odd = fileio.not_regular(fc) or fileio.too_large(fc, fileio.LIMITS["csv"])
     if odd:
         raise RunoutError(f"{fc}: not a readable particle file (it {odd})")
-    if fc.is_file() and len(fc.read_text().splitlines()) > 1:  # a header alone: every particle was lost
+    if fc.is_file() and len(fc.read_bytes().splitlines()) > 1:  # a header alone: every particle was lost
         final = read_csv(fc)
         try:
             ids = np.loadtxt(fc, delimiter=",", skiprows=1, usecols=0, ndmin=1)

@@ -37,6 +37,13 @@ TOLERANCE_FLOOR = 1e-9         # slope[i].tolerance / the curve's size: below it
 MAX_SEED = 2**63 - 1       # a packing seed: numpy's generators take any, folders and JSON an int64
 
 
+def seeds_problem(first: int, count: int) -> str | None:
+    """Why the packings ``first`` .. ``first + count - 1`` cannot all be made (past MAX_SEED), or None."""
+    if first + count - 1 > MAX_SEED:
+        return f"{count} packings from seed {first} pass the last seed, {MAX_SEED}"
+    return None
+
+
 @dataclass(frozen=True)
 class Material:
     density: float          # kg/m^3

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from .. import engines, runfolder
+from .. import scene as scene_mod
 from ..errors import EngineError, RunoutError
 from . import common
 from .common import load_scene, progress_flag
@@ -118,6 +119,9 @@ def main(args):
         engines.check_options(name, options)
     if isinstance(args.seeds, tuple):
         return _in_rounds(sc, out, names, args.seeds[1], options, tolerances, headline, args)
+    problem = scene_mod.seeds_problem(sc.packing.seed if args.seed is None else args.seed, args.seeds)
+    if problem:
+        raise RunoutError(f"--seeds {args.seeds}: {problem}")
     common.preflight(sc, [out] + [f for _, _, f in run_dirs(sc, out, names, args.seeds, args.seed)], args.seed,
                      allow_large=args.allow_large)
     todo = list(run_dirs(sc, out, names, args.seeds, args.seed))
@@ -171,6 +175,9 @@ def _in_rounds(sc, out: Path, names, most: int, options, tolerances, headline, a
                           "more installed) or a list, e.g. --engine ref,lammps")
     design = sequential.design(most)
     first = sc.packing.seed if args.seed is None else args.seed
+    problem = scene_mod.seeds_problem(first, design.max)
+    if problem:
+        raise RunoutError(f"--seeds auto:{design.max}: {problem}")
     folders = [rounds.run_dir(out, e, first + k) for e in names for k in range(design.max)]
     common.preflight(sc, [out] + folders, args.seed, allow_large=args.allow_large)
     problem = None if args.use_nonempty else runfolder.foreign_problem(out / "report", "report folder")

@@ -223,7 +223,9 @@ class DeckRestarts(Restarts):
 
     def kept_as_of(self, member, data, step):
         # a dump custom snapshot: "ITEM: TIMESTEP", its step, "ITEM: NUMBER OF ATOMS", n, 4 lines of box,
-        # the columns' line, then n rows (a later check may be rewriting it as it is read)
+        # the columns' line, then n rows. A later check may have rewritten it, or be rewriting it, by the
+        # time runout reads it (LIGGGHTS goes on after its marker): then none is kept, and a resumed run
+        # has none until its first check, as before fast.txt was kept
         lines = data.decode("ascii", "replace").split("\n")
         try:
             whole = lines[0] == "ITEM: TIMESTEP" and data.endswith(b"\n") and len(lines) == 9 + int(lines[3]) + 1

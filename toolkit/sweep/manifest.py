@@ -262,6 +262,7 @@ def _rel(path, root: Path) -> str:
 
 def save(plan: Plan) -> Path:
     root = plan.root
+    files = {path: _scene_file_sha256(path) for path in {t.path for t in plan.tasks}}
     doc = {"format": FORMAT, "version": VERSION, "meta": plan.meta,
            "cache": _rel(plan.cache, root) if plan.cache else None,
            "groups": [{"name": g.name, "keys": g.keys, "points": [[list(kv) for kv in p] for p in g.points],
@@ -269,19 +270,22 @@ def save(plan: Plan) -> Path:
                        "runs": [plan.point_tasks[(g.name, lab)] for lab in g.labels]}
                       for g in plan.groups],
            "runs": [{"id": t.id, "label": t.label, "seed": t.seed, "engine": t.engine, "options": t.options,
-                     "run_dir": _rel(t.run_dir, root), "scene": t.path, "raw": t.raw} for t in plan.tasks]}
+                     "run_dir": _rel(t.run_dir, root), "scene": t.path, "raw": t.raw,
+                     # the scene file's, so that a plan read back knows it is where it was made (its cache)
+                     "scene_sha256": files[t.path]} for t in plan.tasks]}
     fileio.write_json(root / MANIFEST, doc)
     return root / MANIFEST
 
 
-def _a_scene_file(path: str) -> bool:
-    """Whether ``path`` is a regular file named like a scene, ``*.toml`` (its folder holds its cache)."""
-    import stat
-
+def _scene_file_sha256(path: str) -> str | None:
+    """The sha256 of the scene file at ``path`` as runout reads it, where a readable scene is there; else
+    None."""
+    if not isinstance(path, str):
+        return None
     try:
-        return path.endswith(".toml") and stat.S_ISREG(os.stat(path).st_mode)
-    except (OSError, ValueError):
-        return False
+        return scene_mod.load(path).sha256
+    except (RunoutError, OSError, ValueError):
+        return None
 
 
 def _inside(root: Path, rel, what: str) -> str:
@@ -329,20 +333,21 @@ def _plan_options(engine: str, options) -> dict:
 
 # what a plan's meta holds (workflow.plan writes it; the report, verdicts and rounds read it): a plan is
 # data from anyone, so its shape is checked before a field is read
-META_SHAPE = {"title": Opt(TEXT), "base": TEXT, "engine": TEXT, "seeds": [INT], "fixed": Map(ANY), "command": TEXT,
-              "n_points": INT, "shared": BOOL, "tolerances": Map([ANY]), "missing?": [TEXT], "design?": ANY}
+META_SHAPE = {"title": Opt(TEXT), "engine": TEXT, "seeds": [INT], "fixed": Map(ANY), "command": TEXT, "n_points": INT,
+              "base?": TEXT, "shared?": BOOL, "tolerances?": Map([ANY]), "missing?": [TEXT],
+              "design?": ANY}
 
 
 def _meta_tolerances(tolerances: dict):
-    """A plan's tolerances pass the command line's check (judged metrics, a kind and a finite value)."""
+    """A plan's tolerances pass the command line's check (judged metrics, a kind and a finite value >= 0)."""
     import math
 
     from .workflow import _check_tolerances
 
     for k, spec in tolerances.items():
         if len(spec) != 2 or spec[0] not in ("rel", "abs") or isinstance(spec[1], bool) \
-                or not isinstance(spec[1], (int, float)) or not (math.isfinite(spec[1]) and spec[1] > 0):
-            raise ValueError(f"meta.tolerances[{k!r}] must be [\"rel\" or \"abs\", a number > 0], not {str(spec)[:60]}")
+                or not isinstance(spec[1], (int, float)) or not (math.isfinite(spec[1]) and spec[1] >= 0):
+            raise ValueError(f"meta.tolerances[{k!r}] must be [\"rel\" or \"abs\", a number >= 0], not {str(spec)[:60]}")
     try:
         _check_tolerances(tolerances)
     except SweepError as exc:
@@ -367,7 +372,7 @@ def load(root) -> Plan:
         why = problem(doc.get("meta"), META_SHAPE, "meta")
         if why:
             raise ValueError(why)
-        _meta_tolerances(doc["meta"]["tolerances"])
+        _meta_tolerances(doc["meta"].get("tolerances") or {})
         cache = _inside(root, doc["cache"], "cache") if doc.get("cache") is not None else None
         tasks = []
         for r in doc["runs"]:
@@ -380,10 +385,12 @@ def load(root) -> Plan:
         for t, r in zip(tasks, doc["runs"]):
             if t.id != r["id"]:      # edited by hand: its runs would not be the ones planned
                 raise ValueError(f"run {t.label} seed {t.seed}: its scene does not match its id {r['id']}")
-        if cache is None and not all(_a_scene_file(t.path) for t in tasks):
-            # packings are cached beside the scene only where that scene file is here (a local sweep's): a
-            # plan from elsewhere naming a path that is not keeps them inside itself, never creating a folder
-            # at a path a stranger chose
+        # packings are cached beside the scene only where the plan's own scene file is there (a local
+        # sweep's, shared with `runout run`; its sha256 recorded at planning): a plan from elsewhere keeps them
+        # inside itself, never creating a folder at a path a stranger chose
+        here = {} if cache is not None else {path: _scene_file_sha256(path) for path in {t.path for t in tasks}}
+        if cache is None and not all(here[r["scene"]] is not None and here[r["scene"]] == r.get("scene_sha256")
+                                     for r in doc["runs"]):
             cache = str(root / "cache")
             for t in tasks:
                 t.cache = cache

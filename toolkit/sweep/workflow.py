@@ -72,6 +72,9 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     except SceneError as exc:
         raise SweepError(f"--set: {exc}") from None
     first_seed = base_sc.packing.seed if first_seed is None else int(first_seed)
+    problem = scene_mod.seeds_problem(first_seed, design.max if design is not None else seeds)
+    if problem:
+        raise SweepError(f"--seeds: {problem}")
     seed_list = [first_seed + k for k in range(seeds)]
     cache = str((out / "cache").resolve()) if own_cache else None
     tolerances = _check_tolerances(tolerances)
