@@ -669,3 +669,16 @@ def test_a_yade_runners_temporary_file_left_by_a_killed_run_is_runouts_to_clear(
     # runout recorded it; the rerun may clear it (it is no user's name)
     assert runfolder.matches("case/out/.frame_00003.txt.part", engines.run_files())
     assert not runfolder.matches("case/out/notes.txt", engines.run_files())
+
+
+@pytest.mark.parametrize("text", ["a = " + "[" * 20000 + "]" * 20000, "a = 1\n" + "#" * (17 << 20), "a = '\xff'"])
+def test_a_run_folders_scene_file_past_what_runout_reads_is_named(tmp_path, text):
+    # a run whose result.json holds no scene_raw is described by its scene.toml: one nested 20 000 deep ended
+    # in a RecursionError, one of 17 MiB was read whole
+    from types import SimpleNamespace
+
+    from toolkit import compare
+
+    (tmp_path / "scene.toml").write_bytes(text.encode("latin-1"))
+    with pytest.raises(RunoutError, match="scene.toml: not a readable scene file"):
+        compare.scene_raw(SimpleNamespace(info={}, path=tmp_path))
