@@ -513,7 +513,7 @@ MAX_LOCK = 4096        # bytes: a lock runout writes holds a pid, a host name an
 def _read_lock(path: Path):
     """The holder a folder's lock names, None where there is none; a lock that is no file runout writes (a
     FIFO, a device or a link to one, which a read would wait on or never end) is refused, left in place."""
-    from .fileio import read_regular
+    from .readback import read_regular
 
     try:
         text = read_regular(path, MAX_LOCK)

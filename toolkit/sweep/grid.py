@@ -249,3 +249,20 @@ def _check_axes(axes):
     whole = [k for k in seen if k in ("template", "scene")]
     if len(whole) > 1:
         raise SweepError("--vary template and --vary scene: vary one of them (both replace the whole scene)")
+
+
+def check_tolerances(tolerances) -> dict:
+    """{metric: (kind, value)} of judged metrics, or a SweepError naming the metric."""
+    from ..analysis import verdicts
+
+    out = {}
+    for k, spec in dict(tolerances or {}).items():
+        try:
+            role = verdicts.metric_info(k).role
+        except KeyError:
+            raise SweepError(f"--tolerance {k}: no such metric") from None
+        if role == "descriptive":
+            raise SweepError(f"--tolerance {k}: a descriptive metric is never judged")
+        kind, v = spec
+        out[k] = (str(kind), float(v))
+    return out

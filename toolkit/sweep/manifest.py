@@ -342,14 +342,14 @@ def _meta_tolerances(tolerances: dict):
     """A plan's tolerances pass the command line's check (judged metrics, a kind and a finite value >= 0)."""
     import math
 
-    from .workflow import _check_tolerances
+    from .grid import check_tolerances
 
     for k, spec in tolerances.items():
         if len(spec) != 2 or spec[0] not in ("rel", "abs") or isinstance(spec[1], bool) \
                 or not isinstance(spec[1], (int, float)) or not (math.isfinite(spec[1]) and spec[1] >= 0):
             raise ValueError(f"meta.tolerances[{k!r}] must be [\"rel\" or \"abs\", a number >= 0], not {str(spec)[:60]}")
     try:
-        _check_tolerances(tolerances)
+        check_tolerances(tolerances)
     except SweepError as exc:
         raise ValueError(f"meta.tolerances: {exc}") from None
 

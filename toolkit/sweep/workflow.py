@@ -11,7 +11,8 @@ from .. import budget, fileio, studyfolder, workers
 from .. import scene as scene_mod
 from ..errors import RunoutError, SceneError
 from . import executors, manifest, report
-from .grid import Group, SweepError, _check_axes, folder_name, format_value, grid, load_base, point_scene
+from .grid import (Group, SweepError, _check_axes, check_tolerances, folder_name, format_value, grid, load_base,
+                   point_scene)
 from .manifest import Plan, Task
 from .studies import STUDIES, study_groups
 
@@ -77,7 +78,7 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
         raise SweepError(f"--seeds: {problem}")
     seed_list = [first_seed + k for k in range(seeds)]
     cache = str((out / "cache").resolve()) if own_cache else None
-    tolerances = _check_tolerances(tolerances)
+    tolerances = check_tolerances(tolerances)
 
     tasks, by_identity, point_tasks = [], {}, {}
     warnings = []
@@ -124,23 +125,6 @@ def plan(base, axes=(), out_dir="sweep", engine: str = "ref", seeds: int = 1, fi
     p = Plan(root=out, tasks=tasks, groups=groups, point_tasks=point_tasks, meta=meta, cache=cache)
     manifest.save(p)
     return p
-
-
-def _check_tolerances(tolerances) -> dict:
-    """{metric: (kind, value)} of judged metrics, or a SweepError naming the metric."""
-    from ..analysis import verdicts
-
-    out = {}
-    for k, spec in dict(tolerances or {}).items():
-        try:
-            role = verdicts.metric_info(k).role
-        except KeyError:
-            raise SweepError(f"--tolerance {k}: no such metric") from None
-        if role == "descriptive":
-            raise SweepError(f"--tolerance {k}: a descriptive metric is never judged")
-        kind, v = spec
-        out[k] = (str(kind), float(v))
-    return out
 
 
 def parse_shard(text: str) -> tuple[int, int]:
