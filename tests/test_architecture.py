@@ -77,8 +77,8 @@ def test_no_import_cycles_in_the_package():
 # never one above. The longest matching prefix places a module; `toolkit` itself (the version) is below all.
 LAYERS = (
     # geometry.crossing is plane geometry on plain arrays: the scene's validation uses it
-    ("foundation", ("errors", "fileio", "readback", "schema", "machine", "progress", "provenance", "workers", "runfolder", "studyfolder",
-                    "templates",
+    ("foundation", ("errors", "fileio", "readback", "schema", "machine", "progress", "provenance", "workers",
+                    "runfolder", "studyfolder", "templates",
                     "plot", "physics", "stats", "metrics", "engines.codegen", "geometry.crossing")),
     ("scene", ("scene", "scene_values", "particles")),
     ("geometry and packing", ("geometry", "dem", "packing", "budget")),
