@@ -307,7 +307,8 @@ def test_a_frame_that_links_outside_the_run_is_refused(tmp_path, scene):
 
 @pytest.mark.parametrize("which", ["final.csv", "packing file"])
 def test_a_particle_file_that_is_not_text_is_named_not_a_traceback(tmp_path, scene, which):
-    # a final.csv (or a scene's particle file) holding bytes that are not UTF-8 ended in UnicodeDecodeError
+    # a final.csv holding bytes that are not UTF-8 ended in UnicodeDecodeError (its lines were counted as text);
+    # read as a particle file it gets the same named error
     from toolkit import particles, results
 
     out = tmp_path / "run"

@@ -62,8 +62,6 @@ def read_csv(path, label: str | None = None) -> Particles:
     except OSError as exc:
         raise SceneError(label, "packing.file", str(path), f"cannot read it ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
-        raise SceneError(label, "packing.file", str(path), f"not UTF-8 text (byte {exc.start})") from None
-    except UnicodeDecodeError as exc:
         raise SceneError(name, f"byte {exc.start}", _NOVALUE, "not UTF-8 text: a particle file is a UTF-8 CSV") from None
     except csv.Error as exc:  # a field past csv's size limit, a NUL byte
         raise SceneError(name, "", _NOVALUE, f"not a CSV file of particles ({exc})") from None
