@@ -218,8 +218,8 @@ class DeckRestarts(Restarts):
     OUTPUTS = ("post/final.txt", "post/fast.txt")
     # LIGGGHTS' fast grains at a check, followed to name the wall a grain that vanished within the next
     # chunk went through (liggghts/exits.py): the ones of the restart's check, or of an earlier one
-    ARRAYS = ("restart", "fast")
     KEPT = {"fast": "post/fast.txt"}
+    ARRAYS = ("restart", *KEPT)
 
     def kept_as_of(self, member, data, step):
         # a dump custom snapshot: "ITEM: TIMESTEP", its step, "ITEM: NUMBER OF ATOMS", n, 4 lines of box,
