@@ -552,8 +552,16 @@ def run(friction_drop, keep=None):
     while True:
         O.run(P.TOTAL_STEPS - O.iter, True)
         k = STATE.get("restart_at")
-        if STATE["stopped"] or k is None or k != O.iter or O.iter >= P.TOTAL_STEPS:
+        # O.run(n, True) can return before YADE's loop has finished the step it paused in (seen under load:
+        # O.iter one short of the restart's step, and the run taken for ended): wait until it has
+        settled = time.time() + 60.0
+        while (O.running or (k is not None and O.iter < k)) and time.time() < settled:
+            time.sleep(0.001)
+        if STATE["stopped"] or O.iter >= P.TOTAL_STEPS:
             break
+        if k is None or k != O.iter:
+            fail("YADE paused at step %d, neither at a restart (%s) nor at the run's end (%d)"
+                 % (O.iter, k, P.TOTAL_STEPS))
         save_restart(k, keep)
         before = held(keep)
         load_restart(k, keep)
