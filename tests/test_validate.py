@@ -212,14 +212,34 @@ def test_a_bad_aspect_list_is_refused_without_a_traceback(tmp_path, capsys):
     assert exc.value.code == 2 and "not a number" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("study", ["collapse", "effects", "incline"])
-def test_packings_in_rounds_are_refused_by_a_validation_saying_why(tmp_path, capsys, study):
-    # rounds stop when verdicts between groups settle; a validation's fits have none to settle
+@pytest.mark.parametrize("study", ["effects", "incline"])
+def test_packings_in_rounds_are_refused_by_a_study_without_verdicts_saying_why(tmp_path, capsys, study):
+    # rounds stop when verdicts settle; these studies fit laws with intervals and have none to settle
     with pytest.raises(SystemExit) as exc:
         cli_main(["validate", study, "--seeds", "auto:8", "-o", str(tmp_path / "v")])
     err = capsys.readouterr().err
-    assert exc.value.code == 2 and "no verdict between two groups" in err and "--seeds K" in err
+    assert exc.value.code == 2 and "only `validate collapse` has them" in err and "--seeds K" in err
     assert not (tmp_path / "v").exists()
+
+
+def test_the_collapse_study_takes_packings_in_rounds_and_a_tolerance(tmp_path, monkeypatch, capsys):
+    # --seeds auto:MAX is the design of at most MAX per column; --tolerance the law's, a fraction
+    seen = {}
+
+    def fake(out, **kw):
+        seen.update(kw)
+        return {"fits": {}, "report": "r", "wall_seconds": 0.0, "runs": []}
+
+    monkeypatch.setattr(V, "run_collapse", fake)
+    args = ["validate", "collapse", "--quick", "-o", str(tmp_path / "v")]
+    assert cli_main(args + ["--seeds", "auto:8", "--tolerance", "0.1"]) == 0
+    assert seen["seeds"] is None and seen["design"].looks == (3, 5, 8) and seen["tolerance"] == 0.1
+    assert cli_main(args + ["--seeds", "4"]) == 0
+    assert seen["seeds"] == 4 and seen["design"] is None and seen["tolerance"] == 0.2
+    for bad in ("0", "-0.1", "nan", "x"):
+        with pytest.raises(SystemExit):
+            cli_main(args + ["--tolerance", bad])
+        assert "--tolerance" in capsys.readouterr().err
 
 
 def test_a_small_collapse_is_measured_at_its_settled_aspect_ratio(tmp_path):
@@ -291,6 +311,40 @@ def test_the_study_writes_a_report_with_the_fitted_law_against_the_experiments(t
     log = io.StringIO()
     V.run_collapse(out, stream=log, **kw)
     assert log.getvalue().count("kept") == 6
+
+
+@pytest.mark.slow
+def test_columns_run_in_rounds_until_each_agrees_with_the_law_or_differs(tmp_path):
+    """--seeds auto:5 on two small columns: a column settled at the first look runs no more packings,
+    an open one runs the next round; every column's verdict is in validation.json and the report, and a
+    second call runs nothing."""
+    import io
+    import json
+
+    from toolkit.analysis import sequential
+
+    out = tmp_path / "v"
+    kw = dict(aspects=(0.5, 1.0), grains_across=6, resolution=(), jobs=1, design=sequential.design(5))
+    log = io.StringIO()
+    data = V.run_collapse(out, stream=log, **kw)
+    law = data["law"]
+    head = [r for r in law["rows"] if r["family"] == "headline"]
+    assert [r["nominal"] for r in head] == [0.5, 1.0] and law["design"]["looks"] == [3, 5]
+    runs = {p: sum(1 for r in data["runs"] if r["nominal"] == p) for p in (0.5, 1.0)}
+    measured = {p: sum(1 for r in data["runs"] if r["nominal"] == p and r["collapse"]) for p in (0.5, 1.0)}
+    for r in head:
+        # settled at the first look: 3 packings and no more; else the second round's 5 (a run that did not
+        # come to rest is not measured, so a column may judge fewer)
+        settled_first = r["verdict"] != "inconclusive" and law["looks"][0]["open"].count(r["label"]) == 0
+        assert runs[r["nominal"]] == (3 if settled_first else 5)
+        assert r["verdict"] in ("equivalent", "differ", "inconclusive") and r["n"] == measured[r["nominal"]]
+    assert "round 1 of at most 2" in log.getvalue()
+    md = (out / "validation.md").read_text()
+    assert "## Each column against the experiments' law" in md and "O'Brien-Fleming" in md
+    assert json.loads((out / "rounds.json").read_text())["designs"] == [{"looks": [3, 5], "alpha": 0.05}]
+    again = io.StringIO()
+    assert V.run_collapse(out, stream=again, **kw)["law"]["rows"] == law["rows"]
+    assert again.getvalue().count(": ok (kept") == again.getvalue().count(": ok (") == len(data["runs"])
 
 
 def _ladder(values_by_count):

@@ -51,6 +51,8 @@ import numpy as np
 from . import fileio, studyfolder
 from .engines import codegen
 from . import scene as scene_mod
+from .analysis import agreement, sequential
+from .analysis.agreement import CONVERGED, RESOLUTION_KEYS, resolution_check  # noqa: F401 -- validate's names
 from .analysis.fits import law_fits, power_fit, prefactor_fit
 from .analysis.laws import CAVEAT, LAWS, SMALL_A, experiment_runout
 from .errors import RunoutError
@@ -461,12 +463,49 @@ def point_table(points, rows) -> list:
     return table
 
 
+def _law_rounds(points, out, fixed, force, engine, options, jobs, stream, first_seed, looks, levels, tol):
+    """Run the columns in rounds, one per look (a fixed study: one look), each judged against the law
+    (:func:`toolkit.analysis.agreement.judge_columns`; a level of None: too few packings to judge);
+    after a look only the columns still open run on. The resolution points run the first round only:
+    they answer another question (the grain count), not the law's. Returns (rows, each look's rows)."""
+    main = [p for p in points if p.role == "main"]
+    rest = [p for p in points if p.role != "main"]
+    rows, judged, before, still = [], [], 0, [p.label for p in main]
+    for k, (n, level) in enumerate(zip(looks, levels)):
+        run = [p for p in main if p.label in still] + (rest if k == 0 else [])
+        tasks = _tasks(run, out, [first_seed + i for i in range(before, n)], fixed, force, engine=engine,
+                       options=options)
+        if len(looks) > 1:
+            print(f"round {k + 1} of at most {len(looks)}: packings {before + 1}-{n} of {len(still)} open column(s)"
+                  + (f" and {len(rest)} resolution point(s)" if k == 0 and rest else "")
+                  + f" ({len(tasks)} runs; the look at {n} packings tests at {level:.2g})", file=stream, flush=True)
+        rows += execute(tasks, jobs, stream)
+        before = n
+        if level is None:
+            break
+        columns = [(p.label, p.aspect, [r["collapse"] for r in rows if r["point"] == p.label and r.get("collapse")])
+                   for p in main]
+        judged.append(agreement.judge_columns(columns, tol, level))
+        held = agreement.held_rows(judged)
+        for r in held:
+            if r["measure"] == agreement.HEADLINE:
+                print(f"  a = {r['nominal']:g}: " + agreement.words(r), file=stream, flush=True)
+        still = agreement.open_columns(held)
+        if not still:
+            break
+    return rows, judged
+
+
 def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, jobs=None, fixed=None,
                  force: bool = False, aspects=None, resolution=None, grains_across=None, stream=None,
-                 base_roughness=None, engine: str = "ref", options=None) -> dict:
+                 base_roughness=None, engine: str = "ref", options=None, design=None,
+                 tolerance: float = agreement.TOLERANCE) -> dict:
     """The validation study: collapses over a (settled) from about 0.5 to 8, each with ``seeds``
     packings, plus the resolution point(s) with twice the grains across L0, run in ``engine`` (with its
-    run ``options``); writes OUT/validation.md, OUT/validation.json, OUT/runs.csv and
+    run ``options``); each column's runout judged against the experiments' law at ``tolerance``
+    (relative, :mod:`toolkit.analysis.agreement`). With ``design`` (a group-sequential design,
+    ``--seeds auto``) the columns run in its rounds until each agrees or differs, or its last look
+    (``seeds`` is then unused). Writes OUT/validation.md, OUT/validation.json, OUT/runs.csv and
     OUT/figures/*.png. Returns the JSON's dict."""
     stream = sys.stdout if stream is None else stream
     out = Path(out_dir)
@@ -474,15 +513,25 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
                                  also_ours=lambda p: studyfolder.json_says(p / "validation.json", "study", "collapse"))
     t0, load0 = time.perf_counter(), _load()
     spec = STUDIES["collapse"]["quick" if quick else "full"]
-    k = spec[1] if seeds is None else int(seeds)
-    seed_list = [first_seed + i for i in range(k)]
     points = collapse_points(quick, aspects, resolution, grains_across, base_roughness)
     fixed = dict(fixed or {})
-    tasks = _tasks(points, out, seed_list, fixed, force, engine=engine, options=options)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
-    print(f"validate collapse: {len(tasks)} runs ({len(points)} columns x {k} packings) in {engine}, {jobs} processes "
-          f"-> {out}", file=stream, flush=True)
-    rows = execute(tasks, jobs, stream)
+    if design is None:
+        k = spec[1] if seeds is None else int(seeds)
+        looks, levels = (k,), ((sequential.Design((k,)).levels[0],) if k >= 2 else (None,))
+    else:
+        from .rounds import with_history
+
+        design = with_history(out, design)
+        if design.note:
+            print(f"note: {design.note}", file=stream, flush=True)
+        looks, levels = design.looks, tuple(design.levels)
+    print(f"validate collapse: {len(points)} columns x " + (f"{looks[0]} packings" if design is None else
+          f"packings in rounds ({', '.join(map(str, looks))}) until each column's runout agrees with the law or "
+          f"differs from it") + f", in {engine}, {jobs} processes -> {out}", file=stream, flush=True)
+    rows, law_looks = _law_rounds(points, out, fixed, force, engine, options, jobs, stream, first_seed, looks, levels,
+                                  tolerance)
+    seed_list = sorted({r["seed"] for r in rows})
     table = point_table(points, rows)
     a, R = collapse_xy(rows)
     _, H = collapse_xy(rows, key="height")
@@ -496,6 +545,7 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
             "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "laws": list(LAWS), "caveat": CAVEAT, "points": table, "fits": fits,
             **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,
+            "law": agreement.record(law_looks, design, tolerance),
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = collapse_figures(out / "figures", rows, table, fits)
     return write_study(out, "validation", data, figs, "runs.csv", lambda p: write_runs_csv(p, rows), collapse_markdown)
@@ -540,53 +590,6 @@ def write_runs_csv(path, rows):
         w.writerow([r["point"], r["variant"], r["seed"], r["status"], r.get("stop"), r.get("wall_seconds"),
                     *[("" if c.get(k) is None else repr(float(c[k]))) for k in keys], r["run_dir"]])
     fileio.atomic_write_text(path, buf.getvalue())
-
-
-# a measure has converged where doubling the grains across changes it by less than this fraction of
-# its value (judged by two one-sided tests on the runs, as the comparisons judge equivalence)
-CONVERGED = 0.05
-RESOLUTION_KEYS = ("runout", "runout_q95", "runout_q99", "height")
-
-
-def resolution_check(table, rows=()) -> list:
-    """Successive grain counts at each nominal a (its main point and its resolution points, coarse to
-    fine), one row per step: the means of each measure at both counts and, from the runs (``rows``),
-    ``steps[measure]``: the change fine - coarse with its Welch 95 % interval and a verdict at
-    +-CONVERGED of the coarse mean -- ``equivalent`` (converged: two one-sided tests), ``differ`` (the
-    interval excludes 0 and the change exceeds the tolerance) or ``inconclusive``. Each measure and
-    step is judged alone (no multiplicity adjustment: a description of the convergence, not a test
-    family)."""
-    out = []
-    for nominal in sorted({e["nominal"] for e in table if e["role"] == "resolution"}):
-        ladder = sorted((e for e in table if e["nominal"] == nominal and e["role"] in ("main", "resolution")
-                         and e["grains_across"]["mean"] is not None), key=lambda e: e["grains_across"]["mean"])
-        for m, e in zip(ladder, ladder[1:]):
-            row = {"nominal": nominal, "coarse": m["label"], "fine": e["label"],
-                   "grains_across": [m["grains_across"]["mean"], e["grains_across"]["mean"]]}
-            for key in (*RESOLUTION_KEYS, "aspect"):
-                row[key] = [m[key]["mean"], e[key]["mean"]]
-            row["steps"] = {key: _resolution_step(rows, m["label"], e["label"], key) for key in RESOLUTION_KEYS}
-            out.append(row)
-    return out
-
-
-def _resolution_step(rows, coarse: str, fine: str, key: str) -> dict:
-    from . import stats as S
-
-    def of(label):
-        return np.asarray([r["collapse"][key] for r in rows if r["point"] == label and r.get("collapse")
-                           and r["collapse"].get(key) is not None], float)
-
-    xs, ys = of(coarse), of(fine)
-    if len(xs) < 2 or len(ys) < 2:
-        return {"verdict": "inconclusive", "n": [len(xs), len(ys)], "note": "fewer than 2 runs at a count"}
-    d = S.difference(xs, ys)
-    tol = CONVERGED * abs(float(xs.mean()))
-    t = S.tost(d["estimate"], d["se"], d["df"], tol)
-    verdict = str(S.verdict(d["p"], d["estimate"], tol, t["p"]))
-    return {"verdict": verdict, "n": [len(xs), len(ys)], "estimate": float(d["estimate"]), "low": float(d["low"]),
-            "high": float(d["high"]), "p": float(d["p"]), "tolerance": tol, "tolerance_fraction": CONVERGED,
-            "p_tost": float(t["p"])}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -75,22 +75,38 @@ def _one_engine(text: str) -> str:
 
 
 def _fixed_seeds(text: str) -> int:
-    """A number of packings; ``auto`` is refused by why: a validation fits laws to its runs and sets them
-    beside the published ones, so it has no verdict between groups for rounds to settle."""
+    """A number of packings; ``auto`` is refused by why: only the collapse study has verdicts (each
+    column's runout against the published law) for packings in rounds to settle."""
     if text.strip().partition(":")[0] == "auto":
         raise argparse.ArgumentTypeError(
-            "auto: a validation fits laws to its runs and sets them beside the published laws, with 95 % "
-            "intervals; it has no verdict between two groups for packings in rounds to settle. Give --seeds K "
-            "(more packings narrow the intervals); `runout run --seeds auto` and `runout sweep --seeds auto` "
-            "run rounds until their verdicts settle")
+            "auto: packings in rounds settle verdicts, and of the validations only `validate collapse` has them "
+            "(each column's runout against the published law); this study fits laws with 95 % intervals, so "
+            "give --seeds K (more packings narrow the intervals)")
     return common.seeds(text)
 
 
-def _study_options(q, quick: str, per: str, on: str):
+def _tolerance(text: str) -> float:
+    """A relative tolerance for the law: a fraction, e.g. 0.2 for +-20 %."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{common.shown(text)!r} is not a number (a fraction, e.g. 0.2)") from None
+    if not math.isfinite(v) or not 0 < v < 10:
+        raise argparse.ArgumentTypeError(f"{common.shown(text)}: a fraction of the law, above 0 and below 10")
+    return v
+
+
+def _study_options(q, quick: str, per: str, on: str, rounds: bool = False):
     """The options every study takes: ``quick`` says what --quick cuts, ``per`` what a packing count is per
-    (a column, an angle), ``on`` what --set changes."""
+    (a column, an angle), ``on`` what --set changes; ``rounds``: --seeds takes auto[:MAX]."""
     q.add_argument("--quick", action="store_true", help=quick)
-    q.add_argument("--seeds", type=_fixed_seeds, default=None, metavar="K", help=f"packings per {per}")
+    if rounds:
+        q.add_argument("--seeds", type=common.seeds_or_auto, default=None, metavar="K|auto[:MAX]",
+                       help=f"packings per {per}; or auto: packings in rounds (3, 5, 8, 12) until each column's "
+                            "runout agrees with the experiments' law or differs from it (group-sequential, "
+                            "O'Brien-Fleming-type alpha spending), at most MAX per column (default 12)")
+    else:
+        q.add_argument("--seeds", type=_fixed_seeds, default=None, metavar="K", help=f"packings per {per}")
     q.add_argument("--seed", type=common.seed, default=1, help="the first packing seed (default 1)")
     q.add_argument("--jobs", "-j", type=common.processes, default=None, metavar="J",
                    help="worker processes (default: the number of CPUs)")
@@ -124,8 +140,12 @@ def add(sub):
                         "across L0 and polydispersity each do to the prefactor and the exponent: OUT/effects.md, "
                         "effects.json, figures/")):
         q = vs.add_parser(name, help=what, description=what)
-        _study_options(q, "fewer columns and packings (minutes on 2 cores)", "column", "column")
+        _study_options(q, "fewer columns and packings (minutes on 2 cores)", "column", "column",
+                       rounds=name == "collapse")
         if name == "collapse":
+            q.add_argument("--tolerance", type=_tolerance, default=None, metavar="REL",
+                           help="how close to the experiments' law a column's mean runout must be to agree with it, "
+                                "a fraction of the law (default 0.2: the law's own step at its crossover)")
             q.add_argument("--aspects", type=_aspects, default=None, metavar="A1,A2,...",
                            help="nominal aspect ratios instead of the study's (settled they are ~0.82 of it)")
             res = q.add_mutually_exclusive_group()
@@ -185,7 +205,10 @@ def main(args):
     fixed = _fixed(args.set)
     if args.study == "collapse":
         engine, options = _engine_and_options(args)
-        data = validate.run_collapse(args.out, quick=args.quick, seeds=args.seeds, first_seed=args.seed,
+        seeds, design = _collapse_seeds(args)
+        data = validate.run_collapse(args.out, quick=args.quick, seeds=seeds, first_seed=args.seed, design=design,
+                                     tolerance=args.tolerance if args.tolerance is not None else
+                                     validate.agreement.TOLERANCE,
                                      jobs=args.jobs, fixed=fixed, force=args.force, aspects=args.aspects,
                                      resolution=_resolution(args),
                                      grains_across=args.grains_across, base_roughness=args.rough_base,
@@ -198,6 +221,8 @@ def main(args):
             from ..analysis.fits import MIN_SPAN
 
             print(f"no runout law fitted: it needs three measured columns whose settled a span at least {MIN_SPAN:g}x")
+        for line in validate.agreement.summary_lines(data["law"]) if data.get("law") else []:
+            print(line)
         for r in data.get("resolution") or []:
             words = ", ".join(f"{k} {s['verdict']}" for k, s in (r.get("steps") or {}).items())
             print(f"a = {r['nominal']:g}, {r['grains_across'][0]:.3g} -> {r['grains_across'][1]:.3g} across: {words} "
@@ -210,6 +235,15 @@ def main(args):
     if bad:
         print(f"{len(bad)} of {len(data['runs'])} runs could not be measured (see the report)")
     return 0 if not bad else 3
+
+
+def _collapse_seeds(args):
+    """(packings per column, None) for --seeds K, or (None, its design) for --seeds auto[:MAX]."""
+    if not isinstance(args.seeds, tuple):
+        return args.seeds, None
+    from ..analysis import sequential
+
+    return None, sequential.design(args.seeds[1])
 
 
 def _resolution(args):

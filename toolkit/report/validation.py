@@ -239,6 +239,7 @@ def collapse_markdown(data) -> str:
     bad = [f"- {e['label']}: {m}" for e in points for m in e["not_measured"]]
     if bad:
         page += ["Runs not measured (not ok or not at rest):", *bad, ""]
+    page += _law_lines(data.get("law"))
     page += ["## Fitted laws (95 % confidence intervals, scipy.stats)", "",
              "| measure | fit | over | runs | exponent | prefactor | experiments |", "|---|---|---|---|---|---|---|"]
     rows_ = (("all", "power law, every a", "1 to 2/3 (piecewise); Balmforth & Kerswell 0.9 wide, 0.65 narrow",
@@ -278,6 +279,43 @@ def collapse_markdown(data) -> str:
     page += ["Every run: runs.csv (and validation.json); each run's folder under runs/ is kept, so a second call "
           "reuses it.", ""]
     return "\n".join(page)
+
+
+def _law_lines(law) -> list:
+    """The section that judges each column against the law (toolkit.analysis.agreement)."""
+    if not law:
+        return []
+    from ..analysis import agreement
+
+    tol = 100 * law["tolerance"]
+    page = ["## Each column against the experiments' law", ""]
+    if not law["looks"]:
+        return page + ["Not judged: one packing per column has no scatter to judge by (--seeds 2 or more, or "
+                       "--seeds auto).", ""]
+    d = law.get("design")
+    page += [f"Each packing's measure over what the law gives at its own settled a, minus 1: the relative misfit. "
+             f"A column **agrees** with the law where the mean misfit's interval lies within ±{tol:g} % (two one-sided "
+             "tests), **differs** where the mean misfit is beyond it and Holm's test over the columns rejects a zero "
+             "misfit, and is **inconclusive** otherwise. The tolerance: the law steps by 20 % at its own crossover "
+             "(1.2 a = 2.76 against 1.9 a^(2/3) = 3.32 at a = 2.3); `--tolerance` sets another.",
+             "",
+             ("Packings in rounds: " + d["summary"] + ". Only the columns still open ran the next round; the "
+              "resolution points ran the first." + (f" {d['note']}." if d.get("note") else "")) if d else
+             f"One look at {law['looks'][0]['packings']} packings per column, at alpha {law['looks'][0]['level']:.2g}.",
+             "", "| a nominal | a settled | family | measure | packings | mean misfit | interval | level | verdict | "
+             "reached at |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in law["rows"]:
+        iv = (f"[{100 * r['low']:+.1f}, {100 * r['high']:+.1f}] %" if r["low"] is not None else "—")
+        page.append(f"| {r['nominal']:g} | {_fmt(r['aspect'])} | {r['family']} | {r['measure']} | {r['n']} | "
+                    + (f"{100 * r['estimate']:+.1f} %" if r["estimate"] is not None else "—")
+                    + f" | {iv} | {r['level']:.2g} | {agreement.WORDS[r['verdict']]} | "
+                    + (f"{r['at']} packings" if r["at"] else "—") + " |")
+    page += ["", "The interval is the 1 − 2·level one the two one-sided tests read, at the look that reached the "
+             "verdict (the last look for an open one). The headline is the runout as the papers define it; the "
+             "secondary family (the mass fronts, the height) is judged beside it with its own Holm count and never "
+             "holds a round open.", ""]
+    page += [f"- {line}" for line in agreement.summary_lines(law)[-1:]] + [""]
+    return page
 
 
 def _convergence_lines(steps) -> list:
