@@ -341,10 +341,15 @@ def test_columns_run_in_rounds_until_each_agrees_with_the_law_or_differs(tmp_pat
     assert "round 1 of at most 2" in log.getvalue()
     md = (out / "validation.md").read_text()
     assert "## Each column against the experiments' law" in md and "O'Brien-Fleming" in md
-    assert json.loads((out / "rounds.json").read_text())["designs"] == [{"looks": [3, 5], "alpha": 0.05}]
+    assert json.loads((out / "rounds.json").read_text())["designs"] == [
+        {"looks": [3, 5], "alpha": 0.05, "tolerance": 0.2, "first_seed": 1}]
     again = io.StringIO()
     assert V.run_collapse(out, stream=again, **kw)["law"]["rows"] == law["rows"]
     assert again.getvalue().count(": ok (kept") == again.getvalue().count(": ok (") == len(data["runs"])
+    # the same runs judged again at another tolerance, or as a fixed study: each is a look, and said so
+    for other in (dict(kw, tolerance=0.1), dict(kw, design=None, seeds=3)):
+        note = V.run_collapse(out, stream=io.StringIO(), **other)["law"]["note"]
+        assert "judged before under another design" in note and "looks 3, 5 at 0.05, tolerance 0.2" in note
 
 
 def _ladder(values_by_count):

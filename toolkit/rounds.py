@@ -35,7 +35,8 @@ def _record_shape():
     """rounds.json's declared shape (toolkit.schema): the designs a folder was judged under."""
     from .schema import INT, NUMBER, OneOf
 
-    return {"format": OneOf(RECORD_FORMAT), "designs": [{"looks": [INT], "alpha": NUMBER}]}
+    return {"format": OneOf(RECORD_FORMAT),
+            "designs": [{"looks": [INT], "alpha": NUMBER, "tolerance?": NUMBER, "first_seed?": INT}]}
 
 
 def earlier_designs(out: Path) -> list:
@@ -57,21 +58,27 @@ def earlier_designs(out: Path) -> list:
     why = problem(data, _record_shape())
     if why:
         raise RunoutError(f"{path}: not runout's record of a study in rounds ({why}); move it away")
-    return [{"looks": d["looks"], "alpha": float(d["alpha"])} for d in data["designs"] if d["looks"]]
+    return [{"looks": d["looks"], "alpha": float(d["alpha"]),
+             **{k: d[k] for k in ("tolerance", "first_seed") if k in d}} for d in data["designs"] if d["looks"]]
 
 
-def with_history(out: Path, design):
+def with_history(out: Path, design, tolerance: float | None = None, first_seed: int | None = None):
     """The design, with a note when OUT was judged under another one before (its maximum raised after a
-    look was seen, say); OUT/rounds.json updated to list it."""
+    look was seen, say, or, where given, another tolerance or first packing); OUT/rounds.json updated to
+    list it."""
     from dataclasses import replace
 
     from . import fileio
 
     before = earlier_designs(out)
     now = {"looks": [int(n) for n in design.looks], "alpha": float(design.alpha)}
+    now.update({k: v for k, v in (("tolerance", None if tolerance is None else float(tolerance)),
+                                  ("first_seed", first_seed)) if v is not None})
     other = [d for d in before if d != now]
     if other:
-        words = "; ".join(f"looks {', '.join(map(str, d['looks']))} at {d['alpha']:g}" for d in other)
+        words = "; ".join(f"looks {', '.join(map(str, d['looks']))} at {d['alpha']:g}"
+                          + (f", tolerance {d['tolerance']:g}" if "tolerance" in d else "")
+                          + (f", from packing {d['first_seed']}" if "first_seed" in d else "") for d in other)
         design = replace(design, note=(
             f"This folder was judged before under another design ({words}). A design changed after its looks were "
             "seen (a maximum raised because a verdict stayed open) no longer holds its error rates at the alpha "

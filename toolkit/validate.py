@@ -483,9 +483,9 @@ def _law_rounds(points, out, fixed, force, engine, options, jobs, stream, first_
         before = n
         if level is None:
             break
-        columns = [(p.label, p.aspect, [r["collapse"] for r in rows if r["point"] == p.label and r.get("collapse")])
-                   for p in main]
-        judged.append(agreement.judge_columns(columns, tol, level))
+        columns = [(p.label, p.aspect, [r["collapse"] for r in rows if r["point"] == p.label and r.get("collapse")],
+                    sum(1 for r in rows if r["point"] == p.label)) for p in main]
+        judged.append(agreement.judge_columns(columns, tol, level, n))
         held = agreement.held_rows(judged)
         for r in held:
             if r["measure"] == agreement.HEADLINE:
@@ -516,16 +516,16 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
     points = collapse_points(quick, aspects, resolution, grains_across, base_roughness)
     fixed = dict(fixed or {})
     jobs = max(1, int(jobs or os.cpu_count() or 1))
-    if design is None:
-        k = spec[1] if seeds is None else int(seeds)
-        looks, levels = (k,), ((sequential.Design((k,)).levels[0],) if k >= 2 else (None,))
-    else:
+    k = spec[1] if seeds is None else int(seeds)
+    judged = design if design is not None else (sequential.Design((k,)) if k >= 2 else None)
+    if judged is not None:
         from .rounds import with_history
 
-        design = with_history(out, design)
-        if design.note:
-            print(f"note: {design.note}", file=stream, flush=True)
-        looks, levels = design.looks, tuple(design.levels)
+        # every judgement of this folder's runs is recorded: a fixed study rerun at more packings is a look too
+        judged = with_history(out, judged, tolerance, first_seed)
+        if judged.note:
+            print(f"note: {judged.note}", file=stream, flush=True)
+    looks, levels = (judged.looks, tuple(judged.levels)) if judged is not None else ((k,), (None,))
     print(f"validate collapse: {len(points)} columns x " + (f"{looks[0]} packings" if design is None else
           f"packings in rounds ({', '.join(map(str, looks))}) until each column's runout agrees with the law or "
           f"differs from it") + f", in {engine}, {jobs} processes -> {out}", file=stream, flush=True)
@@ -545,7 +545,7 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
             "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "laws": list(LAWS), "caveat": CAVEAT, "points": table, "fits": fits,
             **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,
-            "law": agreement.record(law_looks, design, tolerance),
+            "law": agreement.record(law_looks, design and judged, tolerance, judged.note if judged else ""),
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = collapse_figures(out / "figures", rows, table, fits)
     return write_study(out, "validation", data, figs, "runs.csv", lambda p: write_runs_csv(p, rows), collapse_markdown)

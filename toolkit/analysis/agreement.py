@@ -4,24 +4,28 @@ themselves at twice the grains across L0 (the resolution check).
 **Against the law.** A column's packings each give a measure (the runout (L_inf - L0)/L0 as the papers
 define it) at their own settled aspect ratio a; the law gives what the experiments would at that a.
 The column's question is whether the model's mean relative misfit, measure / law - 1, lies within a
-tolerance of zero (``agrees``: two one-sided tests), beyond it (``differs``: Holm's step-down over the
-study's columns, and the mean misfit beyond the tolerance) or neither yet (``inconclusive``). The law
+tolerance of zero (``agrees``: two one-sided tests), beyond it (``differs``: the test that the misfit
+lies beyond the tolerance, Holm's step-down over the study's columns) or neither yet
+(``inconclusive``). The law
 is a fixed curve, not a second sample: the test is the one-sample t of the misfits (the paired t
 against zeros), so its standard error is the packings' scatter alone.
 
-The tolerance defaults to :data:`TOLERANCE`, 20 %: the published law steps by that much at its own
-crossover (at a = 2.3, 1.2 a = 2.76 against 1.9 a^(2/3) = 3.32), and its prefactors are read 1.8 or
-1.9 from the same experiments, so a model within 20 % of the curve is as close to it as the curve is
-to itself. A user who needs another gives ``--tolerance``.
+The tolerance defaults to :data:`TOLERANCE`, 20 %: the size of the step the published law takes at its
+own crossover (at a = 2.3, 1.2 a = 2.76 and 1.9 a^(2/3) = 3.31, +20 % from the linear branch), so in
+the crossover band (a from 1.8 to 2.8, where the papers place it) the law itself is known no better
+than that; a column whose settled a lies there says so. It is a choice, not a measured scatter of the
+experiments (their prefactors, 1.8 or 1.9 at large a, differ by 5 %): a user who needs another gives
+``--tolerance``.
 
 **In rounds** (``runout validate collapse --seeds auto[:MAX]``): the columns run the packings of a
 group-sequential design's looks (:mod:`toolkit.analysis.sequential`: 3, 5, 8, 12 ...), each look
 judges at the alpha it newly spends, a verdict once reached stands, and only the columns still open
 run the next round's packings. Holm's family at a look is every column, each with the packings it
-has (a settled column's p from the packings that settled it): a fixed family of valid p-values, so
-each look's chance of a false call is at most its level and, by the union bound, the study's at most
-alpha. :func:`run_looks` is that loop on simulated misfits, the one tests/test_agreement.py measures
-the error rates of; toolkit.validate judges real runs by the same :func:`judge` (through
+has (a settled column's p from the packings that settled it), so each look's chance of a false call
+is about its level at most and, by the union bound, the study's about alpha at most (a settled
+column's p is conditional on its having settled; the simulations measure the rates that result).
+:func:`run_looks` is that loop on simulated misfits, the one tests/test_agreement.py measures the
+error rates of; toolkit.validate judges real runs by the same :func:`judge` (through
 :func:`judge_columns`, a family each) and holds them by the same rule (:func:`held_rows`).
 """
 from __future__ import annotations
@@ -29,9 +33,10 @@ from __future__ import annotations
 import numpy as np
 
 from .. import stats as S
-from .laws import experiment_height, experiment_runout
+from .laws import LARGE_A, experiment_height, experiment_runout
 
 TOLERANCE = 0.20      # relative: the law's own step at its crossover (see the module's docstring)
+CROSSOVER = (1.8, LARGE_A)   # the a over which the papers quote the crossover between the law's branches
 HEADLINE = "runout"   # the measure whose verdicts decide the rounds: the papers' own definition
 # measure -> (the law it is judged against, what the law is): the headline first; the others are the
 # secondary family, judged at each look beside it but never holding a round open
@@ -67,9 +72,19 @@ def judge(samples, tol: float, level: float) -> dict:
     shape (..., n_c) (the leading axes: independent studies, for simulations); ``tol`` relative (> 0),
     ``level`` the look's alpha. Returns arrays of shape (..., columns): ``verdict`` (equivalent, differ,
     inconclusive), ``estimate`` (the mean misfit), ``low``/``high`` (its 1 - 2 level interval, the one
-    the two one-sided tests read), ``p`` (of a zero misfit), ``p_holm``, ``p_tost`` and ``n``. A column
-    of fewer than two packings has no scatter to judge by: inconclusive, and out of Holm's count."""
-    cols = {k: [] for k in ("estimate", "se", "df", "p", "n")}
+    the two one-sided tests read), ``p_beyond`` (of a misfit within the tolerance), ``p_holm`` (it
+    adjusted over the family), ``p_tost`` and ``n``.
+
+    Both calls hold their error at ``level`` whatever the true misfit: ``equivalent`` by the two
+    one-sided tests (a misfit at or beyond the tolerance is called so at most ``level`` of the time);
+    ``differ`` where Holm rejects "the misfit lies within +-tol" (the test of a minimum effect: its
+    p-value is the chance, at a true misfit of exactly +-tol, of a mean misfit as far out as the one
+    seen), so a model inside the tolerance is called differing at most ``level`` of the time, not
+    only one exactly on the law. A column of fewer than two packings, or of no scatter at all, has no
+    standard error to judge by: inconclusive, and out of Holm's count."""
+    from scipy import stats as st
+
+    cols = {k: [] for k in ("estimate", "se", "df", "n")}
     for x in samples:
         x = np.asarray(x, float)
         k, shape = x.shape[-1], x.shape[:-1]
@@ -77,19 +92,25 @@ def judge(samples, tol: float, level: float) -> dict:
             d = S.difference(np.zeros_like(x), x, paired=True)
         else:
             nan = np.full(shape, np.nan)
-            d = {"estimate": x[..., 0] if k else nan, "se": nan, "df": nan, "p": nan}
-        for key in ("estimate", "se", "df", "p"):
+            d = {"estimate": x[..., 0] if k else nan, "se": nan, "df": nan}
+        for key in ("estimate", "se", "df"):
             cols[key].append(np.broadcast_to(d[key], shape))
         cols["n"].append(np.full(shape, k))
-    est, se, df, p, n = (np.stack(cols[k], axis=-1) for k in ("estimate", "se", "df", "p", "n"))
-    ok = n >= 2
-    p_holm = S.holm(p)                       # NaN (too few packings) is not counted
-    tost = S.tost(np.where(ok, est, 0.0), np.where(ok, se, 1.0), np.where(ok, df, 1.0), tol, alpha=level)
+    est, se, df, n = (np.stack(cols[k], axis=-1) for k in ("estimate", "se", "df", "n"))
+    ok = (n >= 2) & np.isfinite(se) & (se > 0)
+    e, s, f = np.where(ok, est, 0.0), np.where(ok, se, 1.0), np.where(ok, df, 1.0)
+    m = np.abs(e)
+    # at a true misfit of +tol (the null's worst case: P(|mean| >= m) grows with |true misfit|)
+    p_beyond = np.where(ok, st.t.sf((m - tol) / s, f) + st.t.cdf((-m - tol) / s, f), np.nan)
+    p_holm = S.holm(p_beyond)                       # NaN (nothing to judge by) is not counted
+    tost = S.tost(e, s, f, tol, alpha=level)
     p_tost = np.where(ok, tost["p"], np.nan)
-    verdict = S.verdict(np.where(ok, p_holm, 1.0), np.where(ok, est, 0.0), tol, np.where(ok, p_tost, 1.0),
-                        alpha=level)
+    differ = ok & (np.where(ok, p_holm, 1.0) < level)
+    equivalent = ok & ~differ & (np.where(ok, p_tost, 1.0) < level)
+    verdict = np.where(differ, "differ", np.where(equivalent, "equivalent", "inconclusive"))
     return {"verdict": verdict, "estimate": est, "low": np.where(ok, tost["low"], np.nan),
-            "high": np.where(ok, tost["high"], np.nan), "p": p, "p_holm": p_holm, "p_tost": p_tost, "n": n}
+            "high": np.where(ok, tost["high"], np.nan), "p_beyond": p_beyond, "p_holm": p_holm, "p_tost": p_tost,
+            "n": n}
 
 
 def hold(held, now):
@@ -191,25 +212,34 @@ def _resolution_step(rows, coarse: str, fine: str, key: str) -> dict:
             "p_tost": float(t["p"])}
 
 
-def judge_columns(columns, tol: float, level: float) -> list:
-    """One look of a validation: ``columns`` as (label, nominal a, [each measured run's collapse
-    measures]); every measure of :data:`FAMILIES` judged on every column (:func:`judge`), Holm within
-    each family (the secondary measures never dilute the headline). One row per column and measure:
-    ``label``, ``nominal``, ``measure``, ``family``, ``aspect`` (the settled a, mean), ``n``,
-    ``estimate`` (mean misfit, relative), ``low``/``high``, ``p``, ``p_holm``, ``p_tost``, ``verdict``,
-    ``level``, ``tolerance``."""
+def judge_columns(columns, tol: float, level: float, look: int) -> list:
+    """The look at ``look`` packings per column of a validation: ``columns`` as (label, nominal a, [each
+    measured run's collapse measures], the column's runs, measured or not); every measure of
+    :data:`FAMILIES` judged on every column (:func:`judge`), Holm within each family (the secondary
+    measures never dilute the headline). One row per column and measure: ``label``, ``nominal``,
+    ``measure``, ``family``, ``aspect`` (the settled a, mean), ``band`` (that a inside the law's
+    crossover band), ``n`` (measured packings), ``unmeasured`` (runs not measured: not ok or not at
+    rest), ``estimate`` (mean misfit, relative), ``low``/``high``, ``p_beyond``, ``p_holm``, ``p_tost``,
+    ``verdict``, ``level``, ``tolerance``, ``look``.
+
+    A column with a run that could not be measured is held open whatever its other runs say: the run
+    left out may be the one that ran farthest (still moving at run.duration), so a verdict on the
+    others could lean."""
     out = []
     for family, keys in FAMILIES.items():
         pairs = [(c, k) for k in keys for c in columns]
         got = judge([misfits(c[2], k) for c, k in pairs], tol, level)
-        for i, ((label, nominal, ms), key) in enumerate(pairs):
+        for i, ((label, nominal, ms, runs), key) in enumerate(pairs):
             a = [m["aspect"] for m in ms if m.get("aspect") is not None]
-            row = {"label": label, "nominal": nominal, "measure": key, "family": family,
-                   "aspect": float(np.mean(a)) if a else None, "level": float(level), "tolerance": float(tol)}
-            for name in ("estimate", "low", "high", "p", "p_holm", "p_tost"):
+            mean_a = float(np.mean(a)) if a else None
+            row = {"label": label, "nominal": nominal, "measure": key, "family": family, "aspect": mean_a,
+                   "band": mean_a is not None and CROSSOVER[0] <= mean_a <= CROSSOVER[1],
+                   "level": float(level), "tolerance": float(tol), "look": int(look)}
+            for name in ("estimate", "low", "high", "p_beyond", "p_holm", "p_tost"):
                 v = float(got[name][i])
                 row[name] = v if np.isfinite(v) else None
-            row["n"], row["verdict"] = int(got["n"][i]), str(got["verdict"][i])
+            row["n"], row["unmeasured"] = int(got["n"][i]), max(0, int(runs) - len(ms))
+            row["verdict"] = "inconclusive" if row["unmeasured"] else str(got["verdict"][i])
             out.append(row)
     return out
 
@@ -217,15 +247,15 @@ def judge_columns(columns, tol: float, level: float) -> list:
 def held_rows(looks) -> list:
     """The study's verdict per column and measure after its looks (``looks``: each look's
     :func:`judge_columns` rows, in order): the first verdict reached stands, with the statistics of the
-    look that reached it (``at``: its packings); a row no look settled is ``inconclusive`` with the last
-    look's statistics (``at`` 0)."""
+    look that reached it (``at``: that look's packings per column); a row no look settled is
+    ``inconclusive`` with the last look's statistics (``at`` 0)."""
     final = {}
     for rows in looks:
         for r in rows:
             key = (r["label"], r["measure"])
             if key in final and final[key]["verdict"] != "inconclusive":
                 continue
-            final[key] = dict(r, at=r["n"] if r["verdict"] != "inconclusive" else 0)
+            final[key] = dict(r, at=r["look"] if r["verdict"] != "inconclusive" else 0)
     return list(final.values())
 
 
@@ -235,9 +265,13 @@ def open_columns(rows) -> list:
 
 
 def why_open(r) -> str:
-    """Where an open row's interval lies against the tolerance, in a few words."""
+    """Why a row is open, in a few words: runs not measured, or where its interval lies against the
+    tolerance."""
+    if r.get("unmeasured"):
+        return (f"{r['unmeasured']} of its runs not measured (not ok, or not at rest): held open, as the runs "
+                "left out may be the farthest")
     if r["low"] is None:
-        return f"fewer than 2 measured packings ({r['n']})"
+        return f"no scatter to judge by ({r['n']} measured packings)"
     lo, hi, tol = 100 * r["low"], 100 * r["high"], 100 * r["tolerance"]
     where = f"its {100 * (1 - 2 * r['level']):.4g} % interval [{lo:+.3g}, {hi:+.3g}] %"
     if -tol < lo and hi < tol:
@@ -249,22 +283,26 @@ def why_open(r) -> str:
 
 def words(r) -> str:
     """A column's verdict against the law, in a line's words."""
+    band = (f"; its settled a lies in the law's crossover band {CROSSOVER[0]:g}-{CROSSOVER[1]:g}, where the law's "
+            "two branches differ by up to 20 %") if r.get("band") else ""
     if r["verdict"] == "inconclusive":
-        return f"open after {r['n']} packings: {why_open(r)}"
+        return f"open after {r['look']} packings: {why_open(r)}{band}"
     return (f"{WORDS[r['verdict']]} (mean misfit {100 * r['estimate']:+.0f} % of the law, interval "
             f"[{100 * r['low']:+.0f}, {100 * r['high']:+.0f}] %, tolerance +-{100 * r['tolerance']:g} %) "
-            f"at {r['at']} packings")
+            f"at {r['at']} packings{band}")
 
 
-def record(judged, design, tol) -> dict:
+def record(judged, design, tol, note: str = "") -> dict:
     """validation.json's ``law``: each column's verdict per measure (the runout the headline, the others
-    secondary) after the looks, the design and the looks' open columns."""
+    secondary) after the looks, the design of a study in rounds (None: one fixed look), the looks'
+    open columns and ``note`` (what a report must say of the folder's earlier judgements)."""
     held = held_rows(judged)
-    return {"headline": HEADLINE, "tolerance": float(tol), "measures": {k: w for k, (_, w) in MEASURES.items()},
+    return {"headline": HEADLINE, "tolerance": float(tol), "note": note,
+            "measures": {k: w for k, (_, w) in MEASURES.items()},
             "design": design.as_dict() if design is not None else None,
-            "looks": [{"packings": max(r["n"] for r in rows), "level": rows[0]["level"],
+            "looks": [{"packings": rows[0]["look"], "level": rows[0]["level"],
                        "open": open_columns(held_rows(judged[:i + 1]))}
-                      for i, rows in enumerate(judged)],
+                      for i, rows in enumerate(judged) if rows],
             "rows": held, "settled": bool(judged) and not open_columns(held)}
 
 
@@ -282,10 +320,8 @@ def summary_lines(law) -> list:
     d = law.get("design")
     if not still:
         out.append(f"against the law (+-{100 * law['tolerance']:g} %): every column settled by {n} packings")
-    elif d and n < d["max"]:
-        out.append(f"against the law: {len(still)} column(s) open, the study stopped before its look at "
-                   f"{next(k for k in d['looks'] if k > n)} packings")
     else:
         out.append(f"against the law: {len(still)} column(s) open after {n} packings"
-                   + (" (the design's last look)" if d else "; --seeds auto runs packings in rounds until they settle"))
+                   + (" (the design's last look)" if d and n >= d["max"] else
+                      "" if d else "; --seeds auto runs packings in rounds until they settle"))
     return out

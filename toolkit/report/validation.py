@@ -202,7 +202,9 @@ def collapse_markdown(data) -> str:
     if data.get("command"):
         page += [f"`{data['command']}`", ""]
     la, le = data.get("load_average_start"), data.get("load_average_end")
-    page += [f"- {'quick study' if data['quick'] else 'full study'}: {len(points)} columns x {len(data['seeds'])} "
+    rounds = bool((data.get("law") or {}).get("design"))
+    page += [f"- {'quick study' if data['quick'] else 'full study'}: {len(points)} columns x "
+          + ("packings in rounds, " if rounds else "") + f"{'up to ' if rounds else ''}{len(data['seeds'])} "
           f"packings (seeds {', '.join(map(str, data['seeds']))}), {_engine_words(data)}, {data['jobs']} processes on "
           f"{data['cpu_count']} CPUs; wall time {data['wall_seconds']:.0f} s; load average "
           + (f"{la[0]:.2f} at the start, {le[0]:.2f} at the end" if la and le else "unknown"),
@@ -293,27 +295,36 @@ def _law_lines(law) -> list:
         return page + ["Not judged: one packing per column has no scatter to judge by (--seeds 2 or more, or "
                        "--seeds auto).", ""]
     d = law.get("design")
+    why = (" The tolerance: the law steps by 20 % at its own crossover (1.2 a = 2.76 against 1.9 a^(2/3) = 3.31 "
+           "at a = 2.3), so in the crossover band the law is known no better; `--tolerance` sets another."
+           if law["tolerance"] == agreement.TOLERANCE else " The tolerance was set by `--tolerance`.")
     page += [f"Each packing's measure over what the law gives at its own settled a, minus 1: the relative misfit. "
              f"A column **agrees** with the law where the mean misfit's interval lies within ±{tol:g} % (two one-sided "
-             "tests), **differs** where the mean misfit is beyond it and Holm's test over the columns rejects a zero "
-             "misfit, and is **inconclusive** otherwise. The tolerance: the law steps by 20 % at its own crossover "
-             "(1.2 a = 2.76 against 1.9 a^(2/3) = 3.32 at a = 2.3); `--tolerance` sets another.",
+             f"tests), **differs** where the test that the misfit lies beyond ±{tol:g} % passes after Holm's "
+             "adjustment over the columns, and is **inconclusive** otherwise, or where a run of the column could "
+             "not be measured (the run left out may be the farthest)." + why,
              "",
              ("Packings in rounds: " + d["summary"] + ". Only the columns still open ran the next round; the "
-              "resolution points ran the first." + (f" {d['note']}." if d.get("note") else "")) if d else
+              "resolution points ran the first.") if d else
              f"One look at {law['looks'][0]['packings']} packings per column, at alpha {law['looks'][0]['level']:.2g}.",
+             *([f"Note: {law['note']}."] if law.get("note") else []),
              "", "| a nominal | a settled | family | measure | packings | mean misfit | interval | level | verdict | "
              "reached at |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in law["rows"]:
         iv = (f"[{100 * r['low']:+.1f}, {100 * r['high']:+.1f}] %" if r["low"] is not None else "—")
-        page.append(f"| {r['nominal']:g} | {_fmt(r['aspect'])} | {r['family']} | {r['measure']} | {r['n']} | "
+        page.append(f"| {r['nominal']:g} | {_fmt(r['aspect'])}{' (crossover band)' if r.get('band') else ''} | "
+                    f"{r['family']} | {r['measure']} | {r['n']} | "
                     + (f"{100 * r['estimate']:+.1f} %" if r["estimate"] is not None else "—")
-                    + f" | {iv} | {r['level']:.2g} | {agreement.WORDS[r['verdict']]} | "
+                    + f" | {iv} | {r['level']:.2g} | {agreement.WORDS[r['verdict']]}"
+                    + (f" ({r['unmeasured']} run(s) not measured)" if r.get("unmeasured") else "") + " | "
                     + (f"{r['at']} packings" if r["at"] else "—") + " |")
     page += ["", "The interval is the 1 − 2·level one the two one-sided tests read, at the look that reached the "
              "verdict (the last look for an open one). The headline is the runout as the papers define it; the "
              "secondary family (the mass fronts, the height) is judged beside it with its own Holm count and never "
-             "holds a round open.", ""]
+             "holds a round open; the q95 front lies behind the deposit's front by its definition, so its misfit "
+             "against the front's law says as much of the definition as of the model. A settled a in the crossover "
+             f"band ({agreement.CROSSOVER[0]:g} to {agreement.CROSSOVER[1]:g}) is marked: the law there is either "
+             "branch, 20 % apart at most.", ""]
     page += [f"- {line}" for line in agreement.summary_lines(law)[-1:]] + [""]
     return page
 
