@@ -78,6 +78,10 @@ def test_a_verdict_once_reached_stands_with_the_statistics_of_its_look():
                                "estimate": est}]
     held = ag.held_rows([look("inconclusive", 3, 0.1), look("differ", 5, 0.4), look("inconclusive", 5, 0.3)])
     assert held[0]["verdict"] == "differ" and held[0]["at"] == 5 and held[0]["estimate"] == 0.4
+    # a secondary verdict reached at a later look, on a column that settled before it, is at the packings
+    # the column had, not the look's
+    late = [dict(look("inconclusive", 5, 0.1)[0], packings=5), dict(look("differ", 8, 0.4)[0], packings=5)]
+    assert ag.held_rows([late[:1], late[1:]])[0]["at"] == 5
     assert ag.open_columns(ag.held_rows([look("inconclusive", 3, 0.1)])) == ["a=1"]
 
 
@@ -96,7 +100,7 @@ def test_a_misfit_at_the_tolerance_is_called_agreeing_in_at_most_alpha_of_the_co
 
 def test_a_misfit_at_the_tolerance_is_called_differing_in_at_most_alpha_of_the_studies():
     # "differs" tests a misfit beyond the tolerance, not merely a nonzero one: a model at the edge of
-    # the tolerance is called differing in at most alpha of the studies, family-wise (measured 4.6 %)
+    # the tolerance is called differing in at most alpha of the studies, family-wise (measured 3.9 %)
     out = ag.run_looks(draw(5, TOL, sd=TOL), TOL, DESIGN)
     assert (out["verdict"] == "differ").any(axis=-1).mean() <= stats.ALPHA
 

@@ -218,8 +218,9 @@ def judge_columns(columns, tol: float, level: float, look: int) -> list:
     :data:`FAMILIES` judged on every column (:func:`judge`), Holm within each family (the secondary
     measures never dilute the headline). One row per column and measure: ``label``, ``nominal``,
     ``measure``, ``family``, ``aspect`` (the settled a, mean), ``band`` (that a inside the law's
-    crossover band), ``n`` (measured packings), ``unmeasured`` (runs not measured: not ok or not at
-    rest), ``estimate`` (mean misfit, relative), ``low``/``high``, ``p_beyond``, ``p_holm``, ``p_tost``,
+    crossover band), ``n`` (measured packings), ``packings`` (the column's runs: a settled column runs
+    no more, so it can be below ``look``), ``unmeasured`` (runs not measured: not ok or not at rest),
+    ``estimate`` (mean misfit, relative), ``low``/``high``, ``p_beyond``, ``p_holm``, ``p_tost``,
     ``verdict``, ``level``, ``tolerance``, ``look``.
 
     A column with a run that could not be measured is held open whatever its other runs say: the run
@@ -238,7 +239,7 @@ def judge_columns(columns, tol: float, level: float, look: int) -> list:
             for name in ("estimate", "low", "high", "p_beyond", "p_holm", "p_tost"):
                 v = float(got[name][i])
                 row[name] = v if np.isfinite(v) else None
-            row["n"], row["unmeasured"] = int(got["n"][i]), max(0, int(runs) - len(ms))
+            row["n"], row["packings"], row["unmeasured"] = int(got["n"][i]), int(runs), max(0, int(runs) - len(ms))
             row["verdict"] = "inconclusive" if row["unmeasured"] else str(got["verdict"][i])
             out.append(row)
     return out
@@ -247,7 +248,7 @@ def judge_columns(columns, tol: float, level: float, look: int) -> list:
 def held_rows(looks) -> list:
     """The study's verdict per column and measure after its looks (``looks``: each look's
     :func:`judge_columns` rows, in order): the first verdict reached stands, with the statistics of the
-    look that reached it (``at``: that look's packings per column); a row no look settled is
+    look that reached it (``at``: the packings the column had then); a row no look settled is
     ``inconclusive`` with the last look's statistics (``at`` 0)."""
     final = {}
     for rows in looks:
@@ -255,7 +256,7 @@ def held_rows(looks) -> list:
             key = (r["label"], r["measure"])
             if key in final and final[key]["verdict"] != "inconclusive":
                 continue
-            final[key] = dict(r, at=r["look"] if r["verdict"] != "inconclusive" else 0)
+            final[key] = dict(r, at=r.get("packings", r["look"]) if r["verdict"] != "inconclusive" else 0)
     return list(final.values())
 
 
