@@ -10,7 +10,7 @@ YADE_MODEL ?= native
 # engine (4.0 min on this project's 2-core machine, installs done); DEMO_SEEDS=auto runs up to 12 (README)
 DEMO_SEEDS ?= auto:5
 
-.PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs docs bench study
+.PHONY: setup engines test test-studies test-fast test-nojit lint demo inputs docs docs-long bench study
 
 setup: engines
 	$(PY) -m pip install -q -e '.[test,dask]'
@@ -68,6 +68,10 @@ inputs: setup
 # blocks are timings); `python -m toolkit.docs --check` checks them without running anything
 docs: setup
 	$(PY) -m toolkit.docs
+
+# the long blocks too (tier: long: the full studies, tens of minutes to an hour on 2 cores)
+docs-long: setup
+	$(PY) -m toolkit.docs --long
 
 bench: setup
 	$(PY) benchmarks/throughput.py

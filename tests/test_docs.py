@@ -36,6 +36,7 @@ def test_a_block_edited_by_hand_is_caught_by_its_hash(tmp_path):
     ("run: runout --version\ncolour: red\n", "expected one of run:"),
     ("run: runout --version\nlines: (\n", "lines '('"),
     ("run: runout --version\nfence: ``` x\n", "a code block's language"),
+    ("run: runout --version\ntier: slow\n", "tier 'slow': one of quick, long"),
 ])
 def test_a_malformed_block_is_refused_naming_its_page_and_line(tmp_path, head, words):
     with pytest.raises(docs.DocsError, match=r"page\.md:4: .*" + words.replace("(", r"\(").replace(":", ":")):
@@ -96,3 +97,23 @@ def test_an_empty_block_is_never_taken_for_made(tmp_path):
     # a block whose command gave nothing says nothing to a reader, whatever its hash
     (b,) = docs.parse(_page(tmp_path, "run: runout --version\n", body=""))
     assert any("empty" in m for m in docs.check(b))
+
+
+def test_a_long_block_is_made_only_by_make_docs_long(tmp_path, monkeypatch, capsys):
+    # a study of an hour would make every `make docs` an hour: its block waits for `make docs-long`
+    (tmp_path / "docs").mkdir()
+    p = _page(tmp_path, "run: runout --version\ntier: long\n")
+    monkeypatch.setattr(docs, "pages", lambda root=None: [p])
+    assert docs.main([]) == 0
+    assert "old" in p.read_text() and "1 long block(s) left as they are" in capsys.readouterr().out
+    assert docs.main(["--long"]) == 0
+    assert "old" not in p.read_text() and "runout " in p.read_text()
+
+
+def test_make_docs_keeps_what_its_commands_wrote_only_when_asked_and_only_in_a_new_folder(tmp_path, monkeypatch):
+    # --keep DIR: the whole study a block takes a section of stays for a look; a folder in use is refused
+    p = _page(tmp_path, "run: runout new column-collapse {out}/cc --force\ntake: {out}/cc/scene.toml\nlines: ^#\n")
+    monkeypatch.setattr(docs, "pages", lambda root=None: [p])
+    assert docs.main(["--keep", str(tmp_path / "kept")]) == 0
+    assert (tmp_path / "kept" / "cc" / "scene.toml").is_file()
+    assert docs.main(["--keep", str(tmp_path / "kept")]) == 2

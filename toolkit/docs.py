@@ -15,7 +15,8 @@ this call of make docs, so a command that several blocks name runs once) are ``r
 benchmarks/NAME.py ...``, nothing else. ``take:`` is ``stdout`` (what the last command printed) or a file
 one of them wrote, whole or one section of a Markdown file (``§ HEADING``: from that heading to the next
 of its level or above, the heading itself left out). ``lines: REGEX`` keeps only the lines it matches;
-``fence: text`` puts the block in a code block. The end marker holds a hash of the body, so a number
+``fence: text`` puts the block in a code block; ``tier: long`` marks a study of tens of minutes or more,
+made only by ``make docs-long`` (``--long``). The end marker holds a hash of the body, so a number
 edited by hand inside a block is caught (``--check``, which tests/test_architecture.py runs) as well as
 a command the parser no longer takes. What ``--check`` cannot see is a command whose output changed
 since make docs last ran: that is what running ``make docs`` after a change is for.
@@ -26,6 +27,7 @@ Blocks run one after the other, each command once, with its progress on stderr; 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import re
 import shlex
@@ -39,7 +41,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = re.compile(r"<!-- make docs\n(?P<head>.*?)-->\n(?P<body>.*?)<!-- end make docs: sha256 (?P<sha>[0-9a-f]{16}|-+) -->",
                    re.S)
-KEYS = ("run", "take", "lines", "fence")
+KEYS = ("run", "take", "lines", "fence", "tier")
+TIERS = ("quick", "long")   # long: a study of tens of minutes or more, made only by make docs-long
 
 
 class DocsError(Exception):
@@ -54,6 +57,7 @@ class Block:
     take: str = "stdout"
     lines: str | None = None
     fence: str | None = None
+    tier: str = "quick"
     body: str = ""
     sha: str = ""
 
@@ -89,6 +93,8 @@ def parse(page: Path, text: str | None = None) -> list:
                 setattr(b, key, value)
         if not b.runs:
             raise DocsError(f"{b.where}: a block needs a run: line")
+        if b.tier not in TIERS:
+            raise DocsError(f"{b.where}: tier {b.tier!r}: one of {', '.join(TIERS)}")
         if b.fence is not None and not re.fullmatch(r"[a-z]*", b.fence):
             raise DocsError(f"{b.where}: fence {b.fence!r}: a code block's language, e.g. text")
         if b.lines is not None:
@@ -225,11 +231,19 @@ def main(args=None) -> int:
     ap.add_argument("--list", action="store_true", help="list the blocks and their commands")
     ap.add_argument("--only", default=None, metavar="TEXT",
                     help="make only the blocks whose page path or command holds TEXT")
+    ap.add_argument("--keep", default=None, metavar="DIR",
+                    help="run the commands in DIR (new or empty) and keep what they wrote, for a look at the whole "
+                         "of a study whose sections the blocks take (default: a temporary folder, removed)")
+    ap.add_argument("--long", action="store_true",
+                    help="make the long blocks too (tier: long, studies of tens of minutes or more: make docs-long)")
     a = ap.parse_args(args)
     try:
         texts = {p: p.read_text() for p in pages()}
         blocks = [b for p, text in texts.items() for b in parse(p, text)
                   if a.only is None or a.only in str(p) or any(a.only in cmd for cmd in b.runs)]
+        # --check and --list see every block; making one of the long tier takes --long
+        left = [] if a.check or a.list or a.long else [b for b in blocks if b.tier == "long"]
+        blocks = [b for b in blocks if b not in left]
     except DocsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -246,7 +260,12 @@ def main(args=None) -> int:
     done: dict = {}
     new: dict = {}
     status = 0
-    with tempfile.TemporaryDirectory(prefix="make-docs-") as tmp:
+    if a.keep is not None and Path(a.keep).exists() and (not Path(a.keep).is_dir() or any(Path(a.keep).iterdir())):
+        print(f"error: --keep {a.keep}: not a new or empty folder", file=sys.stderr)
+        return 2
+    with contextlib.ExitStack() as stack:
+        tmp = a.keep or stack.enter_context(tempfile.TemporaryDirectory(prefix="make-docs-"))
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         try:
             for b in blocks:
                 new.setdefault(b.page, {})[b.line] = make(b, Path(tmp), done)
@@ -262,7 +281,8 @@ def main(args=None) -> int:
             print(f"error: {exc}", file=sys.stderr)
             status = 2
     print(f"make docs: {sum(map(len, new.values()))} of {len(blocks)} blocks made, {len(done)} commands; rewritten: "
-          + (", ".join(str(p.relative_to(ROOT)) for p in changed) or "none"))
+          + (", ".join(str(p.relative_to(ROOT) if p.is_relative_to(ROOT) else p) for p in changed) or "none")
+          + (f"; {len(left)} long block(s) left as they are (make docs-long makes them)" if left else ""))
     return status
 
 
