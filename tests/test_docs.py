@@ -100,20 +100,29 @@ def test_an_empty_block_is_never_taken_for_made(tmp_path):
 
 
 def test_a_long_block_is_made_only_by_make_docs_long(tmp_path, monkeypatch, capsys):
-    # a study of an hour would make every `make docs` an hour: its block waits for `make docs-long`
-    (tmp_path / "docs").mkdir()
+    # a study of an hour would make every `make docs` an hour: its block waits for `make docs-long`,
+    # and --check still sees it
     p = _page(tmp_path, "run: runout --version\ntier: long\n")
     monkeypatch.setattr(docs, "pages", lambda root=None: [p])
     assert docs.main([]) == 0
-    assert "old" in p.read_text() and "1 long block(s) left as they are" in capsys.readouterr().out
+    assert docs.parse(p)[0].body == "old\n" and "page.md:4: make docs-long makes them" in capsys.readouterr().out
+    assert docs.main(["--only", "version"]) == 0 and "add --long" in capsys.readouterr().out
+    docs.main(["--check"])      # (its parser calls --version a refusal: it exits) -- the block is seen
+    assert "1 blocks," in capsys.readouterr().out
     assert docs.main(["--long"]) == 0
-    assert "old" not in p.read_text() and "runout " in p.read_text()
+    assert docs.parse(p)[0].body.startswith("runout ")
 
 
-def test_make_docs_keeps_what_its_commands_wrote_only_when_asked_and_only_in_a_new_folder(tmp_path, monkeypatch):
+def test_make_docs_keeps_what_its_commands_wrote_only_when_asked_and_only_in_a_new_folder(tmp_path, monkeypatch,
+                                                                                          capsys):
     # --keep DIR: the whole study a block takes a section of stays for a look; a folder in use is refused
+    # (a study would reuse the runs it found there); a relative DIR is the caller's, not the repository's
     p = _page(tmp_path, "run: runout new column-collapse {out}/cc --force\ntake: {out}/cc/scene.toml\nlines: ^#\n")
     monkeypatch.setattr(docs, "pages", lambda root=None: [p])
-    assert docs.main(["--keep", str(tmp_path / "kept")]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert docs.main(["--keep", "kept"]) == 0
     assert (tmp_path / "kept" / "cc" / "scene.toml").is_file()
-    assert docs.main(["--keep", str(tmp_path / "kept")]) == 2
+    for taken in ("kept", str(p)):
+        assert docs.main(["--keep", taken]) == 2
+        assert "not a new or empty folder" in capsys.readouterr().err
+    assert docs.main([]) == 0 and sorted(x.name for x in tmp_path.iterdir()) == ["kept", "page.md"]

@@ -11,15 +11,16 @@ A page marks such a block with the command that makes it and what to take from i
     <!-- end make docs: sha256 0123456789abcdef -->
 
 ``run:`` lines (one or more, run in order from the repository's root; ``{out}`` is a scratch folder of
-this call of make docs, so a command that several blocks name runs once) are ``runout ...`` or ``python
-benchmarks/NAME.py ...``, nothing else. ``take:`` is ``stdout`` (what the last command printed) or a file
-one of them wrote, whole or one section of a Markdown file (``§ HEADING``: from that heading to the next
-of its level or above, the heading itself left out). ``lines: REGEX`` keeps only the lines it matches;
-``fence: text`` puts the block in a code block; ``tier: long`` marks a study of tens of minutes or more,
-made only by ``make docs-long`` (``--long``). The end marker holds a hash of the body, so a number
-edited by hand inside a block is caught (``--check``, which tests/test_architecture.py runs) as well as
-a command the parser no longer takes. What ``--check`` cannot see is a command whose output changed
-since make docs last ran: that is what running ``make docs`` after a change is for.
+this call of make docs, removed after it unless ``--keep DIR`` names it, so a command that several
+blocks name runs once) are ``runout ...`` or ``python benchmarks/NAME.py ...``, nothing else.
+``take:`` is ``stdout`` (what the last command printed) or a file one of them wrote, whole or one
+section of a Markdown file (``§ HEADING``: from that heading to the next of its level or above, the
+heading itself left out). ``lines: REGEX`` keeps only the lines it matches; ``fence: text`` puts the
+block in a code block; ``tier: long`` marks a study of tens of minutes or more, made only by ``make
+docs-long`` (``--long``, which ``--only`` needs too for such a block). The end marker holds a hash of
+the body, so a number edited by hand inside a block is caught (``--check``, which tests/test_docs.py
+runs) as well as a command the parser no longer takes. What ``--check`` cannot see is a command whose
+output changed since make docs last ran: that is what running ``make docs`` after a change is for.
 
 Blocks run one after the other, each command once, with its progress on stderr; a page is rewritten
 (to a temporary name, then renamed) only when a block of it changed, and only its blocks' bodies.
@@ -128,11 +129,12 @@ def check(block: Block, out: Path = Path("/OUT")) -> list:
     from .cli import parser
 
     problems = []
+    how = "make docs-long" if block.tier == "long" else "make docs"
     if not block.body.strip():
-        problems.append(f"{block.where}: its body is empty (never made, or its command gave nothing): run `make docs`")
+        problems.append(f"{block.where}: its body is empty (never made, or its command gave nothing): run `{how}`")
     elif block.sha != digest(block.body):
         problems.append(f"{block.where}: its body is not what make docs wrote (edited by hand, or never made): "
-                        "run `make docs`")
+                        f"run `{how}`")
     for cmd in block.runs:
         try:
             words = argv(cmd, out)
@@ -241,9 +243,9 @@ def main(args=None) -> int:
         texts = {p: p.read_text() for p in pages()}
         blocks = [b for p, text in texts.items() for b in parse(p, text)
                   if a.only is None or a.only in str(p) or any(a.only in cmd for cmd in b.runs)]
-        # --check and --list see every block; making one of the long tier takes --long
+        # --check and --list see every block; making one of the long tier takes --long (with --only too)
         left = [] if a.check or a.list or a.long else [b for b in blocks if b.tier == "long"]
-        blocks = [b for b in blocks if b not in left]
+        blocks = [b for b in blocks if b.tier != "long" or not left]
     except DocsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -260,12 +262,18 @@ def main(args=None) -> int:
     done: dict = {}
     new: dict = {}
     status = 0
-    if a.keep is not None and Path(a.keep).exists() and (not Path(a.keep).is_dir() or any(Path(a.keep).iterdir())):
-        print(f"error: --keep {a.keep}: not a new or empty folder", file=sys.stderr)
-        return 2
+    # the commands run from the repository's root: a relative DIR is the caller's, made absolute once
+    keep = Path(a.keep).expanduser().resolve() if a.keep is not None else None
+    if keep is not None:
+        try:
+            if keep.exists() and (not keep.is_dir() or any(keep.iterdir())):
+                raise OSError("not a new or empty folder (a study would reuse the runs it finds there)")
+            keep.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"error: --keep {a.keep}: {exc}", file=sys.stderr)
+            return 2
     with contextlib.ExitStack() as stack:
-        tmp = a.keep or stack.enter_context(tempfile.TemporaryDirectory(prefix="make-docs-"))
-        Path(tmp).mkdir(parents=True, exist_ok=True)
+        tmp = str(keep) if keep is not None else stack.enter_context(tempfile.TemporaryDirectory(prefix="make-docs-"))
         try:
             for b in blocks:
                 new.setdefault(b.page, {})[b.line] = make(b, Path(tmp), done)
@@ -282,7 +290,8 @@ def main(args=None) -> int:
             status = 2
     print(f"make docs: {sum(map(len, new.values()))} of {len(blocks)} blocks made, {len(done)} commands; rewritten: "
           + (", ".join(str(p.relative_to(ROOT) if p.is_relative_to(ROOT) else p) for p in changed) or "none")
-          + (f"; {len(left)} long block(s) left as they are (make docs-long makes them)" if left else ""))
+          + (f"; {len(left)} long block(s) left as they are ({', '.join(b.where for b in left)}: "
+             + ("add --long" if a.only is not None else "make docs-long makes them") + ")" if left else ""))
     return status
 
 
