@@ -222,8 +222,9 @@ def test_packings_in_rounds_are_refused_by_a_study_without_verdicts_saying_why(t
     assert not (tmp_path / "v").exists()
 
 
-def test_the_collapse_study_takes_packings_in_rounds_and_a_tolerance(tmp_path, monkeypatch, capsys):
-    # --seeds auto:MAX is the design of at most MAX per column; --tolerance the law's, a fraction
+@pytest.fixture
+def collapse_call(monkeypatch):
+    """What `runout validate collapse` passes to run_collapse, the study itself left out."""
     seen = {}
 
     def fake(out, **kw):
@@ -231,6 +232,12 @@ def test_the_collapse_study_takes_packings_in_rounds_and_a_tolerance(tmp_path, m
         return {"fits": {}, "report": "r", "wall_seconds": 0.0, "runs": []}
 
     monkeypatch.setattr(V, "run_collapse", fake)
+    return seen
+
+
+def test_the_collapse_study_takes_packings_in_rounds_and_a_tolerance(tmp_path, collapse_call, capsys):
+    # --seeds auto:MAX is the design of at most MAX per column; --tolerance the law's, a fraction
+    seen = collapse_call
     args = ["validate", "collapse", "--quick", "-o", str(tmp_path / "v")]
     assert cli_main(args + ["--seeds", "auto:8", "--tolerance", "0.1"]) == 0
     assert seen["seeds"] is None and seen["design"].looks == (3, 5, 8) and seen["tolerance"] == 0.1
@@ -420,15 +427,9 @@ def test_the_collapse_study_runs_on_a_rough_floor_in_every_engine(tmp_path, engi
     assert ("reference DEM" if engine == "ref" else f"in **{engine}**") in md
 
 
-def test_resolution_counts_put_every_aspect_at_each_count(tmp_path, monkeypatch, capsys):
+def test_resolution_counts_put_every_aspect_at_each_count(tmp_path, collapse_call, capsys):
     # --aspects 2,6 --grains-across 10 --resolution 20,40: a ladder of three counts at each aspect
-    seen = {}
-
-    def fake(out, **kw):
-        seen.update(kw)
-        return {"fits": {}, "report": "r", "wall_seconds": 0.0, "runs": []}
-
-    monkeypatch.setattr(V, "run_collapse", fake)
+    seen = collapse_call
     args = ["validate", "collapse", "--aspects", "2,6", "--grains-across", "10", "-o", str(tmp_path / "v")]
     assert cli_main(args + ["--resolution", "20,40"]) == 0
     assert seen["resolution"] == ((2.0, 20.0), (2.0, 40.0), (6.0, 20.0), (6.0, 40.0))

@@ -545,7 +545,8 @@ def run_collapse(out_dir, quick: bool = False, seeds=None, first_seed: int = 1, 
             "wall_seconds": wall, "load_average_start": load0, "load_average_end": _load(),
             "cpu_count": os.cpu_count(), "laws": list(LAWS), "caveat": CAVEAT, "points": table, "fits": fits,
             **{f"fits_{k}": f for k, f in fits_by.items()}, "resolution": res,
-            "law": agreement.record(law_looks, design and judged, tolerance, judged.note if judged else ""),
+            "law": agreement.record(law_looks, judged if design is not None else None, tolerance,
+                                   judged.note if judged is not None else ""),
             "runs": [_run_record(r) for r in rows], "command": _command()}
     figs = collapse_figures(out / "figures", rows, table, fits)
     return write_study(out, "validation", data, figs, "runs.csv", lambda p: write_runs_csv(p, rows), collapse_markdown)
